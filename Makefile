@@ -1,0 +1,42 @@
+# One-command setup, demo, tests and benchmarks. Everything lives in .venv (Python 3.11).
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+PACKAGES := sim_node planner_node controller_node decision_node bringup
+PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xml)
+
+.PHONY: setup demo test lint colcon bench clean
+
+## setup: create .venv and install the pinned dependencies and the five packages (idempotent)
+setup: $(STAMP)
+
+$(STAMP): requirements.txt $(PACKAGE_FILES)
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt 2>&1 | grep -v 'is ignored' || true
+	$(PY) -c 'import torch, rclpy, osqp, numba, gymnasium'
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps $(foreach p,$(PACKAGES),-e ./$(p))
+	touch $(STAMP)
+
+## demo: the main job: a short in-process run of the oncoming scenario, with a frame as PNG
+demo: setup
+	$(VENV)/bin/highway-demo --scenario oncoming --episodes 5 --out out/demo
+
+## test: the whole test suite (the command CI runs)
+test: setup
+	$(PY) -m pytest
+
+## lint: ruff (ROS Python style: 99 columns, single quotes, PEP 257)
+lint: setup
+	$(VENV)/bin/ruff check .
+
+## colcon: build the ROS 2 workspace ros2_ws with the venv's colcon
+colcon: setup
+	cd ros2_ws && PATH=$(CURDIR)/$(VENV)/bin:$$PATH colcon build --event-handlers console_direct-
+
+## bench: the simulator throughput benchmark (figures go to docs/benchmarks.md by hand)
+bench: setup
+	$(PY) bench/sim_throughput.py
+
+clean:
+	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log out

@@ -1,0 +1,1 @@
+"""Parameters, launch file and graph tools for the highway DQN stack."""

@@ -1,0 +1,23 @@
+from setuptools import find_packages, setup
+
+package_name = 'controller_node'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='Highway DQN maintainers',
+    maintainer_email='maintainers@highway-dqn.dev',
+    description='Longitudinal controller (paper eq. 10) and its ROS 2 node.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+        ],
+    },
+)

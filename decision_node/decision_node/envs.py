@@ -1,0 +1,283 @@
+"""Gymnasium environments: simulator, planner, controller, observation and reward composed.
+
+One decision step (0.2 s) of the in-process mode does what one tick of the node graph does:
+
+1. decode the actions to target points (eqs. 5-7); the keep action keeps the current path;
+2. plan a quintic from the ego's lateral state to each new target (the QP of
+   ``planner_node.quintic``, solved in closed form for the whole batch); an infeasible target
+   is rejected and the current path kept (``info['infeasible']``);
+3. the longitudinal controller (eq. 10) commands the ego's acceleration;
+4. the simulator advances, then reward and observations are computed.
+
+:class:`HighwayVecEnv` steps ``num_envs`` environments as one numpy batch and resets finished
+ones in the same step (Gymnasium's ``SAME_STEP`` autoreset: the last observation of a finished
+episode is in ``info['final_obs']``, masked by ``info['_final_obs']``). :class:`HighwayEnv` is a
+batch of one with the single-environment API.
+"""
+
+from dataclasses import replace
+
+import gymnasium as gym
+import numpy as np
+from controller_node.longitudinal import ControllerParams, eq10_accel, front_vehicle
+from gymnasium.vector import AutoresetMode
+from numba import njit
+from planner_node.quintic import PlannerParams, eval_quintic, solve_quintic
+from sim_node.render import render_frame
+from sim_node.scenario import get_scenario
+from sim_node.simulator import EpisodeStatus, HighwaySim, step_env
+from sim_node.world import (EGO_LENGTH, EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X,
+                            VEH_Y)
+
+from .actions import ActionCodec
+from .observations import ObservationParams, observe
+from .reward import REWARD_TERMS, RewardParams, reward_env
+
+
+@njit(cache=True)
+def _decision_step(actions, keep_action, d_max, lane_w, v_max, ego, veh, present, px0, plen,
+                   py0, pc, step_count, target_x, target_y, planner_args, ctrl_args, idm_args,
+                   scen_args, reward_args, out_status, out_terminated, out_truncated,
+                   out_infeasible, out_accel, out_reward, out_terms, ep_return, ep_speed_sum):
+    """One decision step of every environment: target, plan, control, simulate, reward.
+
+    Returns the number of actions out of range (then nothing was stepped).
+    """
+    for b in range(ego.shape[0]):
+        if actions[b] < 0 or actions[b] > keep_action:
+            return 1
+    half_corridor = 0.5 * lane_w + ctrl_args[5]
+    coeffs = np.empty(6)
+    for b in range(ego.shape[0]):
+        # 1. Decode the action (eqs. 6, 7) and plan a path to its target point.
+        a = actions[b]
+        out_infeasible[b] = False
+        if a != keep_action:
+            lane = a // d_max
+            d = a % d_max + 1
+            x0, y0, v = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
+            y_target = (lane + 0.5) * lane_w
+            _, dy, ddy = eval_quintic(x0, px0[b], plen[b], py0[b], pc[b])
+            length, ok = solve_quintic(x0, y0, dy, ddy, x0 + v * d, y_target, v, planner_args,
+                                       coeffs)
+            if ok:
+                px0[b] = x0
+                plen[b] = length
+                py0[b] = y0
+                pc[b, :] = coeffs
+                target_x[b] = x0 + length
+                target_y[b] = y0 + coeffs.sum()
+            else:
+                out_infeasible[b] = True      # rejected: the current path is kept
+        # 2. Longitudinal control (eq. 10) towards the car ahead in the current/target lane.
+        gap, v_front = front_vehicle(ego[b, EGO_X], ego[b, EGO_Y], target_y[b],
+                                     ego[b, EGO_LENGTH], half_corridor, veh[b, :, VEH_X],
+                                     veh[b, :, VEH_Y], veh[b, :, VEH_VX], veh[b, :, VEH_LENGTH],
+                                     present[b])
+        acc = eq10_accel(ego[b, EGO_VX], v_max, gap, v_front, ctrl_args)
+        out_accel[b] = acc
+        # 3. Simulate 0.2 s, then the reward (eqs. 11-13) of the new state.
+        status = step_env(b, acc, ego, veh, present, px0, plen, py0, pc, step_count, idm_args,
+                          scen_args)
+        out_status[b] = status
+        crashed = status == EpisodeStatus.COLLISION or status == EpisodeStatus.OFF_ROAD
+        completed = status == EpisodeStatus.COMPLETED
+        out_terminated[b] = completed or crashed
+        out_truncated[b] = status == EpisodeStatus.TIMEOUT
+        out_reward[b] = reward_env(b, ego, veh, present, v_max, lane_w, completed, crashed,
+                                   reward_args, out_terms)
+        ep_return[b] += out_reward[b]
+        ep_speed_sum[b] += ego[b, EGO_VX]
+    return 0
+
+
+def _as_actions(actions, num_envs):
+    """Actions as an int64 array of shape (num_envs,); integral floats are accepted."""
+    acts = np.asarray(actions)
+    if acts.size != num_envs:
+        raise ValueError(f'expected {num_envs} actions, got shape {acts.shape}')
+    acts = acts.reshape(num_envs)
+    if not np.issubdtype(acts.dtype, np.integer):
+        if not np.issubdtype(acts.dtype, np.number) or np.any(acts != np.round(acts)):
+            raise ValueError(f'actions must be integers, got {actions!r}')
+    return acts.astype(np.int64)
+
+
+class HighwayCore:
+    """The composed batch of environments without any Gymnasium API around it."""
+
+    def __init__(self, num_envs=1, scenario='overtake', observation='full',
+                 scenario_params=None, planner_params=PlannerParams(),
+                 controller_params=ControllerParams(), observation_params=None,
+                 reward_params=RewardParams(), d_max=5):
+        self.scenario = scenario_params if scenario_params is not None else get_scenario(scenario)
+        # ``observation`` names the kind; ``observation_params`` may tune the other fields.
+        self.obs_params = replace(observation_params or ObservationParams(), kind=observation)
+        self.planner_params = planner_params
+        self.controller_params = controller_params
+        self.reward_params = reward_params
+        self.codec = ActionCodec(self.scenario.n_lanes, d_max)
+        self.sim = HighwaySim(self.scenario, num_envs)
+        self.num_envs = num_envs
+        self.obs_shape = self.obs_params.shape(self.scenario.n_vehicles, self.scenario.n_lanes)
+        self.ep_return = np.zeros(num_envs)
+        self.ep_speed_sum = np.zeros(num_envs)
+        self._args = (planner_params.kernel_args(), controller_params.kernel_args(),
+                      self.sim._idm_args, self.sim._scen_args, reward_params.kernel_args())
+
+    def observe(self, indices=None):
+        """Observations of the current state, float32 (B, *obs_shape) or (len(indices), ...)."""
+        s = self.scenario
+        world = self.sim.world()
+        if indices is not None:
+            world = world.take(indices)
+        return observe(world, self.obs_params, s.n_lanes, s.lane_width_m, s.ego_lane)
+
+    def reset(self, indices=None, seeds=None):
+        """Start new episodes in ``indices`` (default all), optionally re-seeded."""
+        indices = np.arange(self.num_envs) if indices is None else np.asarray(indices)
+        self.sim.reset(indices, seeds)
+        self.ep_return[indices] = 0.0
+        self.ep_speed_sum[indices] = 0.0
+
+    def step(self, actions):
+        """One decision step of every environment.
+
+        Returns ``(reward, terminated, truncated, info)`` with (B,) arrays; info holds
+        ``status``, ``infeasible`` (the target was rejected and the current path kept),
+        ``accel_mps2``, the reward terms and ``speed_mps``. Nothing is reset and nothing
+        observed here: the caller observes after resetting finished environments.
+        """
+        acts = np.asarray(actions)
+        if acts.dtype != np.int64 or acts.shape != (self.num_envs,):
+            acts = _as_actions(actions, self.num_envs)
+        sim, s, b = self.sim, self.scenario, self.num_envs
+        status = np.empty(b, dtype=np.int8)
+        terminated = np.empty(b, dtype=np.bool_)
+        truncated = np.empty(b, dtype=np.bool_)
+        infeasible = np.empty(b, dtype=np.bool_)
+        accel = np.empty(b)
+        reward = np.empty(b)
+        terms = np.empty((b, len(REWARD_TERMS)))
+        st = sim.state
+        bad = _decision_step(acts, self.codec.keep_action, self.codec.d_max, s.lane_width_m,
+                             s.v_max_mps, *sim.kernel_args(), st.target_x_m, st.target_y_m,
+                             *self._args, status, terminated, truncated, infeasible, accel,
+                             reward, terms, self.ep_return, self.ep_speed_sum)
+        if bad:
+            raise ValueError(f'actions must be in [0, {self.codec.n_actions}), got {actions!r}')
+        sim.status = status
+        info = {'status': status, 'infeasible': infeasible, 'accel_mps2': accel,
+                'speed_mps': st.ego[:, EGO_VX].copy()}
+        for k, name in enumerate(REWARD_TERMS):
+            info[name] = terms[:, k]
+        return reward, terminated, truncated, info
+
+    def episode_stats(self, indices):
+        """Return (return, length, mean speed m/s) of the episodes in ``indices`` so far."""
+        length = self.sim.state.step[indices]
+        return (self.ep_return[indices].copy(), length.copy(),
+                self.ep_speed_sum[indices] / np.maximum(length, 1))
+
+    def render(self, index=0, **kwargs):
+        """RGB frame (H, W, 3) uint8 of environment ``index``."""
+        return render_frame(self.sim.world(), self.scenario, self.sim.path, index, **kwargs)
+
+
+def _spaces(core):
+    obs_space = gym.spaces.Box(-np.inf, np.inf, shape=core.obs_shape, dtype=np.float32)
+    return obs_space, gym.spaces.Discrete(core.codec.n_actions)
+
+
+class HighwayEnv(gym.Env):
+    """One highway environment (``highway_dqn/Overtake-v0``, ``highway_dqn/Oncoming-v0``).
+
+    ``scenario``: 'overtake' or 'oncoming'; ``observation``: 'full', 'limited' or 'grid';
+    ``scenario_overrides``: ScenarioParams fields to change. Other keyword arguments go to
+    :class:`HighwayCore`.
+    """
+
+    metadata = {'render_modes': ['rgb_array'], 'render_fps': 5}
+
+    def __init__(self, scenario='overtake', observation='full', render_mode=None,
+                 scenario_overrides=None, **kwargs):
+        if render_mode not in (None, 'rgb_array'):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if scenario_overrides:
+            kwargs['scenario_params'] = get_scenario(scenario, **scenario_overrides)
+        self.core = HighwayCore(1, scenario, observation, **kwargs)
+        self.observation_space, self.action_space = _spaces(self.core)
+        self.render_mode = render_mode
+
+    def reset(self, *, seed=None, options=None):
+        """Start an episode; ``seed`` re-seeds this environment's generator."""
+        super().reset(seed=seed)
+        self.core.reset([0], [seed])
+        return self.core.observe()[0], {}
+
+    def step(self, action):
+        """One decision step (0.2 s)."""
+        reward, terminated, truncated, info = self.core.step(np.array([int(action)]))
+        obs = self.core.observe()
+        info = {k: v[0].item() for k, v in info.items()}
+        if terminated[0] or truncated[0]:
+            ret, length, speed = self.core.episode_stats([0])
+            info['episode'] = {'r': ret[0], 'l': int(length[0]), 'v': speed[0]}
+        return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+
+    def render(self):
+        """RGB frame of the road, the cars and the planned path."""
+        return self.core.render(0)
+
+
+class HighwayVecEnv(gym.vector.VectorEnv):
+    """``num_envs`` highway environments stepped as one numpy batch (same-step autoreset)."""
+
+    metadata = {'render_modes': ['rgb_array'], 'render_fps': 5,
+                'autoreset_mode': AutoresetMode.SAME_STEP}
+
+    def __init__(self, num_envs=1, scenario='overtake', observation='full', render_mode=None,
+                 scenario_overrides=None, **kwargs):
+        if scenario_overrides:
+            kwargs['scenario_params'] = get_scenario(scenario, **scenario_overrides)
+        self.core = HighwayCore(num_envs, scenario, observation, **kwargs)
+        self.num_envs = num_envs
+        self.single_observation_space, self.single_action_space = _spaces(self.core)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
+                                                              num_envs)
+        self.action_space = gym.spaces.MultiDiscrete(
+            np.full(num_envs, self.core.codec.n_actions))
+        self.render_mode = render_mode
+
+    def reset(self, *, seed=None, options=None):
+        """Reset every environment; an int ``seed`` seeds env i with ``seed + i``."""
+        if seed is None:
+            seeds = None
+        elif np.isscalar(seed):
+            seeds = [int(seed) + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+        self.core.reset(None, seeds)
+        return self.core.observe(), {}
+
+    def step(self, actions):
+        """Step all environments; finished ones restart in the same call."""
+        reward, terminated, truncated, info = self.core.step(np.asarray(actions))
+        done = terminated | truncated
+        if done.any():
+            idx = np.flatnonzero(done)
+            ret, length, speed = self.core.episode_stats(idx)
+            final_obs = np.zeros((self.num_envs, *self.core.obs_shape), dtype=np.float32)
+            final_obs[idx] = self.core.observe(idx)
+            info['final_obs'] = final_obs
+            info['_final_obs'] = done
+            ep = {k: np.zeros(self.num_envs) for k in ('r', 'l', 'v')}
+            ep['r'][idx], ep['l'][idx], ep['v'][idx] = ret, length, speed
+            info['episode'] = ep
+            info['_episode'] = done
+            self.core.reset(idx)
+        return self.core.observe(), reward, terminated, truncated, info
+
+    def render(self):
+        """RGB frame of the first environment."""
+        return self.core.render(0)

@@ -1,0 +1,602 @@
+"""Quintic lateral paths that minimise curvature under a lateral-acceleration bound.
+
+A lateral path y(x) (map frame: x along the road, y lateral, metres) takes the ego from its
+current lateral state (y0, y'(x0), y''(x0)) to a target lane centre y_T at x_T, aligned with
+the lane. In the normalised coordinate s = (x - x0) / L, L = x_T - x0, the path is
+
+    y(x) = y0 + q(s),    q(s) = sum_{k=0..5} c_k s^k,
+    y'(x) = q'(s) / L,   y''(x) = q''(s) / L^2.
+
+The planner solves, for the six coefficients c, the quadratic program
+
+    minimise    int_0^1 q''(s)^2 ds              (= L^3 * int_{x0}^{x_T} y''(x)^2 dx)
+    subject to  q(0) = 0,  q'(0) = y'(x0) L,  q''(0) = y''(x0) L^2,
+                q(1) = y_T - y0,  q'(1) = 0,
+                |q''(s_k)| <= U (1 + tol),  U = a_max L^2 / max(|v|, v_eps)^2,
+                s_k = linspace(0, 1, K).
+
+The start conditions match the current state, so lateral acceleration is continuous at a
+replan; the end conditions put the car on the lane centre, aligned. The end curvature is the
+one free degree of freedom the objective chooses. The inequality is |v^2 y''| <= a_max at K
+collocation points (between them it can exceed a_max slightly, about 1 % with K = 16). The
+small relative slack tol (`PlannerParams.feasibility_tol`) makes a bound met with equality
+feasible; both solvers use it, so they solve the same QP. Beyond x_T the path continues
+straight at y_T.
+
+Because everything is written in s, the Hessian P and the constraint matrix A do not depend
+on the problem: only the bounds l and u change. `OsqpQuinticPlanner` therefore builds the
+sparse OSQP problem once and per call does only ``update(l=, u=)`` and ``solve()``, which is
+how OSQP is meant to be used in a control loop: the matrices and their factorisation are
+kept between calls (OSQP refactors only when its own step-size rho adapts).
+
+The five equalities leave a one-dimensional family c = c_p + t n of feasible coefficients, so
+the same QP has an exact closed form: minimise a scalar quadratic in t over the interval the
+collocation bounds allow. `solve_quintic` implements that closed form for one problem as a
+numba-compiled function; `plan_batch` runs it over a batch, the fused training step calls it
+directly, and the tests check that it agrees with OSQP.
+"""
+
+import functools
+import math
+import numbers
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+from numba import njit
+from scipy import sparse
+
+N_COEFFS = 6
+"""Number of quintic coefficients c_0..c_5."""
+
+N_EQUALITIES = 5
+"""Boundary conditions: y, y', y'' at the start; y, y' at the end."""
+
+# Null direction of the five equalities, n(s) = s^3 - 2 s^4 + s^5 (n, n', n'' vanish at 0;
+# n, n' vanish at 1).
+_NULL_DIRECTION = np.array([0.0, 0.0, 0.0, 1.0, -2.0, 1.0])
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """Parameters of the quintic lateral planner (one source of truth for node and sim)."""
+
+    lat_accel_max_mps2: float = 5.0
+    """Bound on |v^2 y''|, the lateral acceleration of the path at speed v [m/s^2]."""
+
+    n_collocation: int = 16
+    """Number K of points s_k = linspace(0, 1, K) where the bound is enforced (>= 2) [-]."""
+
+    min_length_m: float = 5.0
+    """Shortest planning distance L = x_T - x0 accepted; shorter targets are infeasible [m]."""
+
+    v_eps_mps: float = 0.1
+    """Speed floor in the bound U = a_max L^2 / max(|v|, v_eps)^2, so v = 0 is finite [m/s]."""
+
+    feasibility_tol: float = 1e-6
+    """Relative slack on the bound, a_max (1 + tol), used by both solvers, so that a bound met
+    with equality is feasible despite rounding [-]."""
+
+    osqp_eps_abs: float = 1e-10
+    """OSQP absolute tolerance; tight because the problem is tiny and solved exactly [-]."""
+
+    osqp_eps_rel: float = 1e-10
+    """OSQP relative tolerance [-]."""
+
+    osqp_max_iter: int = 20000
+    """OSQP iteration limit; reaching it is reported as not solved [-]."""
+
+    osqp_polish: bool = True
+    """Run OSQP's polishing step (an active-set solve) for an accurate solution."""
+
+    overshoot_m: float = 0.5
+    """Corridor: at the collocation points the path stays within this distance of the
+    interval between y0 and y_T [m]. A replan from a fast lateral motion that would swing
+    past the target lane (and off the road) is infeasible instead."""
+
+    def kernel_args(self):
+        """What :func:`solve_quintic` needs, as a tuple."""
+        return (float(self.lat_accel_max_mps2), int(self.n_collocation),
+                float(self.min_length_m), float(self.v_eps_mps), float(self.feasibility_tol),
+                float(self.overshoot_m))
+
+    def __post_init__(self):
+        """Reject values the planner cannot use, naming the field."""
+        _require_positive_float(self, 'lat_accel_max_mps2')
+        _require_positive_float(self, 'min_length_m')
+        _require_positive_float(self, 'v_eps_mps')
+        _require_nonnegative_float(self, 'feasibility_tol')
+        _require_nonnegative_float(self, 'overshoot_m')
+        _require_nonnegative_float(self, 'osqp_eps_abs')
+        _require_nonnegative_float(self, 'osqp_eps_rel')
+        _require_int(self, 'n_collocation', minimum=2)
+        _require_int(self, 'osqp_max_iter', minimum=1)
+        if not isinstance(self.osqp_polish, (bool, np.bool_)):
+            # ValueError (not TypeError) for every bad field: one except clause in a node's
+            # parameter loading catches them all.
+            raise ValueError(  # noqa: TRY004
+                f'PlannerParams.osqp_polish must be a bool, got {self.osqp_polish!r}')
+
+
+def _require_float(params, name):
+    value = getattr(params, name)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(  # noqa: TRY004 (see osqp_polish above)
+            f'PlannerParams.{name} must be a real number, got {value!r}')
+    if not math.isfinite(value):
+        raise ValueError(f'PlannerParams.{name} must be finite, got {value!r}')
+    return value
+
+
+def _require_positive_float(params, name):
+    if _require_float(params, name) <= 0.0:
+        raise ValueError(f'PlannerParams.{name} must be > 0, got {getattr(params, name)!r}')
+
+
+def _require_nonnegative_float(params, name):
+    if _require_float(params, name) < 0.0:
+        raise ValueError(f'PlannerParams.{name} must be >= 0, got {getattr(params, name)!r}')
+
+
+def _require_int(params, name, minimum):
+    value = getattr(params, name)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise ValueError(  # noqa: TRY004 (see osqp_polish above)
+            f'PlannerParams.{name} must be an integer, got {value!r}')
+    if value < minimum:
+        raise ValueError(f'PlannerParams.{name} must be >= {minimum}, got {value!r}')
+
+
+class QuinticPath:
+    """A batch of B quintic lateral paths y(x), map frame, as float64 arrays.
+
+    Attributes
+    ----------
+    x0_m : (B,) start x of each path [m].
+    length_m : (B,) planning distance L = x_T - x0 [m], > 0.
+    y0_m : (B,) start y [m].
+    coeffs : (B, 6) coefficients c_0..c_5 of q(s), s = (x - x0) / L, y = y0 + q(s) [m].
+
+    Before x0 the path is evaluated at s = 0; beyond x_T it is straight at y0 + q(1).
+    A single path is a batch of one.
+
+    """
+
+    def __init__(self, x0_m, length_m, y0_m, coeffs):
+        """Store the batch; 1-D arrays of one length B and coeffs of shape (B, 6)."""
+        self.x0_m = np.array(x0_m, dtype=np.float64, ndmin=1)
+        self.length_m = np.array(length_m, dtype=np.float64, ndmin=1)
+        self.y0_m = np.array(y0_m, dtype=np.float64, ndmin=1)
+        self.coeffs = np.array(coeffs, dtype=np.float64, ndmin=2)
+        batch = self.x0_m.shape
+        for name in ('x0_m', 'length_m', 'y0_m'):
+            if getattr(self, name).shape != batch or len(batch) != 1:
+                raise ValueError(
+                    f'QuinticPath.{name} must have shape {batch} like x0_m, '
+                    f'got {getattr(self, name).shape}')
+        if self.coeffs.shape != (batch[0], N_COEFFS):
+            raise ValueError(
+                f'QuinticPath.coeffs must have shape ({batch[0]}, {N_COEFFS}), '
+                f'got {self.coeffs.shape}')
+        if np.any(self.length_m <= 0.0):
+            raise ValueError('QuinticPath.length_m must be > 0')
+
+    @classmethod
+    def straight(cls, x_m, y_m):
+        """Lane-keeping paths: straight at y_m from x_m on (coeffs zero, length 1 m)."""
+        x_m, y_m = np.broadcast_arrays(np.array(x_m, dtype=np.float64, ndmin=1),
+                                       np.array(y_m, dtype=np.float64, ndmin=1))
+        batch = x_m.shape[0]
+        return cls(x_m, np.ones(batch), y_m, np.zeros((batch, N_COEFFS)))
+
+    def __len__(self):
+        """Return the batch size B."""
+        return self.x0_m.shape[0]
+
+    def __repr__(self):
+        """Return a short description (batch size)."""
+        return f'QuinticPath(batch={len(self)})'
+
+    @property
+    def end_x_m(self):
+        """(B,) x of the path end x_T = x0 + L [m]."""
+        return self.x0_m + self.length_m
+
+    @property
+    def end_y_m(self):
+        """(B,) y of the path end, y0 + q(1) [m]; equal to the target y_T when planned."""
+        return self.y0_m + self.coeffs.sum(axis=1)
+
+    def evaluate(self, x_m):
+        """Evaluate y, dy/dx and d2y/dx2 at x_m.
+
+        x_m is a scalar, shape (B,) (one x per path) or (B, n) (n points per path) [m].
+        Returns (y [m], dy/dx [-], d2y/dx2 [1/m]), each of the shape of x_m broadcast to (B,)
+        or (B, n). Before x0 the values at s = 0 are returned; beyond x_T the path is
+        straight at its end y (slope and curvature zero).
+        """
+        x_m = np.asarray(x_m, dtype=np.float64)
+        if x_m.ndim == 0:
+            x_m = np.broadcast_to(x_m, self.x0_m.shape)
+        if x_m.ndim not in (1, 2) or x_m.shape[0] != len(self):
+            raise ValueError(f'x_m must have shape ({len(self)},) or ({len(self)}, n), '
+                             f'got {x_m.shape}')
+        extra = (slice(None),) + (None,) * (x_m.ndim - 1)
+        x0 = self.x0_m[extra]
+        length = self.length_m[extra]
+        c = [self.coeffs[:, k][extra] for k in range(N_COEFFS)]
+        s_raw = (x_m - x0) / length
+        s = np.clip(s_raw, 0.0, 1.0)
+        # Horner's scheme for q, q', q''.
+        q = c[0] + s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5]))))
+        dq = c[1] + s * (2.0 * c[2] + s * (3.0 * c[3] + s * (4.0 * c[4] + s * 5.0 * c[5])))
+        d2q = 2.0 * c[2] + s * (6.0 * c[3] + s * (12.0 * c[4] + s * 20.0 * c[5]))
+        beyond = s_raw > 1.0
+        y = self.y0_m[extra] + q
+        dy_dx = np.where(beyond, 0.0, dq / length)
+        d2y_dx2 = np.where(beyond, 0.0, d2q / length**2)
+        return y, dy_dx, d2y_dx2
+
+    def lateral_accel_mps2(self, x_m, vx_mps, ax_mps2):
+        """Second time derivative of y along the path, y'' vx^2 + y' ax [m/s^2].
+
+        x_m [m], vx_mps (longitudinal speed) [m/s] and ax_mps2 (longitudinal acceleration)
+        [m/s^2] broadcast against each other with shape (B,).
+        """
+        _, dy_dx, d2y_dx2 = self.evaluate(x_m)
+        vx_mps = np.asarray(vx_mps, dtype=np.float64)
+        ax_mps2 = np.asarray(ax_mps2, dtype=np.float64)
+        return d2y_dx2 * vx_mps**2 + dy_dx * ax_mps2
+
+    def sample(self, n):
+        """Return (x [m], y [m]) arrays of shape (B, n), n >= 2 points from x0 to x_T."""
+        if n < 2:
+            raise ValueError(f'n must be >= 2, got {n}')
+        s = np.linspace(0.0, 1.0, n)
+        x_m = self.x0_m[:, None] + self.length_m[:, None] * s[None, :]
+        # Evaluate the polynomial directly at s so that the last sample is exactly q(1).
+        y_m = self.y0_m[:, None] + np.polynomial.polynomial.polyval(s, self.coeffs.T)
+        return x_m, y_m
+
+    def take(self, idx):
+        """Return a new QuinticPath (copied arrays) of the rows idx (int, indices or mask)."""
+        idx = _batch_index(idx)
+        return QuinticPath(self.x0_m[idx], self.length_m[idx], self.y0_m[idx],
+                           self.coeffs[idx])
+
+    def __getitem__(self, idx):
+        """Return ``take(idx)``; an integer index gives a batch of one."""
+        return self.take(idx)
+
+    def assign(self, mask_or_idx, other):
+        """Overwrite the selected rows in place with the rows of ``other``.
+
+        ``other`` has one row per selected row (in selection order) or a single row that is
+        copied to all of them. To merge a full-batch replan only where ``mask`` is set, use
+        ``path.assign(mask, new_path[mask])``.
+        """
+        idx = _batch_index(mask_or_idx)
+        self.x0_m[idx] = other.x0_m
+        self.length_m[idx] = other.length_m
+        self.y0_m[idx] = other.y0_m
+        self.coeffs[idx] = other.coeffs
+        return self
+
+
+def _batch_index(idx):
+    """Turn an int into a length-one index so that indexing keeps the batch axis."""
+    if isinstance(idx, slice):
+        return idx
+    idx = np.asarray(idx)
+    if idx.ndim == 0:
+        idx = idx[None]
+    return idx
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Outcome of one OSQP plan."""
+
+    path: QuinticPath
+    """The planned path (batch of one); for infeasible problems the fallback described in
+    `OsqpQuinticPlanner.plan`, which the caller should not follow."""
+
+    feasible: bool
+    """True when all constraints hold to the tolerance and the path may be followed."""
+
+    status: str
+    """OSQP's status string ('solved', 'primal infeasible', ...) or, when OSQP was not
+    called or its answer rejected, 'too_short', 'non_finite_input' or 'bound_violated'."""
+
+    solve_time_s: float
+    """Wall time of update + solve [s] (0 when OSQP was not called)."""
+
+
+def hessian():
+    """Return the dense (6, 6) Hessian P of int_0^1 q''(s)^2 ds in c (c^T P c).
+
+    P_ij = i (i-1) j (j-1) / (i + j - 3) for i, j >= 2, zero otherwise.
+    """
+    p = np.zeros((N_COEFFS, N_COEFFS))
+    for i in range(2, N_COEFFS):
+        for j in range(2, N_COEFFS):
+            p[i, j] = i * (i - 1) * j * (j - 1) / (i + j - 3)
+    return p
+
+
+_HESSIAN_NULL = hessian() @ _NULL_DIRECTION
+"""P n, used by the closed form (P is constant)."""
+
+_NULL_CURVATURE = float(_NULL_DIRECTION @ _HESSIAN_NULL)
+"""n^T P n = 12/35, the curvature of the objective along the free direction."""
+
+
+@functools.lru_cache(maxsize=8)
+def _collocation_d2(n_collocation):
+    """Return (s_k, D) with D[k, i] = d2(s^i)/ds2 at s_k, so q''(s_k) = D @ c."""
+    s = np.linspace(0.0, 1.0, n_collocation)
+    d2 = np.zeros((n_collocation, N_COEFFS))
+    for i in range(2, N_COEFFS):
+        d2[:, i] = i * (i - 1) * s ** (i - 2)
+    s.setflags(write=False)
+    d2.setflags(write=False)
+    return s, d2
+
+
+def _bernstein_to_monomial():
+    """Return M (6, 6), c = M b, from Bernstein control points b to monomial coefficients c.
+
+    Column k holds the monomial coefficients of C(5, k) s^k (1 - s)^(5 - k).
+    """
+    m = np.zeros((N_COEFFS, N_COEFFS))
+    deg = N_COEFFS - 1
+    for k in range(N_COEFFS):
+        for j in range(deg - k + 1):
+            m[k + j, k] = math.comb(deg, k) * math.comb(deg - k, j) * (-1.0) ** j
+    return m
+
+
+def equality_matrix():
+    """Return the (5, 6) matrix E of the boundary conditions E @ c = b (see `plan_batch`)."""
+    e = np.zeros((N_EQUALITIES, N_COEFFS))
+    e[0, 0] = 1.0                                # q(0)
+    e[1, 1] = 1.0                                # q'(0)
+    e[2, 2] = 2.0                                # q''(0)
+    e[3, :] = 1.0                                # q(1)
+    e[4, :] = np.arange(N_COEFFS, dtype=float)   # q'(1)
+    return e
+
+
+def _bound_u(length_m, v_mps, params):
+    """Bound on |q''(s_k)|: U (1 + tol), U = a_max L^2 / max(|v|, v_eps)^2 [m].
+
+    Both solvers use this relaxed bound, so they solve the same QP, and a bound met with
+    equality (up to rounding) is feasible for both.
+    """
+    v_safe = np.maximum(np.abs(v_mps), params.v_eps_mps)
+    scale = 1.0 + params.feasibility_tol
+    return scale * params.lat_accel_max_mps2 * length_m**2 / v_safe**2
+
+
+def _broadcast_inputs(**inputs):
+    """Broadcast scalar or (B,) inputs to float64 arrays of one shape (B,)."""
+    arrays = {k: np.array(v, dtype=np.float64, ndmin=1) for k, v in inputs.items()}
+    for name, arr in arrays.items():
+        if arr.ndim != 1:
+            raise ValueError(f'{name} must be a scalar or a 1-D array (B,), got {arr.shape}')
+    try:
+        values = np.broadcast_arrays(*arrays.values())
+    except ValueError:
+        shapes = ', '.join(f'{k}={v.shape}' for k, v in arrays.items())
+        raise ValueError(f'inputs must be scalars or arrays of one shape (B,): {shapes}') from None
+    return dict(zip(arrays, (np.array(v) for v in values)))
+
+
+def plan_batch(x0_m, y0_m, dy0, ddy0_pm, x_target_m, y_target_m, v_mps,
+               params=PlannerParams()):
+    """Plan a batch of B quintic lateral paths with the exact closed-form QP solution.
+
+    Inputs are scalars or (B,) arrays, map frame: ego x0 [m], y0 [m], slope dy0 = y'(x0) [-],
+    curvature ddy0 = y''(x0) [1/m], target x_T [m], target y_T (a lane centre) [m] and ego
+    speed v [m/s], which sets the lateral-acceleration bound. Each problem is solved by the
+    compiled :func:`solve_quintic`, in one compiled loop over the batch.
+
+    Returns (path, feasible): a QuinticPath of B paths and a (B,) bool array. Where the bounds
+    cannot be met, feasible is False and the path is the unconstrained minimum-curvature
+    path (finite, not to be followed). Where the inputs are non-finite or L < min_length_m,
+    feasible is False and the path is straight at (x0, y0) (non-finite values replaced by 0).
+    """
+    inp = _broadcast_inputs(x0_m=x0_m, y0_m=y0_m, dy0=dy0, ddy0_pm=ddy0_pm,
+                            x_target_m=x_target_m, y_target_m=y_target_m, v_mps=v_mps)
+    batch = inp['x0_m'].shape[0]
+    x0 = np.where(np.isfinite(inp['x0_m']), inp['x0_m'], 0.0)
+    y0 = np.where(np.isfinite(inp['y0_m']), inp['y0_m'], 0.0)
+    length = np.empty(batch)
+    coeffs = np.empty((batch, N_COEFFS))
+    feasible = np.empty(batch, dtype=np.bool_)
+    _plan_batch_kernel(inp['x0_m'], inp['y0_m'], inp['dy0'], inp['ddy0_pm'],
+                       inp['x_target_m'], inp['y_target_m'], inp['v_mps'],
+                       params.kernel_args(), length, coeffs, feasible)
+    return QuinticPath(x0, length, y0, coeffs), feasible
+
+
+@njit(cache=True)
+def _interval(lo, hi, g, m, lower, upper):
+    """Intersect [lo, hi] with {t : lower <= g + t m <= upper}; (lo, hi, still feasible)."""
+    if m == 0.0:
+        return lo, hi, lower <= g <= upper
+    t_a = (lower - g) / m
+    t_b = (upper - g) / m
+    return max(lo, min(t_a, t_b)), min(hi, max(t_a, t_b)), True
+
+
+@njit(cache=True)
+def solve_quintic(x0_m, y0_m, dy0, ddy0_pm, x_target_m, y_target_m, v_mps, args, out):
+    """Solve one quintic QP in closed form; write c_0..c_5 into ``out`` (6,).
+
+    ``args`` is ``PlannerParams.kernel_args()``. Returns ``(length_m, feasible)``; see
+    :func:`plan_batch` for the inputs and for what an infeasible problem returns.
+
+    Derivation: c0 = 0, c1 = dy0 L, c2 = ddy0 L^2 / 2 are fixed; (c3, c4, c5) satisfy
+    c3 + c4 + c5 = r0 = h - c1 - c2 and 3 c3 + 4 c4 + 5 c5 = r1 = -c1 - 2 c2, h = y_T - y0,
+    so c = c_p + t n with c_p = (0, c1, c2, 4 r0 - r1, r1 - 3 r0, 0) and n = (0, 0, 0, 1, -2, 1).
+    The objective is a t^2 + 2 b t + const with a = n^T P n = 12/35, b = n^T P c_p, minimised
+    at t* = -b / a. Each collocation bound (|q''(s_k)| <= U and the corridor on q(s_k)) is an
+    interval for t; t = clip(t*, lo, hi) over their intersection.
+    """
+    a_max, n_coll, min_length, v_eps, tol, overshoot = args
+    for i in range(N_COEFFS):
+        out[i] = 0.0
+    length = x_target_m - x0_m
+    finite = (np.isfinite(x0_m) and np.isfinite(y0_m) and np.isfinite(dy0)
+              and np.isfinite(ddy0_pm) and np.isfinite(x_target_m)
+              and np.isfinite(y_target_m) and np.isfinite(v_mps))
+    if not finite or not length >= min_length:
+        return min_length, False
+    h = y_target_m - y0_m
+    c1 = dy0 * length
+    c2 = 0.5 * ddy0_pm * length * length
+    r0 = h - c1 - c2
+    r1 = -c1 - 2.0 * c2
+    c3 = 4.0 * r0 - r1
+    c4 = r1 - 3.0 * r0
+    b = c2 * _HESSIAN_NULL[2] + c3 * _HESSIAN_NULL[3] + c4 * _HESSIAN_NULL[4]   # n^T P c_p
+    t_star = -b / _NULL_CURVATURE
+    v_safe = max(abs(v_mps), v_eps)
+    u_bound = (1.0 + tol) * a_max * length * length / (v_safe * v_safe)
+    q_lo = min(0.0, h) - overshoot
+    q_hi = max(0.0, h) + overshoot
+    lo = -np.inf
+    hi = np.inf
+    ok = True
+    for k in range(n_coll):
+        s = k / (n_coll - 1)
+        g = 2.0 * c2 + s * (6.0 * c3 + s * 12.0 * c4)           # q_p''(s)
+        m = s * (6.0 + s * (-24.0 + s * 20.0))                  # n''(s)
+        lo, hi, fine = _interval(lo, hi, g, m, -u_bound, u_bound)
+        ok = ok and fine
+        qp = s * (c1 + s * (c2 + s * (c3 + s * c4)))            # q_p(s)
+        nv = s * s * s * (1.0 - s) * (1.0 - s)                  # n(s)
+        lo, hi, fine = _interval(lo, hi, qp, nv, q_lo - tol, q_hi + tol)
+        ok = ok and fine
+    feasible = ok and lo <= hi
+    t = min(max(t_star, lo), hi) if feasible else t_star
+    out[1] = c1
+    out[2] = c2
+    out[3] = c3 + t
+    out[4] = c4 - 2.0 * t
+    out[5] = t
+    return length, feasible
+
+
+@njit(cache=True)
+def _plan_batch_kernel(x0, y0, dy0, ddy0, x_t, y_t, v, args, length, coeffs, feasible):
+    for b in range(x0.shape[0]):
+        length[b], feasible[b] = solve_quintic(x0[b], y0[b], dy0[b], ddy0[b], x_t[b], y_t[b],
+                                               v[b], args, coeffs[b])
+
+
+@njit(cache=True)
+def eval_quintic(x_m, x0_m, length_m, y0_m, c):
+    """Evaluate one path at ``x_m``: (y [m], dy/dx [-], d2y/dx2 [1/m]).
+
+    Before x0 the values at s = 0 are returned; beyond x_T the path is straight at its end.
+    """
+    s_raw = (x_m - x0_m) / length_m
+    s = min(max(s_raw, 0.0), 1.0)
+    y = y0_m + s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5])))) + c[0]
+    if s_raw > 1.0:
+        return y, 0.0, 0.0
+    dq = c[1] + s * (2.0 * c[2] + s * (3.0 * c[3] + s * (4.0 * c[4] + s * 5.0 * c[5])))
+    d2q = 2.0 * c[2] + s * (6.0 * c[3] + s * (12.0 * c[4] + s * 20.0 * c[5]))
+    return y, dq / length_m, d2q / (length_m * length_m)
+
+
+class OsqpQuinticPlanner:
+    """The quintic QP solved with OSQP, built once and updated per call (one problem)."""
+
+    def __init__(self, params=PlannerParams()):
+        """Build the sparse OSQP problem; P and A are constant, only l and u change."""
+        self.params = params
+        s_k, d2 = _collocation_d2(params.n_collocation)
+        self._d2 = d2
+        # Corridor rows q(s_k) = V @ c at the interior points: at s = 0 and 1 the equalities
+        # already fix q, and duplicated rows would make the KKT system degenerate.
+        self._values = s_k[1:-1, None] ** np.arange(N_COEFFS)[None, :]
+        a_dense = np.vstack([equality_matrix(), d2, self._values])
+        # OSQP works on Bernstein control points b (c = M b): they are lateral offsets in
+        # metres of similar size, far better conditioned than the monomial c_3..c_5, which
+        # grow large and cancel when the corridor or the bound is active.
+        self._basis = _bernstein_to_monomial()
+        p = sparse.triu(sparse.csc_matrix(self._basis.T @ hessian() @ self._basis),
+                        format='csc')
+        a = sparse.csc_matrix(a_dense @ self._basis)
+        n_rows = a_dense.shape[0]
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P=p, q=np.zeros(N_COEFFS), A=a, l=-np.ones(n_rows), u=np.ones(n_rows),
+            eps_abs=params.osqp_eps_abs, eps_rel=params.osqp_eps_rel,
+            max_iter=params.osqp_max_iter, polishing=params.osqp_polish, verbose=False)
+
+    def plan(self, x0_m, y0_m, dy0, ddy0_pm, x_target_m, y_target_m, v_mps):
+        """Plan one path; scalar inputs as in `plan_batch` (map frame, m, -, 1/m, m, m, m/s).
+
+        Returns a PlanResult. When feasible is False the path is the one `plan_batch` returns
+        for the same inputs (unconstrained optimum, or straight at (x0, y0) for bad inputs);
+        the caller's fallback is to keep its previous path or to keep the lane.
+        """
+        values = np.array([x0_m, y0_m, dy0, ddy0_pm, x_target_m, y_target_m, v_mps],
+                          dtype=np.float64)
+        if values.shape != (7,):
+            raise ValueError('OsqpQuinticPlanner.plan takes scalar inputs; use plan_batch')
+        if not np.all(np.isfinite(values)):
+            return self._infeasible(values, 'non_finite_input', 0.0)
+        x0_m, y0_m, dy0, ddy0_pm, x_target_m, y_target_m, v_mps = (float(v) for v in values)
+        length = x_target_m - x0_m
+        if length < self.params.min_length_m:
+            return self._infeasible(values, 'too_short', 0.0)
+
+        u_bound = float(_bound_u(length, v_mps, self.params))
+        b_eq = np.array([0.0, dy0 * length, ddy0_pm * length**2, y_target_m - y0_m, 0.0])
+        k = self.params.n_collocation
+        h = y_target_m - y0_m
+        tol = self.params.feasibility_tol
+        q_lo = min(0.0, h) - self.params.overshoot_m - tol
+        q_hi = max(0.0, h) + self.params.overshoot_m + tol
+        lower = np.concatenate([b_eq, np.full(k, -u_bound), np.full(k - 2, q_lo)])
+        upper = np.concatenate([b_eq, np.full(k, u_bound), np.full(k - 2, q_hi)])
+
+        start = time.perf_counter()
+        self._solver.update(l=lower, u=upper)
+        # Statuses are handled below, so OSQP must not raise on infeasibility.
+        res = self._solver.solve(raise_error=False)
+        solve_time_s = time.perf_counter() - start
+
+        status = str(res.info.status)
+        if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
+            return self._infeasible(values, status, solve_time_s)
+        c = self._basis @ np.asarray(res.x, dtype=np.float64)
+        if not self._constraints_hold(c, b_eq, u_bound, q_lo, q_hi):
+            return self._infeasible(values, 'bound_violated', solve_time_s)
+        path = QuinticPath(x0_m, length, y0_m, c[None, :])
+        return PlanResult(path=path, feasible=True, status=status, solve_time_s=solve_time_s)
+
+    def _constraints_hold(self, c, b_eq, u_bound, q_lo, q_hi):
+        """Check a solution against the equalities and the bound, with the tolerance."""
+        if not np.all(np.isfinite(c)):
+            return False
+        # u_bound already holds the relative slack; the check adds a slack of the same size
+        # again to absorb OSQP's own tolerances (1e-10 by default) but nothing coarser.
+        tol = self.params.feasibility_tol
+        eq_err = np.abs(equality_matrix() @ c - b_eq)
+        if np.any(eq_err > tol * np.maximum(1.0, np.abs(b_eq))):
+            return False
+        q = self._values @ c
+        slack = tol * max(1.0, abs(q_lo), abs(q_hi))
+        return bool(np.all(np.abs(self._d2 @ c) <= u_bound * (1.0 + tol))
+                    and np.all(q >= q_lo - slack) and np.all(q <= q_hi + slack))
+
+    def _infeasible(self, values, status, solve_time_s):
+        path, _ = plan_batch(*values, params=self.params)
+        return PlanResult(path=path, feasible=False, status=status, solve_time_s=solve_time_s)

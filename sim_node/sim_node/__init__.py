@@ -1,0 +1,1 @@
+"""Batched highway simulator core and its ROS 2 node."""

@@ -1,0 +1,242 @@
+"""Batched highway simulator: B environments stepped together.
+
+The road is straight: x runs along it, y across it (map frame, metres), lane i has its centre
+at y = (i + 1/2) * lane_width. The ego follows its planned lateral path y(x) exactly (the
+paper's assumption, sec. II.D) and its longitudinal motion comes from an acceleration command
+(the controller's). The other cars follow the IDM or, when oncoming, drive at constant speed.
+
+The state lives in the packed arrays of :class:`~sim_node.world.WorldState`. One decision
+step of one environment is the compiled function :func:`step_env`; the batch API loops over
+environments inside compiled code, so a batch of 4096 costs one Python call, and a single
+environment is a batch of one. Python loops run only over the (rare) environments that reset.
+
+Collisions are checked between the ego's and each car's axis-aligned rectangle. Along x the
+check is swept over the substep (the relative x motion is linear within it), so a head-on pass
+at 56 m/s relative speed cannot tunnel through a 0.2 s step.
+"""
+
+from enum import IntEnum
+
+import numpy as np
+from numba import njit
+from planner_node.quintic import QuinticPath, eval_quintic
+
+from .idm import IDMParams, idm_accel
+from .scenario import ScenarioParams, sample_vehicles
+from .world import (EGO_AX, EGO_AY, EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X, EGO_Y,
+                    VEH_LENGTH, VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y, WorldState)
+
+
+class EpisodeStatus(IntEnum):
+    """Status of an episode after a step."""
+
+    RUNNING = 0
+    COMPLETED = 1
+    COLLISION = 2
+    OFF_ROAD = 3
+    TIMEOUT = 4
+
+
+def scenario_kernel_args(params):
+    """The scenario values the compiled step needs, as a tuple (see :func:`step_env`)."""
+    return (float(params.road_width_m), float(params.lane_center_m(params.ego_lane)),
+            float(params.completion_margin_m), float(params.completion_lateral_tol_m),
+            int(params.max_steps), float(params.dt_s), int(params.substeps))
+
+
+@njit(cache=True)
+def _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm):
+    """Advance environment ``b`` by ``dt`` seconds; return whether the ego collided."""
+    n = veh.shape[1]
+    margin = idm[6]
+    ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
+    el, ew = ego[b, EGO_LENGTH], ego[b, EGO_WIDTH]
+    # 1. Accelerations of the other cars from the state at the start of the substep: each
+    #    same-direction car follows the nearest same-direction car (the ego included) ahead of
+    #    it that overlaps it laterally; oncoming cars keep their speed.
+    acc = np.zeros(n)
+    for i in range(n):
+        if not present[b, i] or veh[b, i, VEH_VX] < 0.0:
+            continue
+        xi, yi, wi, li = veh[b, i, VEH_X], veh[b, i, VEH_Y], veh[b, i, VEH_WIDTH], veh[b, i,
+                                                                                   VEH_LENGTH]
+        gap = np.inf
+        v_lead = 0.0
+        if ev >= 0.0 and ex > xi and abs(ey - yi) < 0.5 * (ew + wi) + margin:
+            gap = ex - xi - 0.5 * (el + li)
+            v_lead = ev
+        for j in range(n):
+            if j == i or not present[b, j] or veh[b, j, VEH_VX] < 0.0:
+                continue
+            xj = veh[b, j, VEH_X]
+            if xj > xi and abs(veh[b, j, VEH_Y] - yi) < 0.5 * (veh[b, j, VEH_WIDTH] + wi) + margin:
+                g = xj - xi - 0.5 * (veh[b, j, VEH_LENGTH] + li)
+                if g < gap:
+                    gap = g
+                    v_lead = veh[b, j, VEH_VX]
+        acc[i] = idm_accel(veh[b, i, VEH_VX], veh[b, i, VEH_VDES], gap, v_lead, idm)
+    # 2. The ego: longitudinal from the command (it stops, it does not reverse), lateral from
+    #    its path, which it follows exactly.
+    ev_new = max(ev + acc_cmd * dt, 0.0)
+    ex_new = ex + 0.5 * (ev + ev_new) * dt
+    a_eff = (ev_new - ev) / dt
+    y, dy, ddy = eval_quintic(ex_new, px0[b], plen[b], py0[b], pc[b])
+    ego[b, EGO_X] = ex_new
+    ego[b, EGO_Y] = y
+    ego[b, EGO_VX] = ev_new
+    ego[b, EGO_VY] = dy * ev_new
+    ego[b, EGO_AX] = a_eff
+    ego[b, EGO_AY] = ddy * ev_new * ev_new + dy * a_eff
+    # 3. The other cars (a forward car stops, it does not reverse), and the swept collision
+    #    check of each against the ego.
+    hit = False
+    for i in range(n):
+        if not present[b, i]:
+            continue
+        v = veh[b, i, VEH_VX]
+        dx_before = veh[b, i, VEH_X] - ex
+        v_new = max(v + acc[i] * dt, 0.0) if v >= 0.0 else v
+        veh[b, i, VEH_X] += 0.5 * (v + v_new) * dt
+        veh[b, i, VEH_VX] = v_new
+        dx_after = veh[b, i, VEH_X] - ex_new
+        half_l = 0.5 * (veh[b, i, VEH_LENGTH] + el)
+        if (min(dx_before, dx_after) < half_l and max(dx_before, dx_after) > -half_l
+                and abs(veh[b, i, VEH_Y] - y) < 0.5 * (veh[b, i, VEH_WIDTH] + ew)):
+            hit = True
+    return hit
+
+
+@njit(cache=True)
+def _status(b, ego, veh, present, step_count, collided, scen):
+    """Episode status of environment ``b`` after a step (collision wins, then off road, ...)."""
+    road_w, lane_y, margin, lat_tol, max_steps, _, _ = scen
+    if collided:
+        return EpisodeStatus.COLLISION
+    half_w = 0.5 * ego[b, EGO_WIDTH]
+    if ego[b, EGO_Y] - half_w < 0.0 or ego[b, EGO_Y] + half_w > road_w:
+        return EpisodeStatus.OFF_ROAD
+    rear = ego[b, EGO_X] - 0.5 * ego[b, EGO_LENGTH]
+    passed = True
+    for i in range(veh.shape[1]):
+        if present[b, i] and veh[b, i, VEH_VX] >= 0.0:
+            if rear <= veh[b, i, VEH_X] + 0.5 * veh[b, i, VEH_LENGTH] + margin:
+                passed = False
+    if passed and abs(ego[b, EGO_Y] - lane_y) <= lat_tol:
+        return EpisodeStatus.COMPLETED
+    if step_count[b] >= max_steps:
+        return EpisodeStatus.TIMEOUT
+    return EpisodeStatus.RUNNING
+
+
+@njit(cache=True)
+def step_env(b, acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, idm, scen):
+    """One decision step of environment ``b`` with ego acceleration ``acc_cmd`` [m/s^2].
+
+    Updates the packed state arrays in place and returns the ``EpisodeStatus`` value.
+    ``idm`` is ``IDMParams.kernel_args()``, ``scen`` is :func:`scenario_kernel_args`.
+    """
+    substeps = scen[6]
+    dt = scen[5] / substeps
+    collided = False
+    for _ in range(substeps):
+        if _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm):
+            collided = True
+    step_count[b] += 1
+    return _status(b, ego, veh, present, step_count, collided, scen)
+
+
+@njit(cache=True)
+def _step_batch(acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, status, idm,
+                scen):
+    for b in range(ego.shape[0]):
+        status[b] = step_env(b, acc_cmd[b], ego, veh, present, px0, plen, py0, pc,
+                             step_count, idm, scen)
+    return status
+
+
+class HighwaySim:
+    """A batch of ``batch_size`` highway environments of one scenario."""
+
+    def __init__(self, params=ScenarioParams(), batch_size=1, idm_params=IDMParams()):
+        if int(batch_size) != batch_size or batch_size < 1:
+            raise ValueError(f'batch_size must be a positive integer, got {batch_size!r}')
+        self.params = params
+        self.idm_params = idm_params
+        self.batch_size = b = int(batch_size)
+        self.state = WorldState.empty(b, params.n_vehicles)
+        self.rngs = [np.random.default_rng(i) for i in range(b)]
+        self.path = QuinticPath.straight(np.zeros(b), np.zeros(b))
+        self.status = np.zeros(b, dtype=np.int8)
+        self._idm_args = idm_params.kernel_args()
+        self._scen_args = scenario_kernel_args(params)
+        self.reset(np.arange(b), seeds=list(range(b)))
+
+    # -- episodes -------------------------------------------------------------------------
+
+    def reset(self, indices=None, seeds=None):
+        """Start new episodes in the environments ``indices`` (default: all).
+
+        ``seeds`` (one per index, or None) re-seeds those environments' generators; without
+        seeds each environment draws its next episode from its own generator.
+        """
+        p = self.params
+        st = self.state
+        indices = np.arange(self.batch_size) if indices is None else np.asarray(indices)
+        if seeds is not None and len(seeds) != len(indices):
+            raise ValueError(f'got {len(seeds)} seeds for {len(indices)} environments')
+        for k, i in enumerate(indices):
+            if seeds is not None and seeds[k] is not None:
+                self.rngs[i] = np.random.default_rng(seeds[k])
+            x, y, v, v_des = sample_vehicles(self.rngs[i], p)
+            st.vehicles[i, :, VEH_X] = x
+            st.vehicles[i, :, VEH_Y] = y
+            st.vehicles[i, :, VEH_VX] = v
+            st.vehicles[i, :, VEH_VDES] = v_des
+        y0 = p.lane_center_m(p.ego_lane)
+        st.vehicles[indices, :, VEH_LENGTH] = p.vehicle_length_m
+        st.vehicles[indices, :, VEH_WIDTH] = p.vehicle_width_m
+        st.ego[indices] = 0.0
+        st.ego[indices, EGO_Y] = y0
+        st.ego[indices, EGO_VX] = p.ego_v0_mps
+        st.ego[indices, EGO_LENGTH] = p.vehicle_length_m
+        st.ego[indices, EGO_WIDTH] = p.vehicle_width_m
+        st.present[indices] = True
+        st.step[indices] = 0
+        self.status[indices] = EpisodeStatus.RUNNING
+        self.path.assign(indices, QuinticPath.straight(np.zeros(len(indices)),
+                                                       np.full(len(indices), y0)))
+        self._sync_target(indices)
+
+    def set_paths(self, indices, paths):
+        """Replace the planned path of the environments ``indices`` by ``paths``."""
+        self.path.assign(indices, paths)
+        self._sync_target(indices)
+
+    def _sync_target(self, indices):
+        self.state.target_x_m[indices] = self.path.end_x_m[indices]
+        self.state.target_y_m[indices] = self.path.end_y_m[indices]
+
+    def world(self):
+        """Return the current :class:`WorldState` (the simulator's own arrays, not copies)."""
+        return self.state
+
+    def kernel_args(self):
+        """The state arrays in the order :func:`step_env` takes them after ``acc_cmd``."""
+        st, path = self.state, self.path
+        return (st.ego, st.vehicles, st.present, path.x0_m, path.length_m, path.y0_m,
+                path.coeffs, st.step)
+
+    # -- dynamics -------------------------------------------------------------------------
+
+    def step(self, ego_accel_mps2):
+        """Advance every environment by one decision step with the given ego accelerations.
+
+        Returns the episode status of each environment (``EpisodeStatus`` values, (B,) int8).
+        Environments that were already done are stepped too; reset them before reading.
+        """
+        acc = np.ascontiguousarray(np.broadcast_to(
+            np.asarray(ego_accel_mps2, dtype=np.float64), (self.batch_size,)))
+        if not np.all(np.isfinite(acc)):
+            raise ValueError('ego_accel_mps2 must be finite')
+        _step_batch(acc, *self.kernel_args(), self.status, self._idm_args, self._scen_args)
+        return self.status
