@@ -166,7 +166,7 @@ class HighwayCore:
                              reward, terms, self.ep_return, self.ep_speed_sum)
         if bad:
             raise ValueError(f'actions must be in [0, {self.codec.n_actions}), got {actions!r}')
-        sim.status = status
+        sim.status = status.copy()     # info keeps its own array across resets
         info = {'status': status, 'infeasible': infeasible, 'accel_mps2': accel,
                 'speed_mps': st.ego[:, EGO_VX].copy()}
         for k, name in enumerate(REWARD_TERMS):

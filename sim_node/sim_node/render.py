@@ -17,11 +17,11 @@ LINE_RGB = (235, 235, 235)
 
 
 def render_frame(world, scenario, path, index=0, behind_m=50.0, ahead_m=200.0,
-                 px_per_m_x=4.0, px_per_m_y=10.0, margin_px=20):
+                 px_per_m_x=4.0, px_per_m_y=7.0, margin_px=16):
     """Draw environment ``index`` of a ``WorldState`` batch; returns an (H, W, 3) uint8 frame.
 
     ``path`` is the simulator's ``QuinticPath`` batch; the ego's planned path is drawn from the
-    ego to 20 m past its target point.
+    ego to 20 m past its target point (straight beyond it).
     """
     road_w = scenario.road_width_m
     width = int(round((behind_m + ahead_m) * px_per_m_x))
@@ -58,7 +58,8 @@ def render_frame(world, scenario, path, index=0, behind_m=50.0, ahead_m=200.0,
         hl, hw = 0.5 * world.length_m[index, j], 0.5 * world.width_m[index, j]
         fill(x - hl, x + hl, y - hw, y + hw, rgb)
     one = path.take([index])
-    xs = np.linspace(float(world.ego_x_m[index]), float(one.end_x_m[0]) + 20.0, 120)
+    ego_x = float(world.ego_x_m[index])
+    xs = np.linspace(ego_x, max(float(one.end_x_m[0]), ego_x) + 20.0, 160)
     ys = one.evaluate(xs[None, :])[0][0]
     cs, rs = col(xs), row(ys)
     ok = (cs >= 0) & (cs < width - 1) & (rs >= 1) & (rs < height - 1)
@@ -68,6 +69,15 @@ def render_frame(world, scenario, path, index=0, behind_m=50.0, ahead_m=200.0,
     hl, hw = 0.5 * world.ego_length_m[index], 0.5 * world.ego_width_m[index]
     fill(x - hl, x + hl, y - hw, y + hw, EGO_RGB)
     return img
+
+
+def label(frame, text):
+    """Return a copy of ``frame`` with ``text`` written in its top-left corner."""
+    from PIL import Image, ImageDraw
+
+    img = Image.fromarray(frame)
+    ImageDraw.Draw(img).text((4, 2), text, fill=(255, 255, 255))
+    return np.asarray(img)
 
 
 def save_png(frame, path):

@@ -66,13 +66,13 @@ class ScenarioParams:
     oncoming_v_max_mps: float = 84.0 * KMH
     """Highest speed of an oncoming car [m/s]."""
 
-    oncoming_range_min_m: float = 250.0
+    oncoming_range_min_m: float = 150.0
     """Oncoming cars start at least this far ahead of the ego [m]."""
 
-    oncoming_range_max_m: float = 2500.0
+    oncoming_range_max_m: float = 1500.0
     """Oncoming cars start at most this far ahead of the ego [m]."""
 
-    oncoming_min_spacing_m: float = 200.0
+    oncoming_min_spacing_m: float = 500.0
     """Smallest initial distance between two oncoming cars [m]."""
 
     vehicle_length_m: float = 5.0
@@ -150,7 +150,7 @@ class ScenarioParams:
 
 SCENARIOS = {
     'overtake': ScenarioParams(name='overtake'),
-    'oncoming': ScenarioParams(name='oncoming', n_oncoming=3),
+    'oncoming': ScenarioParams(name='oncoming', n_oncoming=2),
 }
 """The built-in scenarios by name."""
 

@@ -239,4 +239,4 @@ class HighwaySim:
         if not np.all(np.isfinite(acc)):
             raise ValueError('ego_accel_mps2 must be finite')
         _step_batch(acc, *self.kernel_args(), self.status, self._idm_args, self._scen_args)
-        return self.status
+        return self.status.copy()

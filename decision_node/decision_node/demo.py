@@ -1,0 +1,100 @@
+"""``highway-demo``: drive a few in-process episodes and show what happened.
+
+Runs the composed environment (simulator, planner, controller) with the rule-based driver of
+``baselines.py``, prints one line per episode and a summary, and writes a filmstrip of the
+first episode (one frame every ``--frame-every`` seconds, stacked top to bottom) as a PNG.
+"""
+
+import argparse
+import pathlib
+import sys
+
+import numpy as np
+from sim_node.render import label, save_png
+from sim_node.simulator import EpisodeStatus
+
+from .baselines import RuleBasedPolicy
+from .envs import HighwayEnv
+
+
+def run_episode(env, policy, seed, frame_every_steps=0):
+    """Run one episode; return (summary dict, list of frames)."""
+    env.reset(seed=seed)
+    frames = []
+    lane_changes = 0
+    lane = np.floor(env.core.sim.world().ego_y_m[0] / env.core.scenario.lane_width_m)
+    infeasible = 0
+    while True:
+        step = int(env.core.sim.world().step[0])
+        if frame_every_steps and step % frame_every_steps == 0:
+            frames.append(label(env.render(), f't = {step * env.core.scenario.dt_s:.1f} s'))
+        action = int(policy.act(env.core.sim.world())[0])
+        _, _, terminated, truncated, info = env.step(action)
+        infeasible += info['infeasible']
+        new_lane = np.floor(env.core.sim.world().ego_y_m[0] / env.core.scenario.lane_width_m)
+        lane_changes += int(new_lane != lane)
+        lane = new_lane
+        if terminated or truncated:
+            break
+    if frame_every_steps:
+        step = int(env.core.sim.world().step[0])
+        frames.append(label(env.render(), f't = {step * env.core.scenario.dt_s:.1f} s (end)'))
+    ep = info['episode']
+    return {'seed': seed, 'status': EpisodeStatus(info['status']).name.lower(),
+            'steps': ep['l'], 'return': ep['r'], 'speed_mps': ep['v'],
+            'lane_changes': lane_changes, 'infeasible': infeasible}, frames
+
+
+def filmstrip(frames, max_frames=8):
+    """Stack up to ``max_frames`` frames evenly picked from ``frames`` into one image."""
+    idx = np.unique(np.linspace(0, len(frames) - 1, min(max_frames, len(frames))).astype(int))
+    gap = np.full((4, frames[0].shape[1], 3), 255, dtype=np.uint8)
+    rows = []
+    for i in idx:
+        rows += [frames[i], gap]
+    return np.concatenate(rows[:-1], axis=0)
+
+
+def main(argv=None):
+    """Entry point of ``highway-demo``."""
+    parser = argparse.ArgumentParser(
+        prog='highway-demo', description=__doc__,
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument('--scenario', choices=['overtake', 'oncoming'], default='oncoming')
+    parser.add_argument('--episodes', type=int, default=5, help='episodes to drive')
+    parser.add_argument('--seed', type=int, default=0, help='seed of the first episode')
+    parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('out/demo'),
+                        help='folder for the PNG')
+    parser.add_argument('--frame-every', type=float, default=4.0,
+                        help='seconds between the filmstrip frames')
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error('--episodes must be >= 1')
+
+    env = HighwayEnv(args.scenario, 'full', render_mode='rgb_array')
+    policy = RuleBasedPolicy(env.core.scenario, env.core.codec)
+    every = max(1, int(round(args.frame_every / env.core.scenario.dt_s)))
+    print(f'highway-demo: {args.episodes} episodes of {args.scenario!r}, rule-based driver, '
+          f'{env.core.scenario.max_duration_s:.0f} s limit')
+    results = []
+    for k in range(args.episodes):
+        res, frames = run_episode(env, policy, args.seed + k, every if k == 0 else 0)
+        results.append(res)
+        print(f"  episode {k + 1} (seed {res['seed']}): {res['status']:9s} after "
+              f"{res['steps'] * env.core.scenario.dt_s:5.1f} s, return {res['return']:8.1f}, "
+              f"mean speed {res['speed_mps']:5.2f} m/s, {res['lane_changes']} lane changes")
+        if k == 0:
+            args.out.mkdir(parents=True, exist_ok=True)
+            strip_path = args.out / f'{args.scenario}_episode.png'
+            save_png(filmstrip(frames), strip_path)
+    status = [r['status'] for r in results]
+    print(f'summary: completed {100.0 * status.count("completed") / len(status):.0f} %, '
+          f'collisions {100.0 * status.count("collision") / len(status):.0f} %, '
+          f'mean speed {np.mean([r["speed_mps"] for r in results]):.2f} m/s')
+    print(f'filmstrip of episode 1 (red: ego, blue: slower cars, orange: oncoming, yellow: '
+          f'planned path): {strip_path}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
