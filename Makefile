@@ -15,7 +15,7 @@ $(STAMP): requirements.txt $(PACKAGE_FILES)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt 2>&1 | grep -v 'is ignored' || true
 	$(PY) -c 'import torch, rclpy, osqp, numba, gymnasium'
-	$(PY) -m pip install -q --disable-pip-version-check --no-deps $(foreach p,$(PACKAGES),-e ./$(p))
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps --config-settings editable_mode=compat $(foreach p,$(PACKAGES),-e ./$(p))
 	touch $(STAMP)
 
 ## demo: the main job: a short in-process run of the oncoming scenario, with a frame as PNG

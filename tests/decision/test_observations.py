@@ -1,0 +1,98 @@
+"""Observations on hand-made scenes: shapes, contents, the 150 m view, the grid."""
+
+import numpy as np
+import pytest
+from decision_node.observations import EGO_FEATURES, VEHICLE_FEATURES, ObservationParams, observe
+from sim_node.world import (EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X, EGO_Y, VEH_LENGTH,
+                            VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y, WorldState)
+
+LANE_W = 3.5
+V_MAX = 120.0 / 3.6
+
+
+def scene(cars, ego_x=100.0, ego_y=1.75, ego_v=30.0, ego_vy=0.0, target=(200.0, 1.75)):
+    """One world: ego plus cars given as (x, y, vx); absent slots are padding."""
+    world = WorldState.empty(1, max(len(cars), 1) + 1)
+    world.ego[0, [EGO_X, EGO_Y, EGO_VX, EGO_VY, EGO_LENGTH, EGO_WIDTH]] = (
+        ego_x, ego_y, ego_v, ego_vy, 5.0, 2.0)
+    for j, (x, y, v) in enumerate(cars):
+        world.vehicles[0, j, [VEH_X, VEH_Y, VEH_VX, VEH_VDES, VEH_LENGTH, VEH_WIDTH]] = (
+            x, y, v, abs(v), 5.0, 2.0)
+        world.present[0, j] = True
+    world.target_x_m[0], world.target_y_m[0] = target
+    return world
+
+
+def obs_of(world, kind, **kw):
+    return observe(world, ObservationParams(kind=kind, **kw), 2, LANE_W, 0)[0]
+
+
+def test_list_shapes_and_features():
+    world = scene([(250.0, 1.75, 20.0), (130.0, 5.25, -22.0)])
+    obs = obs_of(world, 'full')
+    n = world.n_vehicles
+    assert obs.shape == (n * VEHICLE_FEATURES + EGO_FEATURES,) and obs.dtype == np.float32
+    rows = obs[:n * VEHICLE_FEATURES].reshape(n, VEHICLE_FEATURES)
+    # Nearest first: the oncoming car 30 m ahead, then the slow car 150 m ahead, then padding.
+    np.testing.assert_allclose(rows[0], [1.0, 30.0 / 150.0, 3.5 / LANE_W, (-22.0 - 30.0) / V_MAX],
+                               rtol=1e-6)
+    np.testing.assert_allclose(rows[1], [1.0, 150.0 / 150.0, 0.0, (20.0 - 30.0) / V_MAX],
+                               rtol=1e-6)
+    np.testing.assert_array_equal(rows[2], 0.0)
+    ego = obs[n * VEHICLE_FEATURES:]
+    np.testing.assert_allclose(ego, [0.0, 0.0, 30.0 / V_MAX, 100.0 / 150.0, 0.0], rtol=1e-6)
+
+
+def test_ego_block_sees_the_lateral_state_and_target():
+    world = scene([], ego_y=3.5, ego_vy=1.0, target=(160.0, 5.25))
+    ego = obs_of(world, 'full')[-EGO_FEATURES:]
+    np.testing.assert_allclose(ego, [(3.5 - 1.75) / LANE_W, 0.5, 30.0 / V_MAX, 60.0 / 150.0,
+                                     (5.25 - 3.5) / LANE_W], rtol=1e-6)
+    paper = obs_of(world, 'full', ego_features=False)
+    assert paper.shape == (world.n_vehicles * VEHICLE_FEATURES,)
+
+
+@pytest.mark.parametrize('dx, seen', [(150.0, True), (151.0, False), (-150.0, True),
+                                      (-151.0, False)])
+def test_limited_view_range(dx, seen):
+    world = scene([(100.0 + dx, 1.75, 20.0)])
+    limited = obs_of(world, 'limited')
+    assert bool(limited[0]) == seen
+    full = obs_of(world, 'full')
+    assert full[0] == 1.0                     # the full list sees every car
+    if not seen:
+        np.testing.assert_array_equal(limited[:VEHICLE_FEATURES * world.n_vehicles], 0.0)
+
+
+def test_grid_layers():
+    params = ObservationParams(kind='grid')
+    world = scene([(112.0, 5.25, 20.0), (40.0, 1.75, 25.0), (300.0, 1.75, 20.0)])
+    grid = observe(world, params, 2, LANE_W, 0)[0]
+    cells = params.grid_cells
+    assert grid.shape == (2, 2, cells) and cells == 61
+    centre = cells // 2
+    # Car 12 m ahead in lane 1, 5 m long: rear at 9.5 m, front at 14.5 m -> cells +2 and +3.
+    occupied = np.flatnonzero(grid[0, 1] > 0) - centre
+    np.testing.assert_array_equal(occupied, [2, 3])
+    np.testing.assert_allclose(grid[1, 1, centre + 2], (20.0 - 30.0) / V_MAX, rtol=1e-6)
+    # Car 60 m behind in lane 0: rear at -62.5 m, front at -57.5 m -> cells -12 and -11.
+    behind = np.flatnonzero(grid[0, 0] > 0) - centre
+    np.testing.assert_array_equal(behind, [-12, -11])
+    # The car 200 m ahead is beyond the 150 m view.
+    assert grid[0, 0, centre + 1:].max() == 0.0
+    # The ego marks its own lane (negative), centred in lane 0.
+    assert grid[0, 0, centre] == -1.0 and grid[0, 1, centre] == 0.0
+
+
+def test_grid_marks_an_ego_between_lanes_in_both():
+    params = ObservationParams(kind='grid')
+    grid = observe(scene([], ego_y=3.5), params, 2, LANE_W, 0)[0]
+    centre = params.grid_cells // 2
+    np.testing.assert_allclose(grid[0, :, centre], [-0.5, -0.5])
+
+
+def test_bad_parameters_name_the_field():
+    with pytest.raises(ValueError, match='kind'):
+        ObservationParams(kind='camera')
+    with pytest.raises(ValueError, match='view_range_m'):
+        ObservationParams(view_range_m=0.0)
