@@ -13,6 +13,7 @@ The planner solves, for the six coefficients c, the quadratic program
     subject to  q(0) = 0,  q'(0) = y'(x0) L,  q''(0) = y''(x0) L^2,
                 q(1) = y_T - y0,  q'(1) = 0,
                 |q''(s_k)| <= U (1 + tol),  U = a_max L^2 / max(|v|, v_eps)^2,
+                min(0, h) - o <= q(s_k) <= max(0, h) + o,  h = y_T - y0,
                 s_k = linspace(0, 1, K).
 
 The start conditions match the current state, so lateral acceleration is continuous at a
@@ -20,8 +21,11 @@ replan; the end conditions put the car on the lane centre, aligned. The end curv
 one free degree of freedom the objective chooses. The inequality is |v^2 y''| <= a_max at K
 collocation points (between them it can exceed a_max slightly, about 1 % with K = 16). The
 small relative slack tol (`PlannerParams.feasibility_tol`) makes a bound met with equality
-feasible; both solvers use it, so they solve the same QP. Beyond x_T the path continues
-straight at y_T.
+feasible; both solvers use it, so they solve the same QP. The corridor (overshoot
+o = 0.7 m, `PlannerParams.overshoot_m`) keeps the path between the lanes it joins: a replan
+from a fast lateral motion that would swing past the target lane, and with a 2 m wide car on
+3.5 m lanes off the road, is infeasible instead, and the caller keeps its current path.
+Beyond x_T the path continues straight at y_T.
 
 Because everything is written in s, the Hessian P and the constraint matrix A do not depend
 on the problem: only the bounds l and u change. `OsqpQuinticPlanner` therefore builds the
@@ -90,10 +94,11 @@ class PlannerParams:
     osqp_polish: bool = True
     """Run OSQP's polishing step (an active-set solve) for an accurate solution."""
 
-    overshoot_m: float = 0.5
+    overshoot_m: float = 0.7
     """Corridor: at the collocation points the path stays within this distance of the
     interval between y0 and y_T [m]. A replan from a fast lateral motion that would swing
-    past the target lane (and off the road) is infeasible instead."""
+    past the target lane (and off the road) is infeasible instead. 0.7 m keeps a 2 m wide
+    car on a road of 3.5 m lanes."""
 
     def kernel_args(self):
         """What :func:`solve_quintic` needs, as a tuple."""
