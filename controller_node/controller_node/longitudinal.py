@@ -77,15 +77,16 @@ def front_vehicle(ego_x_m, ego_y_m, target_y_m, ego_length_m, half_corridor_m,
 
     The car to follow is the nearest present car ahead whose centre is within
     ``half_corridor_m`` of the ego's lateral position or of its target lane, and which moves
-    the same way (``vx > 0``): eq. 10 keeps a distance to traffic moving the same way; avoiding
-    oncoming cars is the decision layer's job. Vehicle arrays have shape (N,). The gap is
+    the same way or stands (``vx >= 0``, the simulator's convention): eq. 10 keeps a distance
+    to traffic moving the same way and stops behind a stopped car; avoiding oncoming cars
+    (``vx < 0``) is the decision layer's job. Vehicle arrays have shape (N,). The gap is
     bumper to bumper; it is +inf (and the speed 0) where there is no such car.
     """
     best = np.inf
     v_front = 0.0
     ego_front = ego_x_m + 0.5 * ego_length_m
     for j in range(x_m.shape[0]):
-        if not present[j] or vx_mps[j] <= 0.0 or x_m[j] <= ego_x_m:
+        if not present[j] or vx_mps[j] < 0.0 or x_m[j] <= ego_x_m:
             continue
         if (abs(y_m[j] - ego_y_m) >= half_corridor_m
                 and abs(y_m[j] - target_y_m) >= half_corridor_m):

@@ -56,11 +56,15 @@ def idm_accel(v_mps, v_desired_mps, gap_m, v_lead_mps, params):
     """IDM acceleration [m/s^2] at speed ``v`` behind a leader ``gap_m`` ahead (+inf: none).
 
     ``params`` is ``IDMParams.kernel_args()``. The interaction term uses the bumper-to-bumper
-    gap, floored at 0.1 m; the result is clipped to [-decel_limit, accel_max].
+    gap, floored at 0.1 m; the result is clipped to [-decel_limit, accel_max]. A car whose
+    desired speed is 0 stays stopped (the IDM's free term would start it at a_max).
     """
     a_max, b_comf, b_limit, time_gap, s0, delta, _ = params
     v = max(v_mps, 0.0)
-    free = 1.0 - (v / max(v_desired_mps, 1e-3)) ** delta
+    if v_desired_mps > 0.0:
+        free = 1.0 - (v / v_desired_mps) ** delta
+    else:
+        free = -1.0 if v > 0.0 else 0.0
     interaction = 0.0
     if gap_m < np.inf:
         s_star = s0 + v * time_gap + v * (v - v_lead_mps) / (2.0 * math.sqrt(a_max * b_comf))

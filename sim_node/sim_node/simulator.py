@@ -10,9 +10,11 @@ step of one environment is the compiled function :func:`step_env`; the batch API
 environments inside compiled code, so a batch of 4096 costs one Python call, and a single
 environment is a batch of one. Python loops run only over the (rare) environments that reset.
 
-Collisions are checked between the ego's and each car's axis-aligned rectangle. Along x the
-check is swept over the substep (the relative x motion is linear within it), so a head-on pass
-at 56 m/s relative speed cannot tunnel through a 0.2 s step.
+Collisions are checked between the ego's and each car's axis-aligned rectangle, swept over the
+substep: the relative x motion is taken as linear within it, which gives the time window in
+which the rectangles overlap along x, and the ego's lateral position along its path over that
+window is checked against the car's. So a head-on pass at 56 m/s relative speed cannot tunnel
+through a 0.2 s step, and neither can an ego that leaves or enters the car's lane within it.
 """
 
 from enum import IntEnum
@@ -100,10 +102,41 @@ def _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm):
         veh[b, i, VEH_VX] = v_new
         dx_after = veh[b, i, VEH_X] - ex_new
         half_l = 0.5 * (veh[b, i, VEH_LENGTH] + el)
-        if (min(dx_before, dx_after) < half_l and max(dx_before, dx_after) > -half_l
-                and abs(veh[b, i, VEH_Y] - y) < 0.5 * (veh[b, i, VEH_WIDTH] + ew)):
+        if min(dx_before, dx_after) >= half_l or max(dx_before, dx_after) <= -half_l:
+            continue              # no overlap along x within the substep (the common case)
+        half_w = 0.5 * (veh[b, i, VEH_WIDTH] + ew)
+        if _swept_hit(dx_before, dx_after, half_l, veh[b, i, VEH_Y], half_w, ex, ev, a_eff, dt,
+                      px0[b], plen[b], py0[b], pc[b]):
             hit = True
     return hit
+
+
+@njit(cache=True)
+def _swept_hit(dx_before, dx_after, half_l, car_y, half_w, ex, ev, a_eff, dt, px0, plen, py0,
+               c):
+    """Whether the ego and a car overlap at some time within a substep.
+
+    ``dx_before``/``dx_after`` are the car's x minus the ego's at the start and end; the
+    relative x motion is taken as linear in between. Within the window where the rectangles
+    overlap along x, the ego's y comes from its path at its x then, at the start, middle and
+    end of the window (exact where y is monotonic over the window, which is a few metres).
+    """
+    if min(dx_before, dx_after) >= half_l or max(dx_before, dx_after) <= -half_l:
+        return False
+    ddx = dx_after - dx_before
+    f0, f1 = 0.0, 1.0
+    if ddx != 0.0:
+        fa = (half_l - dx_before) / ddx
+        fb = (-half_l - dx_before) / ddx
+        f0 = max(f0, min(fa, fb))
+        f1 = min(f1, max(fa, fb))
+    y_lo, y_hi = np.inf, -np.inf
+    for f in (f0, 0.5 * (f0 + f1), f1):
+        t = f * dt
+        y = eval_quintic(ex + ev * t + 0.5 * a_eff * t * t, px0, plen, py0, c)[0]
+        y_lo = min(y_lo, y)
+        y_hi = max(y_hi, y)
+    return y_lo < car_y + half_w and y_hi > car_y - half_w
 
 
 @njit(cache=True)
