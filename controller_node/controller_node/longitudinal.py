@@ -11,7 +11,10 @@ it is inspired by, the free-road term ``alpha * (v_max - v)`` is taken as well a
 of the two commands wins, so the ego cruises at ``v_max`` until a slower car is close.
 
 The safety distance is time-gap based, ``d_s = standstill_gap_m + time_gap_s * v``, and
-``dist`` is the bumper-to-bumper gap. The per-environment functions are compiled with numba
+``dist`` is the bumper-to-bumper gap. The time gap adds damping: the poles then solve
+``l**2 + (alpha + alpha**2 T / 4) l + alpha**2 / 4 = 0``, -1 and -0.25 per second with the
+defaults, an overdamped approach (4 s time constant) that never undershoots ``d_s``.
+The per-environment functions are compiled with numba
 and shared by the node, the batch API below and the fused training step; this module imports
 no ROS package.
 """
@@ -20,7 +23,7 @@ import math
 from dataclasses import astuple, dataclass, fields
 
 import numpy as np
-from numba import njit
+from planner_node.jit import kernel
 from sim_node.world import EGO_LENGTH, EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X, VEH_Y
 
 
@@ -29,7 +32,8 @@ class ControllerParams:
     """Parameters of the longitudinal controller (one source of truth for node and training)."""
 
     alpha_per_s: float = 1.0
-    """Gain alpha of eq. 10 [1/s]; the gap error decays with the double pole at -alpha/2."""
+    """Gain alpha of eq. 10 [1/s]; with a constant d_s the gap error has a double pole at
+    -alpha/2 (see the module docstring for the time-gap case)."""
 
     standstill_gap_m: float = 5.0
     """Safety distance at standstill, bumper to bumper [m]."""
@@ -70,7 +74,7 @@ class ControllerParams:
         return tuple(float(v) for v in astuple(self))
 
 
-@njit(cache=True)
+@kernel
 def front_vehicle(ego_x_m, ego_y_m, target_y_m, ego_length_m, half_corridor_m,
                   x_m, y_m, vx_mps, length_m, present):
     """Gap [m] to and speed [m/s] of the car to follow, for one environment.
@@ -98,7 +102,7 @@ def front_vehicle(ego_x_m, ego_y_m, target_y_m, ego_length_m, half_corridor_m,
     return best, v_front
 
 
-@njit(cache=True)
+@kernel
 def eq10_accel(v_mps, v_max_mps, gap_m, v_front_mps, params):
     """Commanded acceleration [m/s^2]: min(free road, eq. 10), clipped to the limits.
 
@@ -113,7 +117,7 @@ def eq10_accel(v_mps, v_max_mps, gap_m, v_front_mps, params):
     return min(max(acc, -b_max), a_max)
 
 
-@njit(cache=True)
+@kernel
 def _command_batch(ego, vehicles, present, target_y_m, v_max_mps, lane_width_m, params,
                    out):
     half_corridor = 0.5 * lane_width_m + params[5]

@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 from controller_node.longitudinal import ControllerParams, eq10_accel, front_vehicle
 from gymnasium.vector import AutoresetMode
-from numba import njit
+from planner_node.jit import kernel
 from planner_node.quintic import PlannerParams, eval_quintic, solve_quintic
 from sim_node.render import render_frame
 from sim_node.scenario import get_scenario
@@ -34,7 +34,7 @@ from .observations import ObservationParams, observe
 from .reward import REWARD_TERMS, RewardParams, reward_env
 
 
-@njit(cache=True)
+@kernel
 def _decision_step(actions, keep_action, d_max, lane_w, v_max, ego, veh, present, px0, plen,
                    py0, pc, step_count, target_x, target_y, planner_args, ctrl_args, idm_args,
                    scen_args, reward_args, out_status, out_terminated, out_truncated,

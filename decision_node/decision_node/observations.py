@@ -18,7 +18,7 @@ lanes in the occupancy layer with negative weights (docs/paper_conformance.md).
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from planner_node.jit import kernel
 from sim_node.world import EGO_VX, EGO_VY, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X, VEH_Y
 
 OBSERVATIONS = ('full', 'limited', 'grid')
@@ -103,7 +103,7 @@ def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None):
     return out
 
 
-@njit(cache=True)
+@kernel
 def _vehicle_list(ego, veh, present, target_x, target_y, limited, view_range, x_scale,
                   v_scale, vy_scale, lane_w, lane_y, ego_features, out):
     n = veh.shape[1]
@@ -135,7 +135,7 @@ def _vehicle_list(ego, veh, present, target_x, target_y, limited, view_range, x_
             out[b, base + 4] = (target_y[b] - ey) / lane_w
 
 
-@njit(cache=True)
+@kernel
 def _grid(ego, veh, present, n_lanes, lane_w, view_range, cell, v_scale, out):
     n = veh.shape[1]
     cells = out.shape[3]

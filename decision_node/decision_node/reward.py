@@ -19,7 +19,7 @@ the ego to the nearest lane centre [m]: r2 is +5 on a centre and negative half-w
 from dataclasses import astuple, dataclass, fields
 
 import numpy as np
-from numba import njit
+from planner_node.jit import kernel
 from sim_node.world import EGO_AX, EGO_AY, EGO_VX, EGO_Y, VEH_VDES, VEH_VX
 
 
@@ -67,13 +67,13 @@ class RewardParams:
         return tuple(float(v) for v in astuple(self))
 
 
-@njit(cache=True)
+@kernel
 def lane_distance_m(y_m, lane_width_m):
     """Distance [m] of the lateral position ``y_m`` to the nearest lane centre."""
     return abs(y_m - lane_width_m * np.floor(y_m / lane_width_m) - 0.5 * lane_width_m)
 
 
-@njit(cache=True)
+@kernel
 def reward_env(b, ego, veh, present, v_max_mps, lane_width_m, completed, crashed, weights,
                out):
     """Write r1, r2, r3 and the bonus of environment ``b`` into ``out[b, 0:4]``; return total.
@@ -101,7 +101,7 @@ def reward_env(b, ego, veh, present, v_max_mps, lane_width_m, completed, crashed
     return r1 + r2 + r3 + bonus
 
 
-@njit(cache=True)
+@kernel
 def _reward_batch(ego, veh, present, v_max_mps, lane_width_m, completed, crashed, weights,
                   terms, total):
     for b in range(ego.shape[0]):

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import osqp
-from numba import njit
+from .jit import kernel
 from scipy import sparse
 
 N_COEFFS = 6
@@ -426,7 +426,7 @@ def plan_batch(x0_m, y0_m, dy0, ddy0_pm, x_target_m, y_target_m, v_mps,
     return QuinticPath(x0, length, y0, coeffs), feasible
 
 
-@njit(cache=True)
+@kernel
 def _interval(lo, hi, g, m, lower, upper):
     """Intersect [lo, hi] with {t : lower <= g + t m <= upper}; (lo, hi, still feasible)."""
     if m == 0.0:
@@ -436,7 +436,7 @@ def _interval(lo, hi, g, m, lower, upper):
     return max(lo, min(t_a, t_b)), min(hi, max(t_a, t_b)), True
 
 
-@njit(cache=True)
+@kernel
 def solve_quintic(x0_m, y0_m, dy0, ddy0_pm, x_target_m, y_target_m, v_mps, args, out):
     """Solve one quintic QP in closed form; write c_0..c_5 into ``out`` (6,).
 
@@ -495,14 +495,14 @@ def solve_quintic(x0_m, y0_m, dy0, ddy0_pm, x_target_m, y_target_m, v_mps, args,
     return length, feasible
 
 
-@njit(cache=True)
+@kernel
 def _plan_batch_kernel(x0, y0, dy0, ddy0, x_t, y_t, v, args, length, coeffs, feasible):
     for b in range(x0.shape[0]):
         length[b], feasible[b] = solve_quintic(x0[b], y0[b], dy0[b], ddy0[b], x_t[b], y_t[b],
                                                v[b], args, coeffs[b])
 
 
-@njit(cache=True)
+@kernel
 def eval_quintic(x_m, x0_m, length_m, y0_m, c):
     """Evaluate one path at ``x_m``: (y [m], dy/dx [-], d2y/dx2 [1/m]).
 

@@ -9,7 +9,7 @@ import math
 from dataclasses import astuple, dataclass, fields
 
 import numpy as np
-from numba import njit
+from planner_node.jit import kernel
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ class IDMParams:
         return tuple(float(v) for v in astuple(self))
 
 
-@njit(cache=True)
+@kernel
 def idm_accel(v_mps, v_desired_mps, gap_m, v_lead_mps, params):
     """IDM acceleration [m/s^2] at speed ``v`` behind a leader ``gap_m`` ahead (+inf: none).
 

@@ -20,11 +20,11 @@ through a 0.2 s step, and neither can an ego that leaves or enters the car's lan
 from enum import IntEnum
 
 import numpy as np
-from numba import njit
+from planner_node.jit import kernel
 from planner_node.quintic import QuinticPath, eval_quintic
 
 from .idm import IDMParams, idm_accel
-from .scenario import ScenarioParams, sample_vehicles
+from .scenario import ScenarioParams, check_seed, sample_episode, sampling_args
 from .world import (EGO_AX, EGO_AY, EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X, EGO_Y,
                     VEH_LENGTH, VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y, WorldState)
 
@@ -46,7 +46,7 @@ def scenario_kernel_args(params):
             int(params.max_steps), float(params.dt_s), int(params.substeps))
 
 
-@njit(cache=True)
+@kernel
 def _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm):
     """Advance environment ``b`` by ``dt`` seconds; return whether the ego collided."""
     n = veh.shape[1]
@@ -111,7 +111,7 @@ def _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm):
     return hit
 
 
-@njit(cache=True)
+@kernel
 def _swept_hit(dx_before, dx_after, half_l, car_y, half_w, ex, ev, a_eff, dt, px0, plen, py0,
                c):
     """Whether the ego and a car overlap at some time within a substep.
@@ -139,7 +139,7 @@ def _swept_hit(dx_before, dx_after, half_l, car_y, half_w, ex, ev, a_eff, dt, px
     return y_lo < car_y + half_w and y_hi > car_y - half_w
 
 
-@njit(cache=True)
+@kernel
 def _status(b, ego, veh, present, step_count, collided, scen):
     """Episode status of environment ``b`` after a step (collision wins, then off road, ...)."""
     road_w, lane_y, margin, lat_tol, max_steps, _, _ = scen
@@ -161,7 +161,7 @@ def _status(b, ego, veh, present, step_count, collided, scen):
     return EpisodeStatus.RUNNING
 
 
-@njit(cache=True)
+@kernel
 def step_env(b, acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, idm, scen):
     """One decision step of environment ``b`` with ego acceleration ``acc_cmd`` [m/s^2].
 
@@ -178,13 +178,22 @@ def step_env(b, acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, idm,
     return _status(b, ego, veh, present, step_count, collided, scen)
 
 
-@njit(cache=True)
+@kernel
 def _step_batch(acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, status, idm,
                 scen):
     for b in range(ego.shape[0]):
         status[b] = step_env(b, acc_cmd[b], ego, veh, present, px0, plen, py0, pc,
                              step_count, idm, scen)
     return status
+
+
+@kernel
+def _sample_batch(indices, seeds, episodes, args, vehicles):
+    for i in indices:
+        veh = vehicles[i]
+        sample_episode(seeds[i], episodes[i], args, veh[:, VEH_X], veh[:, VEH_Y], veh[:, VEH_VX])
+        for j in range(veh.shape[0]):
+            veh[j, VEH_VDES] = veh[j, VEH_VX]
 
 
 class HighwaySim:
@@ -197,7 +206,9 @@ class HighwaySim:
         self.idm_params = idm_params
         self.batch_size = b = int(batch_size)
         self.state = WorldState.empty(b, params.n_vehicles)
-        self.rngs = [np.random.default_rng(i) for i in range(b)]
+        self.seeds = np.arange(b, dtype=np.int64)       # environment i: seed, episode index
+        self.episodes = np.zeros(b, dtype=np.int64)
+        self._sampling_args = sampling_args(params)
         self.path = QuinticPath.straight(np.zeros(b), np.zeros(b))
         self.status = np.zeros(b, dtype=np.int8)
         self._idm_args = idm_params.kernel_args()
@@ -209,22 +220,23 @@ class HighwaySim:
     def reset(self, indices=None, seeds=None):
         """Start new episodes in the environments ``indices`` (default: all).
 
-        ``seeds`` (one per index, or None) re-seeds those environments' generators; without
-        seeds each environment draws its next episode from its own generator.
+        ``seeds`` (one per index, or None) re-seeds those environments: their next episode is
+        episode 0 of that seed. Without a seed an environment moves on to the next episode of
+        its seed. Episode k of seed s is the same in any environment of any batch.
         """
         p = self.params
         st = self.state
         indices = np.arange(self.batch_size) if indices is None else np.asarray(indices)
         if seeds is not None and len(seeds) != len(indices):
             raise ValueError(f'got {len(seeds)} seeds for {len(indices)} environments')
-        for k, i in enumerate(indices):
-            if seeds is not None and seeds[k] is not None:
-                self.rngs[i] = np.random.default_rng(seeds[k])
-            x, y, v, v_des = sample_vehicles(self.rngs[i], p)
-            st.vehicles[i, :, VEH_X] = x
-            st.vehicles[i, :, VEH_Y] = y
-            st.vehicles[i, :, VEH_VX] = v
-            st.vehicles[i, :, VEH_VDES] = v_des
+        self.episodes[indices] += 1
+        if seeds is not None:
+            for k, i in enumerate(indices):
+                if seeds[k] is not None:
+                    self.seeds[i] = check_seed(seeds[k])
+                    self.episodes[i] = 0
+        _sample_batch(indices.astype(np.int64), self.seeds, self.episodes, self._sampling_args,
+                      st.vehicles)
         y0 = p.lane_center_m(p.ego_lane)
         st.vehicles[indices, :, VEH_LENGTH] = p.vehicle_length_m
         st.vehicles[indices, :, VEH_WIDTH] = p.vehicle_width_m

@@ -126,14 +126,35 @@ def test_initial_ego_and_common_fields(reset_batch):
 
 def test_sample_vehicles_reproducible_and_ordered():
     p = get_scenario('oncoming')
-    a = sample_vehicles(np.random.default_rng(3), p)
-    b = sample_vehicles(np.random.default_rng(3), p)
-    c = sample_vehicles(np.random.default_rng(4), p)
+    a = sample_vehicles(3, 0, p)
+    b = sample_vehicles(3, 0, p)
+    c = sample_vehicles(4, 0, p)
+    d = sample_vehicles(3, 1, p)             # the next episode of the same seed
     for u, w in zip(a, b):
         assert np.array_equal(u, w)
     assert not np.array_equal(a[0], c[0])
+    assert not np.array_equal(a[0], d[0])
     vx = a[2]
     assert np.all(vx[:p.n_slow] > 0) and np.all(vx[p.n_slow:] < 0)
+
+
+def test_seeds_are_checked():
+    p = get_scenario('overtake')
+    for bad in (-1, 2 ** 63, 1.5):
+        with pytest.raises(ValueError, match='seeds must be integers'):
+            sample_vehicles(bad, 0, p)
+
+
+def test_episode_draws_are_uniform_enough():
+    # The counter-based stream: positions of the nearest slow car over 2000 episodes fill
+    # their range without gaps or bias (mean of U[60, 270] ~ 130 for 2 cars 30 m apart).
+    p = get_scenario('overtake')
+    x = np.array([sample_vehicles(7, k, p)[0] for k in range(2000)])
+    assert x[:, 0].min() < 62.0 and x[:, 1].max() > 298.0
+    hist, _ = np.histogram(x[:, 1] - x[:, 0] - 30.0, bins=10, range=(0.0, 210.0))
+    assert hist.min() > 0
+    speeds = np.array([sample_vehicles(7, k, p)[2] for k in range(2000)]).ravel()
+    assert abs(speeds.mean() - 0.5 * (p.slow_v_min_mps + p.slow_v_max_mps)) < 0.15
 
 
 def test_tight_range_still_respected():
@@ -141,5 +162,5 @@ def test_tight_range_still_respected():
     p = ScenarioParams(n_slow=5, init_min_gap_m=60.0, init_range_m=180.0,
                        slow_min_spacing_m=30.0)
     for seed in range(20):
-        x = sample_vehicles(np.random.default_rng(seed), p)[0]
+        x = sample_vehicles(seed, 0, p)[0]
         np.testing.assert_allclose(x, [60.0, 90.0, 120.0, 150.0, 180.0])

@@ -1,0 +1,279 @@
+"""The Q-network and the greedy policy: what the trainer learns and the node runs.
+
+Inference lives here, learning in ``train.py``. A :class:`QNetwork` is built from a
+:class:`NetworkSpec` (observation shape, number of actions, layer sizes): an MLP of
+``hidden_layers`` x ``hidden_units`` (Table II: 3 x 50) for vector observations, a small CNN
+in front of it for the grid. The head is dueling (sec. II.B, Wang et al.):
+``Q(s, a) = V(s) + A(s, a) - mean_a A(s, a)``, which separates how good a state is from how
+much the action matters.
+
+Checkpoints are safetensors files: the weights, and in the metadata the network spec and the
+training configuration as JSON, so a checkpoint rebuilds its own network and loading runs no
+pickle. A corrupt, truncated or foreign file raises :class:`CheckpointError` naming the file
+and the problem.
+"""
+
+import json
+import math
+import pathlib
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load as load_bytes
+from safetensors.torch import save as save_bytes
+from torch import nn
+
+CHECKPOINT_FORMAT = 'highway-dqn/1'
+"""Value of the ``format`` metadata key of every checkpoint this project writes."""
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be loaded (missing, corrupt, foreign or mismatched)."""
+
+
+@dataclass(frozen=True)
+class NetworkSpec:
+    """Everything needed to rebuild a Q-network."""
+
+    obs_shape: tuple
+    """Shape of one observation: (F,) for vectors, (C, H, W) for the grid."""
+
+    n_actions: int
+    """Number of discrete actions."""
+
+    hidden_units: int = 50
+    """Units per hidden layer (Table II: 50)."""
+
+    hidden_layers: int = 3
+    """Hidden layers of the MLP (Table II: 3)."""
+
+    dueling: bool = True
+    """Dueling head V + A - mean(A); False gives a plain linear Q head."""
+
+    conv_channels: tuple = (16, 32)
+    """Channels of the two convolutions of the grid encoder."""
+
+    def __post_init__(self):
+        object.__setattr__(self, 'obs_shape', tuple(int(d) for d in self.obs_shape))
+        object.__setattr__(self, 'conv_channels', tuple(int(c) for c in self.conv_channels))
+        if len(self.obs_shape) not in (1, 3) or min(self.obs_shape) < 1:
+            raise ValueError(f'NetworkSpec.obs_shape must be (F,) or (C, H, W), '
+                             f'got {self.obs_shape}')
+        for name in ('n_actions', 'hidden_units', 'hidden_layers'):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise ValueError(f'NetworkSpec.{name} must be a positive integer, '
+                                 f'got {getattr(self, name)!r}')
+
+    @property
+    def is_grid(self):
+        """Whether the observation is an image-like (C, H, W) grid."""
+        return len(self.obs_shape) == 3
+
+    def to_json(self):
+        """The spec as a JSON string."""
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text):
+        """Rebuild a spec from :meth:`to_json` output."""
+        return cls(**json.loads(text))
+
+
+class GridEncoder(nn.Module):
+    """Two convolutions over the (layers, lanes, cells) grid, then a flat feature vector.
+
+    The kernels run along the road (1 x 5, then lanes x 3 across all lanes), with stride 2,
+    so that the features see a car's position and speed relative to the ego's column.
+    """
+
+    def __init__(self, obs_shape, channels):
+        super().__init__()
+        c, h, w = obs_shape
+        c1, c2 = channels
+        self.net = nn.Sequential(
+            nn.Conv2d(c, c1, kernel_size=(1, 5), stride=(1, 2), padding=(0, 2)), nn.ReLU(),
+            nn.Conv2d(c1, c2, kernel_size=(h, 3), stride=(1, 2), padding=(0, 1)), nn.ReLU(),
+            nn.Flatten())
+        with torch.no_grad():
+            self.out_features = int(self.net(torch.zeros(1, c, h, w)).shape[1])
+
+    def forward(self, x):
+        """Encode a batch (B, C, H, W) to (B, out_features)."""
+        return self.net(x)
+
+
+class QNetwork(nn.Module):
+    """Q(s, .) for a batch of observations: (B, *obs_shape) -> (B, n_actions)."""
+
+    def __init__(self, spec):
+        super().__init__()
+        self.spec = spec
+        if spec.is_grid:
+            self.encoder = GridEncoder(spec.obs_shape, spec.conv_channels)
+            width = self.encoder.out_features
+        else:
+            self.encoder = nn.Identity()
+            width = spec.obs_shape[0]
+        layers = []
+        for _ in range(spec.hidden_layers):
+            layers += [nn.Linear(width, spec.hidden_units), nn.ReLU()]
+            width = spec.hidden_units
+        self.body = nn.Sequential(*layers)
+        if spec.dueling:
+            self.value = nn.Linear(width, 1)
+            self.advantage = nn.Linear(width, spec.n_actions)
+        else:
+            self.q = nn.Linear(width, spec.n_actions)
+
+    def forward(self, obs):
+        """Return the Q-values (B, n_actions) of a batch of observations."""
+        h = self.body(self.encoder(obs))
+        if self.spec.dueling:
+            adv = self.advantage(h)
+            # Subtracting the mean makes V and A identifiable (Wang et al., eq. 9).
+            return self.value(h) + adv - adv.mean(dim=1, keepdim=True)
+        return self.q(h)
+
+
+def epsilon_greedy(q_values, epsilon, rng, valid=None):
+    """Pick actions from (B, A) Q-values: random with probability ``epsilon``, else greedy.
+
+    ``valid`` (B, A) bool, optional, masks actions out of both the greedy and the random
+    choice (every row must keep at least one action).
+    """
+    q = np.asarray(q_values, dtype=np.float64)
+    if valid is not None:
+        q = np.where(valid, q, -np.inf)
+    actions = q.argmax(axis=1)
+    explore = rng.random(q.shape[0]) < epsilon
+    if explore.any():
+        n = int(explore.sum())
+        if valid is None:
+            actions[explore] = rng.integers(0, q.shape[1], n)
+        else:
+            # A uniform choice among each row's valid actions.
+            scores = np.where(valid[explore], rng.random((n, q.shape[1])), -1.0)
+            actions[explore] = scores.argmax(axis=1)
+    return actions
+
+
+class Policy:
+    """A Q-network in evaluation mode with a numpy in, numpy out ``act``."""
+
+    def __init__(self, network, metadata=None):
+        self.network = network.eval()
+        self.spec = network.spec
+        self.metadata = dict(metadata or {})
+
+    @torch.no_grad()
+    def q_values(self, obs):
+        """Q-values (B, n_actions) for observations (B, *obs_shape) or one observation."""
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        if x.shape == self.spec.obs_shape:
+            x = x[None]
+        if tuple(x.shape[1:]) != self.spec.obs_shape:
+            raise ValueError(f'observation shape {tuple(x.shape[1:])} does not match the '
+                             f'policy input {self.spec.obs_shape}')
+        return self.network(x).numpy()
+
+    def act(self, obs, epsilon=0.0, rng=None, valid=None):
+        """Greedy (or epsilon-greedy) actions for a batch of observations, int64 (B,)."""
+        q = self.q_values(obs)
+        if epsilon > 0.0 and rng is None:
+            raise ValueError('epsilon > 0 needs a numpy Generator rng')
+        return epsilon_greedy(q, epsilon, rng or np.random.default_rng(0), valid)
+
+    @classmethod
+    def load(cls, path):
+        """Load a policy from a checkpoint file (see :func:`load_checkpoint`)."""
+        network, metadata = load_checkpoint(path)
+        return cls(network, metadata)
+
+
+def save_checkpoint(path, network, metadata=None, extra_tensors=None):
+    """Write ``network`` (and optional extra tensors) to ``path`` as safetensors.
+
+    ``metadata`` values are JSON-encoded strings next to the format tag and the network spec.
+    The file is written to a temporary name and renamed, so an interrupted save never leaves a
+    truncated checkpoint behind.
+    """
+    path = pathlib.Path(path)
+    tensors = {f'q.{k}': v.detach().contiguous().cpu() for k, v in network.state_dict().items()}
+    for k, v in (extra_tensors or {}).items():
+        tensors[k] = v.detach().contiguous().cpu()
+    meta = {'format': CHECKPOINT_FORMAT, 'network': network.spec.to_json()}
+    for k, v in (metadata or {}).items():
+        meta[k] = json.dumps(v, sort_keys=True)
+    data = save_bytes(tensors, metadata=meta)
+    tmp = path.with_name(path.name + '.tmp')
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def read_checkpoint(path):
+    """Return ``(tensors, metadata)`` of a checkpoint, checked but not yet built.
+
+    Raises :class:`CheckpointError` for a missing, unreadable, corrupt or foreign file.
+    """
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise CheckpointError(f'{path}: no such checkpoint file')
+    data = path.read_bytes()
+    if len(data) < 8:
+        raise CheckpointError(f'{path}: not a safetensors file ({len(data)} bytes)')
+    header_len = int.from_bytes(data[:8], 'little')
+    if header_len <= 0 or 8 + header_len > len(data):
+        raise CheckpointError(f'{path}: not a safetensors file or truncated')
+    try:
+        header = json.loads(data[8:8 + header_len])
+        tensors = load_bytes(data)
+    except (SafetensorError, ValueError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f'{path}: corrupt checkpoint ({exc})') from None
+    meta = header.get('__metadata__') or {}
+    if meta.get('format') != CHECKPOINT_FORMAT:
+        raise CheckpointError(f'{path}: not a highway-dqn checkpoint (format '
+                              f'{meta.get("format")!r}, expected {CHECKPOINT_FORMAT!r})')
+    metadata = {}
+    for key, value in meta.items():
+        if key in ('format', 'network'):
+            continue
+        try:
+            metadata[key] = json.loads(value)
+        except ValueError:
+            raise CheckpointError(f'{path}: metadata {key!r} is not JSON') from None
+    try:
+        metadata['network'] = NetworkSpec.from_json(meta['network'])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f'{path}: bad network spec ({exc})') from None
+    return tensors, metadata
+
+
+def load_checkpoint(path):
+    """Rebuild the Q-network stored in ``path``; return ``(network, metadata)``.
+
+    The weights must match the spec exactly (names and shapes) and be finite.
+    """
+    tensors, metadata = read_checkpoint(path)
+    network = QNetwork(metadata['network'])
+    weights = {k[2:]: v for k, v in tensors.items() if k.startswith('q.')}
+    expected = network.state_dict()
+    missing = sorted(set(expected) - set(weights))
+    unexpected = sorted(set(weights) - set(expected))
+    if missing or unexpected:
+        raise CheckpointError(f'{path}: weights do not match the network spec (missing '
+                              f'{missing[:3]}, unexpected {unexpected[:3]})')
+    for name, tensor in weights.items():
+        if tuple(tensor.shape) != tuple(expected[name].shape):
+            raise CheckpointError(f'{path}: weight {name!r} has shape {tuple(tensor.shape)}, '
+                                  f'the spec needs {tuple(expected[name].shape)}')
+        if not bool(torch.isfinite(tensor).all()):
+            raise CheckpointError(f'{path}: weight {name!r} is not finite')
+    network.load_state_dict(weights)
+    return network, metadata
+
+
+def count_parameters(network):
+    """Number of trainable parameters."""
+    return sum(math.prod(p.shape) for p in network.parameters() if p.requires_grad)
