@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 PACKAGES := sim_node planner_node controller_node decision_node bringup
 PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xml)
 
-.PHONY: setup demo test lint colcon bench clean
+.PHONY: setup demo test lint colcon bench reproduce clean
 
 ## setup: create .venv and install the pinned dependencies and the five packages (idempotent)
 setup: $(STAMP)
@@ -34,9 +34,15 @@ lint: setup
 colcon: setup
 	cd ros2_ws && PATH=$(CURDIR)/$(VENV)/bin:$$PATH colcon build --event-handlers console_direct-
 
-## bench: the simulator throughput benchmark (figures go to docs/benchmarks.md by hand)
+## bench: simulator and training throughput benchmarks (figures go to docs/benchmarks.md)
 bench: setup
 	$(PY) bench/sim_throughput.py
+	$(PY) bench/train_throughput.py
+
+## reproduce: train 3 observations x 2 scenarios x 3 seeds, then docs/results.md and policies
+reproduce: setup
+	$(VENV)/bin/highway-reproduce run
+	$(VENV)/bin/highway-reproduce report
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log out

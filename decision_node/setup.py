@@ -6,6 +6,7 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test']),
+    package_data={package_name: ['policies/*.safetensors', 'policies/*.json']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -19,6 +20,9 @@ setup(
     entry_points={
         'console_scripts': [
             'highway-demo = decision_node.demo:main',
+            'highway-train = decision_node.train:main',
+            'highway-evaluate = decision_node.evaluate:main',
+            'highway-reproduce = decision_node.reproduce:main',
         ],
     },
 )

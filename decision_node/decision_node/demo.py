@@ -1,7 +1,8 @@
 """``highway-demo``: drive a few in-process episodes and show what happened.
 
-Runs the composed environment (simulator, planner, controller) with the rule-based driver of
-``baselines.py``, prints one line per episode and a summary, and writes a filmstrip of the
+Runs the composed environment (simulator, planner, controller) with a shipped DQN policy (by
+default the limited-view agent of the scenario), a checkpoint, or the rule-based driver of
+``baselines.py``; prints one line per episode and a summary, and writes a filmstrip of the
 first episode (one frame every ``--frame-every`` seconds, stacked top to bottom) as a PNG.
 """
 
@@ -15,11 +16,33 @@ from sim_node.simulator import EpisodeStatus
 
 from .baselines import RuleBasedPolicy
 from .envs import HighwayEnv
+from .evaluate import load_policy, shipped_policies
 
 
-def run_episode(env, policy, seed, frame_every_steps=0):
+class _Driver:
+    """A common ``act(env, obs)`` for the rule (reads the world) and a DQN (reads obs)."""
+
+    def __init__(self, name, scenario):
+        self.rule = None
+        if name == 'rule':
+            self.label, self.observation = 'rule-based driver', 'full'
+            return
+        self.policy, trained_on, self.observation = load_policy(name)
+        self.label = f'DQN policy {name} (trained on {trained_on}, {self.observation} view)'
+
+    def bind(self, env):
+        if self.label.startswith('rule'):
+            self.rule = RuleBasedPolicy(env.core.scenario, env.core.codec)
+
+    def act(self, env, obs):
+        if self.rule is not None:
+            return int(self.rule.act(env.core.sim.world())[0])
+        return int(self.policy.act(obs)[0])
+
+
+def run_episode(env, driver, seed, frame_every_steps=0):
     """Run one episode; return (summary dict, list of frames)."""
-    env.reset(seed=seed)
+    obs, _ = env.reset(seed=seed)
     frames = []
     lane_changes = 0
     lane = np.floor(env.core.sim.world().ego_y_m[0] / env.core.scenario.lane_width_m)
@@ -28,8 +51,7 @@ def run_episode(env, policy, seed, frame_every_steps=0):
         step = int(env.core.sim.world().step[0])
         if frame_every_steps and step % frame_every_steps == 0:
             frames.append(label(env.render(), f't = {step * env.core.scenario.dt_s:.1f} s'))
-        action = int(policy.act(env.core.sim.world())[0])
-        _, _, terminated, truncated, info = env.step(action)
+        obs, _, terminated, truncated, info = env.step(driver.act(env, obs))
         infeasible += info['infeasible']
         new_lane = np.floor(env.core.sim.world().ego_y_m[0] / env.core.scenario.lane_width_m)
         lane_changes += int(new_lane != lane)
@@ -67,18 +89,28 @@ def main(argv=None):
                         help='folder for the PNG')
     parser.add_argument('--frame-every', type=float, default=4.0,
                         help='seconds between the filmstrip frames')
+    parser.add_argument('--policy', default=None,
+                        help="shipped policy name, checkpoint path, or 'rule' (default: the "
+                             "shipped <scenario>-limited policy, else 'rule')")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error('--episodes must be >= 1')
-
-    env = HighwayEnv(args.scenario, 'full', render_mode='rgb_array')
-    policy = RuleBasedPolicy(env.core.scenario, env.core.codec)
+    name = args.policy
+    if name is None:
+        name = f'{args.scenario}-limited'
+        name = name if name in shipped_policies() else 'rule'
+    try:
+        driver = _Driver(name, args.scenario)
+    except ValueError as exc:
+        parser.error(str(exc))
+    env = HighwayEnv(args.scenario, driver.observation, render_mode='rgb_array')
+    driver.bind(env)
     every = max(1, int(round(args.frame_every / env.core.scenario.dt_s)))
-    print(f'highway-demo: {args.episodes} episodes of {args.scenario!r}, rule-based driver, '
+    print(f'highway-demo: {args.episodes} episodes of {args.scenario!r}, {driver.label}, '
           f'{env.core.scenario.max_duration_s:.0f} s limit')
     results = []
     for k in range(args.episodes):
-        res, frames = run_episode(env, policy, args.seed + k, every if k == 0 else 0)
+        res, frames = run_episode(env, driver, args.seed + k, every if k == 0 else 0)
         results.append(res)
         print(f"  episode {k + 1} (seed {res['seed']}): {res['status']:9s} after "
               f"{res['steps'] * env.core.scenario.dt_s:5.1f} s, return {res['return']:8.1f}, "

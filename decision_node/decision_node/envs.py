@@ -173,6 +173,28 @@ class HighwayCore:
             info[name] = terms[:, k]
         return reward, terminated, truncated, info
 
+    def get_state(self):
+        """Every array of the batch's state, to save and restore a run exactly.
+
+        The arrays are the live ones: save or copy them before stepping again.
+        """
+        sim, st, path = self.sim, self.sim.state, self.sim.path
+        return {'ego': st.ego, 'vehicles': st.vehicles, 'present': st.present,
+                'target_x_m': st.target_x_m, 'target_y_m': st.target_y_m, 'step': st.step,
+                'path_x0_m': path.x0_m, 'path_length_m': path.length_m, 'path_y0_m': path.y0_m,
+                'path_coeffs': path.coeffs, 'seeds': sim.seeds, 'episodes': sim.episodes,
+                'status': sim.status, 'ep_return': self.ep_return,
+                'ep_speed_sum': self.ep_speed_sum}
+
+    def set_state(self, state):
+        """Restore :meth:`get_state` output in place (names and shapes must match)."""
+        for name, array in self.get_state().items():
+            value = np.asarray(state[name])
+            if value.shape != array.shape:
+                raise ValueError(f'state {name!r} has shape {value.shape}, expected '
+                                 f'{array.shape}')
+            array[...] = value
+
     def episode_stats(self, indices):
         """Return (return, length, mean speed m/s) of the episodes in ``indices`` so far."""
         length = self.sim.state.step[indices]

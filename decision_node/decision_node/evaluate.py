@@ -1,0 +1,111 @@
+"""``highway-evaluate``: test policies on fresh seeds, per policy and across policies.
+
+Each policy (a checkpoint path, or the name of a shipped policy such as
+``oncoming-limited``) drives ``--episodes`` greedy episodes on the test seeds, which are
+disjoint from the training and evaluation seeds. It prints completion %, collision %,
+average reward and average velocity for each policy and their mean across policies (for
+example across the training seeds of one configuration). Scenario parameters can be changed
+from a YAML file, to try policies on variants of the scenarios.
+"""
+
+import argparse
+import json
+import pathlib
+import sys
+
+import numpy as np
+import yaml
+
+from .agent import CheckpointError, Policy
+from .evaluation import TEST_SEED_BASE, evaluate_policy
+
+POLICY_DIR = pathlib.Path(__file__).resolve().parent / 'policies'
+"""Where the shipped policies live: ``<scenario>-<observation>.safetensors`` + ``.json``."""
+
+
+def shipped_policies():
+    """Names of the shipped policies."""
+    return sorted(p.stem for p in POLICY_DIR.glob('*.safetensors'))
+
+
+def resolve_policy(name_or_path):
+    """Path of a shipped policy name or of a checkpoint file."""
+    path = pathlib.Path(name_or_path)
+    if path.suffix == '.safetensors' or path.exists():
+        return path
+    candidate = POLICY_DIR / f'{name_or_path}.safetensors'
+    if candidate.exists():
+        return candidate
+    raise CheckpointError(f'{name_or_path!r} is neither a checkpoint file nor a shipped policy '
+                          f'(shipped: {", ".join(shipped_policies()) or "none"})')
+
+
+def load_policy(name_or_path):
+    """Load a :class:`Policy` by shipped name or path; returns (policy, scenario, observation)."""
+    policy = Policy.load(resolve_policy(name_or_path))
+    config = policy.metadata.get('config', {})
+    return policy, config.get('scenario'), config.get('observation')
+
+
+def main(argv=None):
+    """Entry point of ``highway-evaluate``."""
+    parser = argparse.ArgumentParser(prog='highway-evaluate', description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('policies', nargs='+', metavar='POLICY',
+                        help='checkpoint file or shipped policy name')
+    parser.add_argument('--scenario', choices=['overtake', 'oncoming'],
+                        help="scenario (default: the policy's training scenario)")
+    parser.add_argument('--episodes', type=int, default=100, help='test episodes per policy')
+    parser.add_argument('--scenario-config', type=pathlib.Path,
+                        help='YAML mapping of ScenarioParams fields to override')
+    parser.add_argument('--json', type=pathlib.Path, help='also write the figures as JSON')
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error('--episodes must be >= 1')
+    overrides = None
+    if args.scenario_config is not None:
+        try:
+            overrides = yaml.safe_load(args.scenario_config.read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            parser.error(f'{args.scenario_config}: {exc}')
+        if not isinstance(overrides, dict):
+            parser.error(f'{args.scenario_config}: expected a mapping of ScenarioParams fields')
+    rows = []
+    for name in args.policies:
+        try:
+            policy, scenario, observation = load_policy(name)
+        except CheckpointError as exc:
+            print(f'highway-evaluate: {exc}', file=sys.stderr)
+            return 2
+        scenario = args.scenario or scenario
+        if scenario is None or observation is None:
+            print(f'highway-evaluate: {name}: the checkpoint names no scenario/observation; '
+                  'pass --scenario', file=sys.stderr)
+            return 2
+        try:
+            result, _ = evaluate_policy(policy, scenario, observation, args.episodes,
+                                        TEST_SEED_BASE, overrides)
+        except ValueError as exc:
+            print(f'highway-evaluate: {exc}', file=sys.stderr)
+            return 2
+        rows.append({'policy': str(name), 'scenario': scenario, 'observation': observation,
+                     **result.as_dict()})
+    print(f"{'policy':40s} {'scenario':9s} {'obs':8s} {'done %':>7s} {'crash %':>8s} "
+          f"{'reward':>9s} {'v m/s':>6s}")
+    for r in rows:
+        print(f"{r['policy'][-40:]:40s} {r['scenario']:9s} {r['observation']:8s} "
+              f"{r['completion_pct']:7.1f} {r['collision_pct']:8.1f} {r['mean_return']:9.1f} "
+              f"{r['mean_speed_mps']:6.2f}")
+    if len(rows) > 1:
+        mean = {k: float(np.mean([r[k] for r in rows]))
+                for k in ('completion_pct', 'collision_pct', 'mean_return', 'mean_speed_mps')}
+        print(f"{'mean across policies':40s} {'':9s} {'':8s} {mean['completion_pct']:7.1f} "
+              f"{mean['collision_pct']:8.1f} {mean['mean_return']:9.1f} "
+              f"{mean['mean_speed_mps']:6.2f}")
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""The evaluation protocol of the paper (sec. III): greedy episodes on fixed seeds.
+
+Seeds are split into three disjoint ranges so that no policy is tested on what it was trained
+or selected on: training environments draw from ``TRAIN_SEED_BASE``, the periodic evaluation
+during training (and the best-checkpoint selection) uses ``EVAL_SEED_BASE + k``, and the final
+test of ``highway-evaluate`` uses ``TEST_SEED_BASE + k``.
+"""
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from sim_node.simulator import EpisodeStatus
+
+from .envs import HighwayVecEnv
+
+TRAIN_SEED_BASE = 0
+"""Training environment i of a run with seed s starts from seed s * 10_000 + i."""
+
+EVAL_SEED_BASE = 1_000_000_000
+"""Evaluation episode k during training uses seed EVAL_SEED_BASE + k."""
+
+TEST_SEED_BASE = 2_000_000_000
+"""Test episode k (highway-evaluate) uses seed TEST_SEED_BASE + k."""
+
+
+def train_seeds(run_seed, num_envs):
+    """Seeds of the training environments of a run."""
+    if num_envs > 10_000:
+        raise ValueError('at most 10,000 training environments per run')
+    return [TRAIN_SEED_BASE + run_seed * 10_000 + i for i in range(num_envs)]
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Figures of a set of greedy episodes (percentages in 0..100)."""
+
+    episodes: int
+    completion_pct: float
+    collision_pct: float
+    timeout_pct: float
+    mean_return: float
+    mean_speed_mps: float
+    mean_length_steps: float
+
+    def as_dict(self):
+        """The figures as a plain dict."""
+        return asdict(self)
+
+
+
+def selection_key(result):
+    """Order of evaluation results for best-checkpoint selection (larger is better).
+
+    The paper selects on completed episodes, average velocity and reward: completion first,
+    then fewer collisions, then speed, then reward. ``result`` is an :class:`EvalResult` dict;
+    a dict with only ``mean_return`` (any Gymnasium env) is ordered by it.
+    """
+    if 'completion_pct' not in result:
+        return (result['mean_return'],)
+    return (round(result['completion_pct'], 6), -round(result['collision_pct'], 6),
+            round(result['mean_speed_mps'], 3), result['mean_return'])
+
+
+def run_episodes(act, scenario, observation, seeds, scenario_overrides=None, **env_kwargs):
+    """Run one episode per seed with ``act(obs) -> actions`` (batched); return per-episode arrays.
+
+    Returns a dict of (len(seeds),) arrays: ``status`` (EpisodeStatus values), ``return``,
+    ``speed_mps`` (mean over the episode), ``length`` (steps). Episodes run as one batch.
+    """
+    n = len(seeds)
+    env = HighwayVecEnv(n, scenario, observation, scenario_overrides=scenario_overrides,
+                        **env_kwargs)
+    obs, _ = env.reset(seed=list(seeds))
+    out = {'status': np.full(n, -1), 'return': np.zeros(n), 'speed_mps': np.zeros(n),
+           'length': np.zeros(n, dtype=np.int64)}
+    done = np.zeros(n, dtype=bool)
+    while not done.all():
+        obs, _, terminated, truncated, info = env.step(act(obs))
+        first = (terminated | truncated) & ~done
+        if first.any():
+            out['status'][first] = info['status'][first]
+            out['return'][first] = info['episode']['r'][first]
+            out['speed_mps'][first] = info['episode']['v'][first]
+            out['length'][first] = info['episode']['l'][first]
+            done |= first
+    return out
+
+
+def summarize(episodes):
+    """Turn :func:`run_episodes` output into an :class:`EvalResult`."""
+    status = episodes['status']
+    n = len(status)
+    return EvalResult(
+        episodes=n,
+        completion_pct=100.0 * float(np.mean(status == EpisodeStatus.COMPLETED)),
+        collision_pct=100.0 * float(np.mean((status == EpisodeStatus.COLLISION)
+                                            | (status == EpisodeStatus.OFF_ROAD))),
+        timeout_pct=100.0 * float(np.mean(status == EpisodeStatus.TIMEOUT)),
+        mean_return=float(np.mean(episodes['return'])),
+        mean_speed_mps=float(np.mean(episodes['speed_mps'])),
+        mean_length_steps=float(np.mean(episodes['length'])))
+
+
+def evaluate_policy(policy, scenario, observation, n_episodes=100, seed_base=EVAL_SEED_BASE,
+                    scenario_overrides=None):
+    """Greedy episodes of ``policy`` (a :class:`~decision_node.agent.Policy`) on fixed seeds."""
+    seeds = [seed_base + k for k in range(n_episodes)]
+    episodes = run_episodes(policy.act, scenario, observation, seeds, scenario_overrides)
+    return summarize(episodes), episodes

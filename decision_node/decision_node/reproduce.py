@@ -1,0 +1,106 @@
+"""``highway-reproduce``: the paper's experiments, 3 observations x 2 scenarios x 3 seeds.
+
+``highway-reproduce run`` trains the 18 agents (``--workers`` processes at a time, each a
+``highway-train`` run that resumes if it was interrupted, and is skipped when finished).
+``highway-reproduce report`` tests every best checkpoint on 100 fresh seeds, writes
+``docs/results.md`` with the paper's Tables III and IV beside ours, draws the figures into
+``docs/figures/``, and copies the best policy of each (scenario, observation) into
+``decision_node/policies/`` with a JSON sidecar of its config and figures.
+"""
+
+import argparse
+import concurrent.futures
+import json
+import pathlib
+import shutil
+import subprocess
+import sys
+import time
+
+SCENARIOS = ('overtake', 'oncoming')
+OBSERVATIONS = ('full', 'limited', 'grid')
+SEEDS = (0, 1, 2)
+
+PAPER_TABLE_III = {  # overtake: completion %, avg reward, avg velocity m/s; best (mean)
+    'full': ('100 (73.66)', '-857 (-4639)', '31.97 (29.97)'),
+    'limited': ('100 (100)', '-1022 (.1432)', '31.88 (31.26)'),
+    'grid': ('100 (61.33)', '-1766 (-3835)', '30.48 (27.75)'),
+}
+PAPER_TABLE_IV = {  # oncoming: completion %, collision %, avg velocity m/s; best (mean)
+    'full': ('100 (66.6)', '0 (0)', '30.78 (28.5)'),
+    'limited': ('100 (100)', '0 (1.6)', '31.84 (31.23)'),
+    'grid': ('75 (65)', '0 (9.33)', '30.03 (31.24)'),
+}
+
+
+def run_dir(root, scenario, observation, seed):
+    """Folder of one training run."""
+    return pathlib.Path(root) / f'{scenario}-{observation}-s{seed}'
+
+
+def _train_one(root, scenario, observation, seed, total_steps, extra):
+    out = run_dir(root, scenario, observation, seed)
+    if (out / 'final.safetensors').exists() and (out / 'done').exists():
+        return str(out), 0.0, 'skipped (finished)'
+    cmd = [sys.executable, '-m', 'decision_node.train', '--preset', 'fast',
+           '--scenario', scenario, '--observation', observation, '--seed', str(seed),
+           '--total-steps', str(total_steps), '--out-dir', str(out), '--no-progress', *extra]
+    start = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / 'train.log', 'a') as log:
+        result = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT)
+    wall = time.perf_counter() - start
+    if result.returncode != 0:
+        return str(out), wall, f'failed (exit {result.returncode}, see {out / "train.log"})'
+    (out / 'done').write_text(json.dumps({'wall_s': wall, 'total_steps': total_steps}))
+    return str(out), wall, 'trained'
+
+
+def cmd_run(args):
+    """Train every (scenario, observation, seed) not finished yet."""
+    jobs = [(s, o, seed) for s in args.scenarios for o in args.observations for seed in args.seeds]
+    print(f'highway-reproduce: {len(jobs)} runs of {args.total_steps:,} env steps, '
+          f'{args.workers} at a time, into {args.root}')
+    failed = 0
+    with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
+        futures = [pool.submit(_train_one, args.root, s, o, seed, args.total_steps, [])
+                   for s, o, seed in jobs]
+        for k, fut in enumerate(concurrent.futures.as_completed(futures), 1):
+            out, wall, status = fut.result()
+            failed += status.startswith('failed')
+            print(f'  [{k}/{len(jobs)}] {out}: {status} ({wall:.0f} s)', flush=True)
+    return 1 if failed else 0
+
+
+def main(argv=None):
+    """Entry point of ``highway-reproduce``."""
+    parser = argparse.ArgumentParser(prog='highway-reproduce', description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest='command', required=True)
+    for name in ('run', 'report'):
+        p = sub.add_parser(name)
+        p.add_argument('--root', type=pathlib.Path, default=pathlib.Path('runs/reproduce'),
+                       help='folder of the training runs')
+        p.add_argument('--scenarios', nargs='+', choices=SCENARIOS, default=list(SCENARIOS))
+        p.add_argument('--observations', nargs='+', choices=OBSERVATIONS,
+                       default=list(OBSERVATIONS))
+        p.add_argument('--seeds', nargs='+', type=int, default=list(SEEDS))
+    sub.choices['run'].add_argument('--total-steps', type=int, default=400_000,
+                                    help='env steps per run')
+    sub.choices['run'].add_argument('--workers', type=int, default=2,
+                                    help='training processes at a time')
+    report = sub.choices['report']
+    report.add_argument('--episodes', type=int, default=100, help='test episodes per agent')
+    report.add_argument('--docs', type=pathlib.Path, default=pathlib.Path('docs'))
+    report.add_argument('--ship', action=argparse.BooleanOptionalAction, default=True,
+                        help='copy the best policies into decision_node/policies/')
+    args = parser.parse_args(argv)
+    if args.command == 'run':
+        return cmd_run(args)
+    from .report import write_report
+
+    return write_report(args, PAPER_TABLE_III, PAPER_TABLE_IV, run_dir, shutil)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,514 @@
+"""``highway-train``: double + dueling DQN on the highway environments, in process.
+
+Read it top to bottom like CleanRL's ``dqn.py``: a typed :class:`TrainConfig` (defaults:
+the paper's Table II), a preallocated replay buffer, the TD update as one function
+(:func:`td_update`), and one visible loop in :func:`train`. The environments are a compiled
+batch (:class:`~decision_node.envs.HighwayVecEnv`), so acting and learning dominate the cost.
+
+Every ``checkpoint_every`` env steps the whole run is saved (networks, optimiser, replay
+buffer, environment state, random generators) and ``--resume`` continues it: after Ctrl-C
+(which saves first) or a kill, at most one checkpoint interval is lost, and a resumed run
+takes the same steps as one that never stopped. Every ``eval_every`` steps the greedy policy
+runs on fixed evaluation seeds and the best one so far (completion, then collisions, speed,
+reward: the paper's selection) is written to ``best.safetensors``.
+
+The agent also trains on any Gymnasium environment with a Box observation and a Discrete
+action space (``--env-id CartPole-v1``).
+"""
+
+import argparse
+import csv
+import dataclasses
+import json
+import pathlib
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn.functional as F
+import yaml
+
+from . import ENV_IDS
+from .agent import NetworkSpec, Policy, QNetwork, epsilon_greedy, save_checkpoint
+from .evaluation import EVAL_SEED_BASE, evaluate_policy, selection_key, train_seeds
+
+
+def _f(default, help_text):
+    return field(default=default, metadata={'help': help_text})
+
+
+@dataclass
+class TrainConfig:
+    """One training run. Defaults follow the paper's Table II where it gives a value."""
+
+    scenario: str = _f('overtake', "scenario: 'overtake' or 'oncoming'")
+    observation: str = _f('limited', "observation: 'full', 'limited' or 'grid'")
+    env_id: str = _f('', 'any Gymnasium env id (Box obs, Discrete actions) instead of the '
+                         'highway scenario')
+    seed: int = _f(0, 'run seed: networks, exploration and training episodes')
+    total_steps: int = _f(1_000_000, 'environment steps to train for (summed over envs)')
+    num_envs: int = _f(16, 'environments stepped together')
+    learning_rate: float = _f(1e-3, 'Adam learning rate (Table II)')
+    gamma: float = _f(0.99, 'discount factor (Table II)')
+    epsilon_start: float = _f(1.0, 'initial exploration rate (Table II: 1)')
+    epsilon_end: float = _f(0.1, 'final exploration rate (Table II: 0.1)')
+    epsilon_steps: int = _f(150_000, 'env steps of the linear epsilon decay (Table II)')
+    target_update_steps: int = _f(20_000, 'env steps between target network syncs (Table II)')
+    batch_size: int = _f(32, 'minibatch size (Table II)')
+    buffer_size: int = _f(100_000, 'replay buffer capacity in transitions (Table II)')
+    learning_starts: int = _f(5_000, 'env steps collected before the first update')
+    train_every: int = _f(16, 'env steps per gradient step (16 envs: one update per step)')
+    hidden_units: int = _f(50, 'units per hidden layer (Table II)')
+    hidden_layers: int = _f(3, 'hidden layers (Table II)')
+    dueling: bool = _f(True, 'dueling head V + A - mean(A)')
+    double: bool = _f(True, 'double DQN target (online net picks, target net evaluates)')
+    reward_scale: float = _f(0.01, 'rewards are multiplied by this before learning')
+    max_grad_norm: float = _f(10.0, 'gradient norm clip')
+    eval_every: int = _f(25_000, 'env steps between greedy evaluations')
+    eval_episodes: int = _f(100, 'episodes per evaluation (fixed seeds, as in the paper)')
+    checkpoint_every: int = _f(100_000, 'env steps between resumable checkpoints')
+    out_dir: str = _f('', 'run folder (default runs/<scenario>-<observation>-s<seed>)')
+    torch_threads: int = _f(1, 'torch CPU threads (small networks run best on one)')
+    progress: bool = _f(True, 'show a progress bar')
+
+    def __post_init__(self):
+        if not self.env_id and self.scenario not in ENV_IDS:
+            raise ValueError(f'TrainConfig.scenario must be one of {sorted(ENV_IDS)}, '
+                             f'got {self.scenario!r}')
+        if self.observation not in ('full', 'limited', 'grid'):
+            raise ValueError(f"TrainConfig.observation must be 'full', 'limited' or 'grid', "
+                             f'got {self.observation!r}')
+        for name in ('total_steps', 'num_envs', 'epsilon_steps', 'target_update_steps',
+                     'batch_size', 'buffer_size', 'train_every', 'eval_every',
+                     'eval_episodes', 'checkpoint_every', 'torch_threads'):
+            if getattr(self, name) < 1:
+                raise ValueError(f'TrainConfig.{name} must be >= 1, got {getattr(self, name)}')
+        for name in ('epsilon_start', 'epsilon_end'):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f'TrainConfig.{name} must be in [0, 1]')
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f'TrainConfig.gamma must be in (0, 1], got {self.gamma}')
+        if self.learning_rate <= 0 or self.reward_scale <= 0 or self.max_grad_norm <= 0:
+            raise ValueError('TrainConfig.learning_rate, reward_scale and max_grad_norm '
+                             'must be > 0')
+        if not self.out_dir:
+            name = self.env_id.replace('/', '_') if self.env_id else self.scenario
+            self.out_dir = f'runs/{name}-{self.observation}-s{self.seed}'
+
+    def as_dict(self):
+        """The configuration as a plain dict (what checkpoints carry)."""
+        return dataclasses.asdict(self)
+
+
+PRESETS = {
+    'paper': {},
+    'fast': {'target_update_steps': 2_000, 'eval_every': 10_000},
+}
+"""Named sets of TrainConfig overrides. ``paper`` is Table II. ``fast`` syncs the target network
+every 2,000 instead of 20,000 env steps: with 16 environments and one update per 16 env steps,
+Table II's interval leaves too few syncs for the completion bonus, ~150 steps away, to reach
+the decision to overtake within a few minutes of training (docs/paper_conformance.md)."""
+
+
+def epsilon_at(step, config):
+    """Linear exploration schedule: epsilon_start to epsilon_end over epsilon_steps."""
+    frac = min(step / config.epsilon_steps, 1.0)
+    return config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
+
+
+class ReplayBuffer:
+    """A preallocated ring buffer of transitions (numpy), sampled uniformly."""
+
+    def __init__(self, capacity, obs_shape):
+        self.capacity = int(capacity)
+        self.obs = np.zeros((self.capacity, *obs_shape), dtype=np.float32)
+        self.next_obs = np.zeros((self.capacity, *obs_shape), dtype=np.float32)
+        self.actions = np.zeros(self.capacity, dtype=np.int64)
+        self.rewards = np.zeros(self.capacity, dtype=np.float32)
+        self.dones = np.zeros(self.capacity, dtype=np.float32)
+        self.pos = 0
+        self.size = 0
+
+    def add(self, obs, actions, rewards, next_obs, dones):
+        """Append a batch of transitions, overwriting the oldest when full."""
+        n = len(actions)
+        idx = (self.pos + np.arange(n)) % self.capacity
+        self.obs[idx] = obs
+        self.next_obs[idx] = next_obs
+        self.actions[idx] = actions
+        self.rewards[idx] = rewards
+        self.dones[idx] = dones
+        self.pos = int((self.pos + n) % self.capacity)
+        self.size = int(min(self.size + n, self.capacity))
+
+    def sample(self, batch_size, rng):
+        """A uniform minibatch as torch tensors (obs, actions, rewards, next_obs, dones)."""
+        idx = rng.integers(0, self.size, batch_size)
+        return (torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
+                torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
+                torch.from_numpy(self.dones[idx]))
+
+    def state(self):
+        """Arrays to save (only the filled part)."""
+        n = self.size
+        return {'obs': self.obs[:n], 'next_obs': self.next_obs[:n],
+                'actions': self.actions[:n], 'rewards': self.rewards[:n],
+                'dones': self.dones[:n], 'pos': np.array(self.pos)}
+
+    def load_state(self, state):
+        """Restore from :meth:`state` output."""
+        n = len(state['actions'])
+        for key in ('obs', 'next_obs', 'actions', 'rewards', 'dones'):
+            getattr(self, key)[:n] = state[key]
+        self.size = n
+        self.pos = int(state['pos'])
+
+
+def td_target(online, target, rewards, next_obs, dones, gamma, double=True):
+    """The bootstrapped TD target r + gamma (1 - done) Q_T(s', a*).
+
+    Double DQN (van Hasselt et al.): the online network picks a* = argmax_a Q_M(s', a), the
+    target network evaluates it, which removes the max operator's overestimation. Without
+    ``double``, a* = argmax_a Q_T(s', a) (the original DQN target).
+    """
+    with torch.no_grad():
+        next_q = target(next_obs)
+        if double:
+            best = online(next_obs).argmax(dim=1, keepdim=True)
+        else:
+            best = next_q.argmax(dim=1, keepdim=True)
+        return rewards + gamma * (1.0 - dones) * next_q.gather(1, best).squeeze(1)
+
+
+def td_update(online, target, optimizer, batch, gamma, double, max_grad_norm):
+    """One gradient step on a minibatch; returns (TD loss, mean Q)."""
+    obs, actions, rewards, next_obs, dones = batch
+    y = td_target(online, target, rewards, next_obs, dones, gamma, double)
+    q = online(obs).gather(1, actions[:, None]).squeeze(1)
+    # Huber loss: less sensitive to the large completion bonus and collision penalty.
+    loss = F.smooth_l1_loss(q, y)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(online.parameters(), max_grad_norm)
+    optimizer.step()
+    return float(loss.detach()), float(q.detach().mean())
+
+
+def make_envs(config):
+    """The training environments: the compiled batch, or any Gymnasium env id."""
+    if config.env_id:
+        envs = gym.make_vec(config.env_id, num_envs=config.num_envs, vectorization_mode='sync',
+                            vector_kwargs={'autoreset_mode': gym.vector.AutoresetMode.SAME_STEP})
+    else:
+        envs = gym.make_vec(ENV_IDS[config.scenario], num_envs=config.num_envs,
+                            vectorization_mode='vector_entry_point',
+                            observation=config.observation)
+    if not isinstance(envs.single_observation_space, gym.spaces.Box):
+        raise ValueError(f'{config.env_id}: the observation space must be a Box, got '
+                         f'{envs.single_observation_space}')
+    if not isinstance(envs.single_action_space, gym.spaces.Discrete):
+        raise ValueError(f'{config.env_id}: the action space must be Discrete, got '
+                         f'{envs.single_action_space}')
+    return envs
+
+
+def evaluate_generic(policy, env_id, n_episodes, seed_base=EVAL_SEED_BASE):
+    """Mean greedy return of ``policy`` over ``n_episodes`` of any Gymnasium env."""
+    env = gym.make(env_id)
+    returns = []
+    for k in range(n_episodes):
+        obs, _ = env.reset(seed=seed_base + k)
+        done, total = False, 0.0
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(int(policy.act(obs[None])[0]))
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    return {'episodes': n_episodes, 'mean_return': float(np.mean(returns))}
+
+
+class _StopRequest:
+    """Turns SIGINT/SIGTERM into a flag the loop checks, so that it can save first."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.requested:                       # a second Ctrl-C stops at once
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+
+
+def _save_run(path, step, online, target, optimizer, buffer, envs, obs, rng, extra):
+    """Write a resumable checkpoint folder (atomically: a temp folder renamed at the end)."""
+    tmp = path.with_name(path.name + '.tmp')
+    tmp.mkdir(parents=True, exist_ok=True)
+    torch.save({'online': online.state_dict(), 'target': target.state_dict(),
+                'optimizer': optimizer.state_dict(), 'torch_rng': torch.get_rng_state()},
+               tmp / 'learner.pt')
+    np.savez(tmp / 'buffer.npz', **buffer.state())
+    arrays = {'obs': obs}
+    core = getattr(envs.unwrapped, 'core', None)
+    if core is not None:
+        arrays.update({f'env_{k}': v for k, v in core.get_state().items()})
+    np.savez(tmp / 'envs.npz', **arrays)
+    state = {'step': step, 'rng': rng.bit_generator.state, **extra}
+    (tmp / 'state.json').write_text(json.dumps(state, default=float))
+    if path.exists():
+        old = path.with_name(path.name + '.old')
+        path.replace(old)
+        tmp.replace(path)
+        for f in old.iterdir():
+            f.unlink()
+        old.rmdir()
+    else:
+        tmp.replace(path)
+
+
+def train(config):
+    """Run (or resume) one training run; returns the best evaluation figures."""
+    out = pathlib.Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(config.torch_threads)
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    envs = make_envs(config)
+    obs_shape = envs.single_observation_space.shape
+    spec = NetworkSpec(obs_shape, int(envs.single_action_space.n), config.hidden_units,
+                       config.hidden_layers, config.dueling)
+    online, target = QNetwork(spec), QNetwork(spec)
+    target.load_state_dict(online.state_dict())
+    # The fused Adam kernel: one call per step instead of a dozen per parameter tensor.
+    optimizer = torch.optim.Adam(online.parameters(), lr=config.learning_rate, fused=True)
+    buffer = ReplayBuffer(config.buffer_size, obs_shape)
+    seeds = train_seeds(config.seed, config.num_envs)
+    obs, _ = envs.reset(seed=seeds)
+    step, best_key, best, last_eval, updates, syncs = 0, None, None, {}, 0, 0
+    resume_dir = out / 'checkpoint'
+    if (resume_dir / 'state.json').exists():
+        state, obs = _load_run(resume_dir, online, target, optimizer, buffer, envs, rng)
+        step, updates, syncs = state['step'], state['updates'], state['syncs']
+        best_key = tuple(state['best_key']) if state.get('best_key') is not None else None
+        best, last_eval = state.get('best'), state.get('last_eval') or {}
+        print(f'highway-train: resumed {out} at step {step:,}')
+    (out / 'config.yaml').write_text(yaml.safe_dump(config.as_dict(), sort_keys=False))
+    log_path = out / 'progress.csv'
+    columns = ['step', 'wall_s', 'charts/episodic_return', 'charts/episodic_speed_mps',
+               'eval/completion_pct', 'eval/collision_pct', 'eval/mean_speed_mps',
+               'eval/mean_return', 'losses/td_loss', 'losses/q_values', 'charts/epsilon',
+               'charts/sps']
+    new_log = not log_path.exists() or step == 0
+    log_file = open(log_path, 'w' if new_log else 'a', newline='')
+    log = csv.DictWriter(log_file, fieldnames=columns)
+    if new_log:
+        log.writeheader()
+    writer = _tensorboard(out)
+    policy = Policy(online)
+    recent_returns, recent_speeds, losses, qs = [], [], [], []
+    start, start_step = time.perf_counter(), step
+    bar = _progress(config, step)
+    next_eval = (step // config.eval_every + 1) * config.eval_every
+    next_ckpt = (step // config.checkpoint_every + 1) * config.checkpoint_every
+    n = config.num_envs
+    with _StopRequest() as stop:
+        while step < config.total_steps and not stop.requested:
+            # 1. Act epsilon-greedily on every environment.
+            epsilon = epsilon_at(step, config)
+            with torch.no_grad():
+                q = online(torch.from_numpy(np.asarray(obs, dtype=np.float32))).numpy()
+            actions = epsilon_greedy(q, epsilon, rng)
+            # 2. Step; a finished episode's last observation comes in info (same-step reset).
+            next_obs, rewards, terminated, truncated, info = envs.step(actions)
+            real_next = next_obs
+            if '_final_obs' in info and np.any(info['_final_obs']):
+                real_next = next_obs.copy()
+                mask = info['_final_obs']
+                real_next[mask] = np.stack(list(info['final_obs'][mask]))
+            # Truncation (the time limit) is not a terminal state: it bootstraps.
+            buffer.add(obs, actions, rewards * config.reward_scale, real_next, terminated)
+            obs = next_obs
+            step += n
+            if 'episode' in info:
+                mask = info['_episode']
+                recent_returns += list(np.asarray(info['episode']['r'])[mask])
+                if 'v' in info['episode']:
+                    recent_speeds += list(np.asarray(info['episode']['v'])[mask])
+            # 3. Learn: one TD update per train_every env steps, target sync periodically.
+            if step >= config.learning_starts:
+                while updates < (step - config.learning_starts) // config.train_every + 1:
+                    batch = buffer.sample(config.batch_size, rng)
+                    loss, q_mean = td_update(online, target, optimizer, batch, config.gamma,
+                                             config.double, config.max_grad_norm)
+                    losses.append(loss)
+                    qs.append(q_mean)
+                    updates += 1
+                if step // config.target_update_steps > syncs:
+                    target.load_state_dict(online.state_dict())
+                    syncs = step // config.target_update_steps
+            # 4. Evaluate, log, checkpoint.
+            if step >= next_eval or step >= config.total_steps:
+                next_eval += config.eval_every
+                result = _evaluate(policy, config)
+                last_eval = result
+                key = selection_key(result)
+                if best_key is None or key > best_key:
+                    best_key, best = key, dict(result, step=step)
+                    save_checkpoint(out / 'best.safetensors', online,
+                                    {'config': config.as_dict(), 'eval': best})
+                elapsed = time.perf_counter() - start
+                row = {'step': step, 'wall_s': round(elapsed, 2),
+                       'charts/episodic_return': _mean(recent_returns),
+                       'charts/episodic_speed_mps': _mean(recent_speeds),
+                       'eval/completion_pct': result.get('completion_pct'),
+                       'eval/collision_pct': result.get('collision_pct'),
+                       'eval/mean_speed_mps': result.get('mean_speed_mps'),
+                       'eval/mean_return': result.get('mean_return'),
+                       'losses/td_loss': _mean(losses), 'losses/q_values': _mean(qs),
+                       'charts/epsilon': epsilon,
+                       'charts/sps': round((step - start_step) / max(elapsed, 1e-9), 1)}
+                log.writerow(row)
+                log_file.flush()
+                if writer is not None:
+                    for key_name, value in row.items():
+                        if key_name != 'step' and value is not None:
+                            writer.add_scalar(key_name, value, step)
+                recent_returns, recent_speeds, losses, qs = [], [], [], []
+                if bar is not None:
+                    bar.set_postfix(_postfix(result, row['charts/sps']))
+            if step >= next_ckpt:
+                next_ckpt += config.checkpoint_every
+                _save_run(resume_dir, step, online, target, optimizer, buffer, envs, obs, rng,
+                          {'best_key': best_key, 'best': best, 'last_eval': last_eval,
+                           'updates': updates, 'syncs': syncs})
+            if bar is not None:
+                bar.update(n)
+        _save_run(resume_dir, step, online, target, optimizer, buffer, envs, obs, rng,
+                  {'best_key': best_key, 'best': best, 'last_eval': last_eval,
+                   'updates': updates, 'syncs': syncs})
+    save_checkpoint(out / 'final.safetensors', online,
+                    {'config': config.as_dict(), 'eval': dict(last_eval, step=step)})
+    if bar is not None:
+        bar.close()
+    log_file.close()
+    if writer is not None:
+        writer.close()
+    if stop.requested:
+        print(f'highway-train: stopped at step {step:,}; resume with the same command')
+    return best
+
+
+def _load_run(path, online, target, optimizer, buffer, envs, rng):
+    learner = torch.load(path / 'learner.pt', weights_only=True)
+    online.load_state_dict(learner['online'])
+    target.load_state_dict(learner['target'])
+    optimizer.load_state_dict(learner['optimizer'])
+    torch.set_rng_state(learner['torch_rng'])
+    with np.load(path / 'buffer.npz') as data:
+        buffer.load_state({k: data[k] for k in data.files})
+    with np.load(path / 'envs.npz') as data:
+        obs = data['obs']
+        core = getattr(envs.unwrapped, 'core', None)
+        if core is not None:
+            core.set_state({k[4:]: data[k] for k in data.files if k.startswith('env_')})
+    state = json.loads((path / 'state.json').read_text())
+    rng.bit_generator.state = state['rng']
+    return state, obs
+
+
+def _evaluate(policy, config):
+    if config.env_id:
+        return evaluate_generic(policy, config.env_id, config.eval_episodes)
+    result, _ = evaluate_policy(policy, config.scenario, config.observation,
+                                config.eval_episodes)
+    return result.as_dict()
+
+
+def _mean(values):
+    return round(float(np.mean(values)), 4) if values else None
+
+
+def _postfix(result, sps):
+    if 'completion_pct' in result:
+        return {'done%': f"{result['completion_pct']:.0f}",
+                'crash%': f"{result['collision_pct']:.0f}",
+                'v': f"{result['mean_speed_mps']:.1f}", 'sps': f'{sps:,.0f}'}
+    return {'return': f"{result['mean_return']:.1f}", 'sps': f'{sps:,.0f}'}
+
+
+def _progress(config, step):
+    if not config.progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=config.total_steps, initial=step, unit='step', unit_scale=True,
+                dynamic_ncols=True, desc=pathlib.Path(config.out_dir).name)
+
+
+def _tensorboard(out):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:                      # tensorboard not installed: CSV only
+        return None
+    return SummaryWriter(str(out / 'tb'))
+
+
+def config_from_args(argv=None, prog='highway-train'):
+    """Build a :class:`TrainConfig` from the command line (and an optional YAML file)."""
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--config', type=pathlib.Path,
+                        help='YAML file of TrainConfig fields (command-line flags win)')
+    parser.add_argument('--preset', choices=sorted(PRESETS), default='paper',
+                        help='named overrides applied before --config and the flags: '
+                             + '; '.join(f'{k}: {v or "Table II"}' for k, v in PRESETS.items()))
+    for f in dataclasses.fields(TrainConfig):
+        flag = '--' + f.name.replace('_', '-')
+        kind = type(f.default)
+        if kind is bool:
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
+                                help=f"{f.metadata['help']} (default: {f.default})")
+        else:
+            parser.add_argument(flag, type=kind, default=None,
+                                help=f"{f.metadata['help']} (default: {f.default!r})")
+    args = parser.parse_args(argv)
+    values = dict(PRESETS[args.preset])
+    if args.config is not None:
+        loaded = yaml.safe_load(args.config.read_text()) or {}
+        known = {f.name for f in dataclasses.fields(TrainConfig)}
+        unknown = sorted(set(loaded) - known)
+        if unknown:
+            parser.error(f'{args.config}: unknown TrainConfig fields {unknown}')
+        values.update(loaded)
+    values.update({k: v for k, v in vars(args).items()
+                   if v is not None and k not in ('config', 'preset')})
+    try:
+        return TrainConfig(**values)
+    except (TypeError, ValueError) as exc:
+        parser.error(str(exc))
+
+
+def main(argv=None):
+    """Entry point of ``highway-train``."""
+    config = config_from_args(argv)
+    best = train(config)
+    print(f'highway-train: best evaluation {json.dumps(best)}')
+    print(f'highway-train: policy in {pathlib.Path(config.out_dir) / "best.safetensors"}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

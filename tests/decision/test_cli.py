@@ -1,0 +1,69 @@
+"""The command-line tools as a user runs them: help, errors, outputs."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from decision_node.agent import NetworkSpec, QNetwork, save_checkpoint
+
+BIN = os.path.dirname(sys.executable)
+
+
+def run(tool, *args, timeout=300):
+    return subprocess.run([os.path.join(BIN, tool), *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize('tool', ['highway-demo', 'highway-train', 'highway-evaluate',
+                                  'highway-reproduce'])
+def test_help(tool):
+    result = run(tool, '--help')
+    assert result.returncode == 0 and 'usage' in result.stdout
+
+
+def test_evaluate_a_checkpoint_and_write_json(tmp_path):
+    torch.manual_seed(0)
+    path = tmp_path / 'p.safetensors'
+    save_checkpoint(path, QNetwork(NetworkSpec((13,), 11)),
+                    {'config': {'scenario': 'overtake', 'observation': 'limited'}})
+    result = run('highway-evaluate', path, path, '--episodes', 5, '--json', tmp_path / 'r.json')
+    assert result.returncode == 0, result.stderr
+    assert 'mean across policies' in result.stdout
+    rows = json.loads((tmp_path / 'r.json').read_text())
+    assert len(rows) == 2 and rows[0] == rows[1] and rows[0]['episodes'] == 5
+
+
+def test_evaluate_rejects_bad_files_in_one_line(tmp_path):
+    bad = tmp_path / 'bad.safetensors'
+    bad.write_bytes(b'\x00' * 100)
+    result = run('highway-evaluate', bad)
+    assert result.returncode == 2
+    assert result.stderr.count('\n') == 1 and 'bad.safetensors' in result.stderr
+    assert 'Traceback' not in result.stderr
+    result = run('highway-evaluate', 'no-such-policy')
+    assert result.returncode == 2 and 'neither a checkpoint' in result.stderr
+
+
+def test_evaluate_scenario_overrides(tmp_path):
+    path = tmp_path / 'p.safetensors'
+    save_checkpoint(path, QNetwork(NetworkSpec((13,), 11)),
+                    {'config': {'scenario': 'overtake', 'observation': 'full'}})
+    (tmp_path / 'variant.yaml').write_text('max_duration_s: 4.0\n')
+    result = run('highway-evaluate', path, '--episodes', 3, '--scenario-config',
+                 tmp_path / 'variant.yaml', '--json', tmp_path / 'r.json')
+    assert result.returncode == 0, result.stderr
+    assert json.loads((tmp_path / 'r.json').read_text())[0]['mean_length_steps'] <= 20
+    (tmp_path / 'wrong.yaml').write_text('lanes: 3\n')
+    result = run('highway-evaluate', path, '--scenario-config', tmp_path / 'wrong.yaml')
+    assert result.returncode == 2 and "unknown ScenarioParams field 'lanes'" in result.stderr
+
+
+def test_demo_writes_a_filmstrip(tmp_path):
+    result = run('highway-demo', '--episodes', 2, '--scenario', 'overtake', '--out', tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert 'summary: completed' in result.stdout
+    png = tmp_path / 'overtake_episode.png'
+    assert png.exists() and png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'

@@ -1,0 +1,137 @@
+"""The trainer: schedule, buffer, the double-DQN target, learning, resume, CLI."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from decision_node.agent import NetworkSpec, Policy, QNetwork, load_checkpoint
+from decision_node.train import (ReplayBuffer, TrainConfig, config_from_args, epsilon_at,
+                                 td_target, train)
+
+
+class Fixed(torch.nn.Module):
+    """A 'network' that returns given Q-values whatever the input."""
+
+    def __init__(self, q):
+        super().__init__()
+        self.q = torch.tensor(q, dtype=torch.float32)
+
+    def forward(self, obs):
+        return self.q
+
+
+def test_double_dqn_target_by_hand():
+    online = Fixed([[1.0, 5.0, 2.0], [3.0, 0.0, 4.0]])      # picks a* = 1 and 2
+    target = Fixed([[10.0, 20.0, 30.0], [40.0, 50.0, 60.0]])
+    rewards = torch.tensor([1.0, 2.0])
+    dones = torch.tensor([0.0, 1.0])
+    y = td_target(online, target, rewards, torch.zeros(2, 1), dones, gamma=0.9, double=True)
+    torch.testing.assert_close(y, torch.tensor([1.0 + 0.9 * 20.0, 2.0]))
+    # The plain DQN target takes the target network's own maximum.
+    y = td_target(online, target, rewards, torch.zeros(2, 1), dones, gamma=0.9, double=False)
+    torch.testing.assert_close(y, torch.tensor([1.0 + 0.9 * 30.0, 2.0]))
+
+
+def test_epsilon_schedule_is_table_ii():
+    config = TrainConfig()
+    assert epsilon_at(0, config) == 1.0
+    assert epsilon_at(75_000, config) == pytest.approx(0.55)
+    assert epsilon_at(150_000, config) == pytest.approx(0.1)
+    assert epsilon_at(1_000_000, config) == pytest.approx(0.1)
+    assert (config.batch_size, config.buffer_size, config.target_update_steps,
+            config.learning_rate, config.gamma, config.hidden_units,
+            config.hidden_layers) == (32, 100_000, 20_000, 1e-3, 0.99, 50, 3)
+
+
+def test_replay_buffer_wraps_around():
+    buf = ReplayBuffer(5, (2,))
+    for start in (0, 3):
+        n = 3 if start == 0 else 4
+        k = np.arange(start, start + n)
+        buf.add(np.stack([k, k], 1), k, k.astype(float), np.stack([k, k], 1) + 1, k % 2)
+    assert buf.size == 5 and buf.pos == 2
+    # Transitions 0 and 1 were overwritten by 5 and 6.
+    np.testing.assert_array_equal(buf.actions, [5, 6, 2, 3, 4])
+    np.testing.assert_array_equal(buf.next_obs[:, 0], [6, 7, 3, 4, 5])
+    obs, actions, rewards, next_obs, dones = buf.sample(64, np.random.default_rng(0))
+    assert set(actions.tolist()) <= {2, 3, 4, 5, 6}
+    torch.testing.assert_close(rewards, actions.float())
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ValueError, match='TrainConfig.batch_size'):
+        TrainConfig(batch_size=0)
+    with pytest.raises(ValueError, match='TrainConfig.observation'):
+        TrainConfig(observation='lidar')
+    with pytest.raises(SystemExit):
+        config_from_args(['--gamma', '1.5'])
+    config = config_from_args(['--preset', 'fast', '--seed', '3', '--no-dueling'])
+    assert config.target_update_steps == 2_000 and config.seed == 3 and not config.dueling
+
+
+def small(tmp_path, name, **kw):
+    values = dict(scenario='overtake', observation='limited', num_envs=4, total_steps=2_400,
+                  learning_starts=400, train_every=4, eval_every=1_200, eval_episodes=4,
+                  checkpoint_every=1_200, target_update_steps=400, epsilon_steps=1_000,
+                  buffer_size=2_000, progress=False, out_dir=str(tmp_path / name))
+    values.update(kw)
+    return TrainConfig(**values)
+
+
+def test_resume_continues_from_the_saved_step(tmp_path):
+    # An uninterrupted run and one stopped at 1,200 steps and resumed end bit-identical.
+    train(small(tmp_path, 'whole'))
+    train(small(tmp_path, 'split', total_steps=1_200))
+    state = (tmp_path / 'split' / 'checkpoint' / 'state.json').read_text()
+    assert '"step": 1200' in state
+    train(small(tmp_path, 'split'))
+    whole, _ = load_checkpoint(tmp_path / 'whole' / 'final.safetensors')
+    split, _ = load_checkpoint(tmp_path / 'split' / 'final.safetensors')
+    for (name, a), (_, b) in zip(whole.state_dict().items(), split.state_dict().items()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
+    log = (tmp_path / 'split' / 'progress.csv').read_text().splitlines()
+    assert [row.split(',')[0] for row in log[1:]] == ['1200', '2400']
+
+
+def test_same_seed_same_run(tmp_path):
+    train(small(tmp_path, 'a', total_steps=1_200))
+    train(small(tmp_path, 'b', total_steps=1_200))
+    a, _ = load_checkpoint(tmp_path / 'a' / 'final.safetensors')
+    b, _ = load_checkpoint(tmp_path / 'b' / 'final.safetensors')
+    for x, y in zip(a.parameters(), b.parameters()):
+        torch.testing.assert_close(x, y, rtol=0, atol=0)
+
+
+def greedy_return(policy, env_id, episodes=10):
+    env = gym.make(env_id)
+    total = 0.0
+    for k in range(episodes):
+        obs, _ = env.reset(seed=10_000 + k)
+        done = False
+        while not done:
+            obs, r, term, trunc, _ = env.step(int(policy.act(obs[None])[0]))
+            total += r
+            done = term or trunc
+    return total / episodes
+
+
+def test_training_improves_the_greedy_return_on_cartpole(tmp_path):
+    # Any Gymnasium env with a Box observation and Discrete actions: a short run on CartPole
+    # (random policy ~20) must clearly beat the untrained network.
+    config = TrainConfig(env_id='CartPole-v1', num_envs=4, total_steps=12_000,
+                         learning_starts=500, train_every=2, epsilon_steps=6_000,
+                         epsilon_end=0.05, target_update_steps=500, reward_scale=1.0,
+                         eval_every=3_000, eval_episodes=5, checkpoint_every=12_000,
+                         buffer_size=12_000, progress=False, out_dir=str(tmp_path / 'cp'))
+    torch.manual_seed(0)
+    before = greedy_return(Policy(QNetwork(NetworkSpec((4,), 2))), 'CartPole-v1')
+    best = train(config)
+    after = greedy_return(Policy.load(tmp_path / 'cp' / 'best.safetensors'), 'CartPole-v1')
+    assert best['mean_return'] > 100.0
+    assert after > max(2.0 * before, 100.0), (before, after)
+
+
+def test_foreign_env_spaces_are_rejected(tmp_path):
+    with pytest.raises(ValueError, match='Discrete'):
+        train(TrainConfig(env_id='MountainCarContinuous-v0', num_envs=2, total_steps=10,
+                          progress=False, out_dir=str(tmp_path / 'x')))
