@@ -159,6 +159,60 @@ def epsilon_greedy(q_values, epsilon, rng, valid=None):
     return actions
 
 
+class NumpyQ:
+    """The forward pass of a :class:`QNetwork` in numpy, for fast small-batch inference.
+
+    A torch call costs several microseconds of dispatch per operator, which dominates a
+    50-unit network; the same arithmetic in numpy answers one observation in a few tens of
+    microseconds. ``sync`` copies the current weights from the torch network.
+    """
+
+    def __init__(self, network):
+        self.spec = network.spec
+        self.sync(network)
+
+    def sync(self, network):
+        """Copy the weights of ``network`` (float32)."""
+        w = {k: v.detach().cpu().numpy().astype(np.float32)
+             for k, v in network.state_dict().items()}
+        self.conv = ([(w['encoder.net.0.weight'], w['encoder.net.0.bias']),
+                      (w['encoder.net.2.weight'], w['encoder.net.2.bias'])]
+                     if self.spec.is_grid else [])
+        self.layers = [(w[f'body.{2 * i}.weight'].T.copy(), w[f'body.{2 * i}.bias'])
+                       for i in range(self.spec.hidden_layers)]
+        if self.spec.dueling:
+            self.head = (np.concatenate([w['value.weight'], w['advantage.weight']]).T.copy(),
+                         np.concatenate([w['value.bias'], w['advantage.bias']]))
+        else:
+            self.head = (w['q.weight'].T.copy(), w['q.bias'])
+
+    @staticmethod
+    def _conv_along_road(x, weight, bias, pad):
+        """A convolution with stride (1, 2) whose kernel spans ``weight``'s rows in full."""
+        o, c, kh, kw = weight.shape
+        x = np.pad(x, ((0, 0), (0, 0), (0, 0), (pad, pad)))
+        win = np.lib.stride_tricks.sliding_window_view(x, (kh, kw), axis=(2, 3))[:, :, :, ::2]
+        b, _, h, w = win.shape[:4]
+        cols = win.transpose(0, 2, 3, 1, 4, 5).reshape(b * h * w, c * kh * kw)   # im2col
+        out = cols @ weight.reshape(o, -1).T + bias
+        return np.maximum(out, 0.0).reshape(b, h, w, o).transpose(0, 3, 1, 2)
+
+    def __call__(self, x):
+        """Q-values (B, n_actions) of a float32 batch."""
+        h = x
+        if self.conv:
+            (w1, b1), (w2, b2) = self.conv
+            h = self._conv_along_road(h, w1, b1, 2)
+            h = self._conv_along_road(h, w2, b2, 1).reshape(h.shape[0], -1)
+        for w, b in self.layers:
+            h = np.maximum(h @ w + b, 0.0)
+        out = h @ self.head[0] + self.head[1]
+        if not self.spec.dueling:
+            return out
+        adv = out[:, 1:]
+        return out[:, :1] + adv - adv.mean(axis=1, keepdims=True)
+
+
 class Policy:
     """A Q-network in evaluation mode with a numpy in, numpy out ``act``."""
 
@@ -166,17 +220,21 @@ class Policy:
         self.network = network.eval()
         self.spec = network.spec
         self.metadata = dict(metadata or {})
+        self._numpy = NumpyQ(network)
 
-    @torch.no_grad()
+    def sync(self):
+        """Refresh the numpy copy of the weights after the network was trained further."""
+        self._numpy.sync(self.network)
+
     def q_values(self, obs):
         """Q-values (B, n_actions) for observations (B, *obs_shape) or one observation."""
-        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        x = np.asarray(obs, dtype=np.float32)
         if x.shape == self.spec.obs_shape:
             x = x[None]
         if tuple(x.shape[1:]) != self.spec.obs_shape:
             raise ValueError(f'observation shape {tuple(x.shape[1:])} does not match the '
                              f'policy input {self.spec.obs_shape}')
-        return self.network(x).numpy()
+        return self._numpy(x)
 
     def act(self, obs, epsilon=0.0, rng=None, valid=None):
         """Greedy (or epsilon-greedy) actions for a batch of observations, int64 (B,)."""

@@ -317,7 +317,7 @@ def train(config):
     if new_log:
         log.writeheader()
     writer = _tensorboard(out)
-    policy = Policy(online)
+    policy = Policy(online)                # numpy copy of the online network, for acting
     recent_returns, recent_speeds, losses, qs = [], [], [], []
     start, start_step = time.perf_counter(), step
     bar = _progress(config, step)
@@ -328,9 +328,7 @@ def train(config):
         while step < config.total_steps and not stop.requested:
             # 1. Act epsilon-greedily on every environment.
             epsilon = epsilon_at(step, config)
-            with torch.no_grad():
-                q = online(torch.from_numpy(np.asarray(obs, dtype=np.float32))).numpy()
-            actions = epsilon_greedy(q, epsilon, rng)
+            actions = epsilon_greedy(policy.q_values(obs), epsilon, rng)
             # 2. Step; a finished episode's last observation comes in info (same-step reset).
             next_obs, rewards, terminated, truncated, info = envs.step(actions)
             real_next = next_obs
@@ -356,6 +354,7 @@ def train(config):
                     losses.append(loss)
                     qs.append(q_mean)
                     updates += 1
+                    policy.sync()          # act (and evaluate) with the current weights
                 if step // config.target_update_steps > syncs:
                     target.load_state_dict(online.state_dict())
                     syncs = step // config.target_update_steps

@@ -134,3 +134,22 @@ def test_policy_checks_the_observation_shape():
     policy = Policy(QNetwork(NetworkSpec((13,), 11)))
     with pytest.raises(ValueError, match='does not match'):
         policy.act(np.zeros((2, 25), dtype=np.float32))
+
+
+@pytest.mark.parametrize('shape', [(13,), (25,), (2, 2, 61)])
+@pytest.mark.parametrize('dueling', [True, False])
+def test_numpy_inference_matches_torch(shape, dueling):
+    torch.manual_seed(2)
+    net = QNetwork(NetworkSpec(shape, 11, dueling=dueling))
+    policy = Policy(net)
+    x = np.random.default_rng(0).standard_normal((9, *shape)).astype(np.float32)
+    with torch.no_grad():
+        expected = net(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(policy.q_values(x), expected, rtol=1e-5, atol=1e-5)
+    # After training steps the numpy copy follows the network once synced.
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.1)
+        expected = net(torch.from_numpy(x)).numpy()
+    policy.sync()
+    np.testing.assert_allclose(policy.q_values(x), expected, rtol=1e-5, atol=1e-5)
