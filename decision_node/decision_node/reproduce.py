@@ -11,6 +11,7 @@
 import argparse
 import concurrent.futures
 import json
+import os
 import pathlib
 import shutil
 import subprocess
@@ -47,8 +48,11 @@ def _train_one(root, scenario, observation, seed, total_steps, extra):
            '--total-steps', str(total_steps), '--out-dir', str(out), '--no-progress', *extra]
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
+    # One BLAS/OpenMP thread per run: the runs share the cores, and numpy's threaded matmuls
+    # in two processes at once oversubscribe them (3x slower grid runs, measured).
+    env = dict(os.environ, OMP_NUM_THREADS='1', OPENBLAS_NUM_THREADS='1', MKL_NUM_THREADS='1')
     with open(out / 'train.log', 'a') as log:
-        result = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT)
+        result = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
     wall = time.perf_counter() - start
     if result.returncode != 0:
         return str(out), wall, f'failed (exit {result.returncode}, see {out / "train.log"})'
