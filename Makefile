@@ -11,7 +11,7 @@ PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xml)
 ## setup: create .venv and install the pinned dependencies and the five packages (idempotent)
 setup: $(STAMP)
 
-$(STAMP): requirements.txt $(PACKAGE_FILES)
+$(STAMP): requirements.txt requirements-runtime.txt $(PACKAGE_FILES)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt 2>&1 | grep -v 'is ignored' || true
 	$(PY) -c 'import torch, rclpy, osqp, numba, gymnasium'

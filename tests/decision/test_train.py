@@ -91,6 +91,10 @@ def test_resume_continues_from_the_saved_step(tmp_path):
         torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
     log = (tmp_path / 'split' / 'progress.csv').read_text().splitlines()
     assert [row.split(',')[0] for row in log[1:]] == ['1200', '2400']
+    assert {'charts/episodic_return', 'eval/completion_pct', 'losses/td_loss',
+            'charts/epsilon', 'charts/sps'} <= set(log[0].split(','))
+    events = list((tmp_path / 'whole' / 'tb').glob('events.out.tfevents.*'))
+    assert events and events[0].stat().st_size > 0
 
 
 def test_same_seed_same_run(tmp_path):
