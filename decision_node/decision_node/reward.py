@@ -5,7 +5,7 @@ Per decision step::
     r1 = -0.12 * a_y**2 - 2 * (v_max - v_ego) - a_x**2          (eq. 11, penalties)
     r2 = 1.375 * d_lat**2 - 6.25 * d_lat + 5                     (eq. 12, lane centring)
     r3 = -0.1 * mean((v_desired_i - v_i)**2)                     (eq. 13, do not slow others)
-    r  = r1 + r2 + r3 (+ 1000 on completion, - 1000 on a collision or leaving the road)
+    r  = r1 + r2 + r3 (+ 1000 on completion, - 5000 on a collision or leaving the road)
 
 Eq. 11 prints ``+ 0.12 * a_y**2`` while the text calls the term a penalty on lateral
 acceleration; eq. 13 prints ``-0.1 * mean(v_non**2)`` while the text says a high speed of the
@@ -51,8 +51,10 @@ class RewardParams:
     completion_bonus: float = 1000.0
     """Added on the step the scenario is completed."""
 
-    collision_penalty: float = 1000.0
-    """Subtracted on a collision or when the ego leaves the road."""
+    collision_penalty: float = 5000.0
+    """Subtracted on a collision or when the ego leaves the road. It must be worse than the
+    discounted value of any continuation (stuck at 60 km/h: about -2,800 at gamma 0.99), or a
+    crash is the better way to end an episode that is going badly."""
 
     def __post_init__(self):
         for f in fields(self):

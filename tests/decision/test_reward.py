@@ -50,7 +50,15 @@ def test_r3_penalises_slowing_the_other_cars():
 
 def test_completion_bonus_and_collision_penalty():
     assert terms(world_with(), completed=True)['bonus'] == 1000.0
-    assert terms(world_with(), crashed=True)['total'] == pytest.approx(5.0 - 1000.0)
+    assert terms(world_with(), crashed=True)['total'] == pytest.approx(5.0 - 5000.0)
+
+
+def test_a_collision_costs_more_than_any_continuation():
+    # Stuck at 60 km/h behind a slow car, the discounted value of going on is about
+    # r / (1 - gamma) = (-2 * (v_max - v) + 5) * 100: the penalty must be worse, or ending the
+    # episode in a crash is the better deal.
+    stuck = terms(world_with(v=60.0 / 3.6))['total']
+    assert stuck / (1.0 - 0.99) > -RewardParams().collision_penalty
 
 
 def test_bad_weights_name_the_field():
