@@ -102,6 +102,8 @@ class ScenarioParams:
     def __post_init__(self):
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.type is int and (isinstance(value, bool) or int(value) != value):
+                raise ValueError(f'ScenarioParams.{f.name} must be an integer, got {value!r}')
             if f.type is float and not np.isfinite(value):
                 raise ValueError(f'ScenarioParams.{f.name} must be finite, got {value!r}')
         positive = ('n_lanes', 'lane_width_m', 'v_max_mps', 'init_range_m', 'vehicle_length_m',
@@ -118,6 +120,8 @@ class ScenarioParams:
             if not 0 <= getattr(self, name) < self.n_lanes:
                 raise ValueError(f'ScenarioParams.{name} must be in [0, n_lanes), got '
                                  f'{getattr(self, name)} with n_lanes={self.n_lanes}')
+        if self.ego_v0_mps > self.v_max_mps:
+            raise ValueError('ScenarioParams.ego_v0_mps must be <= v_max_mps')
         if self.slow_v_max_mps < self.slow_v_min_mps:
             raise ValueError('ScenarioParams.slow_v_max_mps must be >= slow_v_min_mps')
         if self.oncoming_v_max_mps < self.oncoming_v_min_mps:

@@ -164,3 +164,10 @@ def test_tight_range_still_respected():
     for seed in range(20):
         x = sample_vehicles(seed, 0, p)[0]
         np.testing.assert_allclose(x, [60.0, 90.0, 120.0, 150.0, 180.0])
+
+
+@pytest.mark.parametrize('field, value', [('substeps', 1.5), ('n_slow', 1.5), ('n_lanes', True),
+                                          ('ego_v0_mps', 40.0)])
+def test_integer_fields_and_initial_speed_are_checked(field, value):
+    with pytest.raises(ValueError, match=f'ScenarioParams.{field}'):
+        ScenarioParams(**{field: value})
