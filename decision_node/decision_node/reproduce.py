@@ -41,8 +41,10 @@ def run_dir(root, scenario, observation, seed):
 
 def _train_one(root, scenario, observation, seed, total_steps, extra):
     out = run_dir(root, scenario, observation, seed)
-    if (out / 'final.safetensors').exists() and (out / 'done').exists():
+    done = out / 'done'
+    if done.exists() and json.loads(done.read_text())['total_steps'] >= total_steps:
         return str(out), 0.0, 'skipped (finished)'
+    # A shorter finished run is resumed from its checkpoint and trained on to total_steps.
     cmd = [sys.executable, '-m', 'decision_node.train', '--preset', 'fast',
            '--scenario', scenario, '--observation', observation, '--seed', str(seed),
            '--total-steps', str(total_steps), '--out-dir', str(out), '--no-progress', *extra]
