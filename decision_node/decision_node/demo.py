@@ -1,7 +1,7 @@
 """``highway-demo``: drive a few in-process episodes and show what happened.
 
 Runs the composed environment (simulator, planner, controller) with a shipped DQN policy (by
-default the limited-view agent of the scenario), a checkpoint, or the rule-based driver of
+default the scenario's one with the best test figures), a checkpoint, or the rule-based driver of
 ``baselines.py``; prints one line per episode and a summary, and writes a filmstrip of the
 first episode (one frame every ``--frame-every`` seconds, stacked top to bottom) as a PNG.
 """
@@ -16,7 +16,7 @@ from sim_node.simulator import EpisodeStatus
 
 from .baselines import RuleBasedPolicy
 from .envs import HighwayEnv
-from .evaluate import load_policy, shipped_policies
+from .evaluate import best_shipped, load_policy
 
 
 class _Driver:
@@ -91,14 +91,13 @@ def main(argv=None):
                         help='seconds between the filmstrip frames')
     parser.add_argument('--policy', default=None,
                         help="shipped policy name, checkpoint path, or 'rule' (default: the "
-                             "shipped <scenario>-limited policy, else 'rule')")
+                             "scenario's shipped policy with the best test figures)")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error('--episodes must be >= 1')
     name = args.policy
     if name is None:
-        name = f'{args.scenario}-limited'
-        name = name if name in shipped_policies() else 'rule'
+        name = best_shipped(args.scenario) or 'rule'
     try:
         driver = _Driver(name, args.scenario)
     except ValueError as exc:

@@ -17,7 +17,7 @@ import numpy as np
 import yaml
 
 from .agent import CheckpointError, Policy
-from .evaluation import TEST_SEED_BASE, evaluate_policy
+from .evaluation import TEST_SEED_BASE, evaluate_policy, selection_key
 
 POLICY_DIR = pathlib.Path(__file__).resolve().parent / 'policies'
 """Where the shipped policies live: ``<scenario>-<observation>.safetensors`` + ``.json``."""
@@ -26,6 +26,19 @@ POLICY_DIR = pathlib.Path(__file__).resolve().parent / 'policies'
 def shipped_policies():
     """Names of the shipped policies."""
     return sorted(p.stem for p in POLICY_DIR.glob('*.safetensors'))
+
+
+def best_shipped(scenario):
+    """Name of the shipped policy of ``scenario`` with the best documented test figures."""
+    best, best_key = None, None
+    for name in shipped_policies():
+        sidecar = json.loads((POLICY_DIR / f'{name}.json').read_text())
+        if sidecar.get('scenario') != scenario:
+            continue
+        key = selection_key(sidecar['test'])
+        if best_key is None or key > best_key:
+            best, best_key = name, key
+    return best
 
 
 def resolve_policy(name_or_path):

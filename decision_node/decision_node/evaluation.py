@@ -51,14 +51,17 @@ class EvalResult:
 def selection_key(result):
     """Order of evaluation results for best-checkpoint selection (larger is better).
 
-    The paper selects on completed episodes, average velocity and reward: completion first,
-    then fewer collisions, then speed, then reward. ``result`` is an :class:`EvalResult` dict;
-    a dict with only ``mean_return`` (any Gymnasium env) is ordered by it.
+    The paper selects on completed episodes, average velocity and reward. A collision is
+    worse than a time-out, so the first key is completions minus collisions (a checkpoint
+    that completes 72 % and crashes in 26 % ranks below one at 68 % and 9 %), then fewer
+    collisions, then speed, then reward. ``result`` is an :class:`EvalResult` dict; a dict
+    with only ``mean_return`` (any Gymnasium env) is ordered by it.
     """
     if 'completion_pct' not in result:
         return (result['mean_return'],)
-    return (round(result['completion_pct'], 6), -round(result['collision_pct'], 6),
-            round(result['mean_speed_mps'], 3), result['mean_return'])
+    return (round(result['completion_pct'] - result['collision_pct'], 6),
+            -round(result['collision_pct'], 6), round(result['mean_speed_mps'], 3),
+            result['mean_return'])
 
 
 def run_episodes(act, scenario, observation, seeds, scenario_overrides=None, **env_kwargs):

@@ -22,6 +22,12 @@ SCENARIOS = ('overtake', 'oncoming')
 OBSERVATIONS = ('full', 'limited', 'grid')
 SEEDS = (0, 1, 2)
 
+SCENARIO_FLAGS = {'overtake': [], 'oncoming': ['--reward-scale', '0.001']}
+"""Per-scenario training flags on top of ``--preset fast``. Oncoming runs scale rewards by
+0.001 instead of 0.01: with 0.01 the -5000 collision penalty is -50 in the Huber loss's linear
+region, which damps exactly the rare large errors that teach the agent to wait for a gap
+(docs/paper_conformance.md has the measurements)."""
+
 PAPER_TABLE_III = {  # overtake: completion %, avg reward, avg velocity m/s; best (mean)
     'full': ('100 (73.66)', '-857 (-4639)', '31.97 (29.97)'),
     'limited': ('100 (100)', '-1022 (.1432)', '31.88 (31.26)'),
@@ -69,8 +75,8 @@ def cmd_run(args):
           f'{args.workers} at a time, into {args.root}')
     failed = 0
     with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futures = [pool.submit(_train_one, args.root, s, o, seed, args.total_steps, [])
-                   for s, o, seed in jobs]
+        futures = [pool.submit(_train_one, args.root, s, o, seed, args.total_steps,
+                               SCENARIO_FLAGS[s]) for s, o, seed in jobs]
         for k, fut in enumerate(concurrent.futures.as_completed(futures), 1):
             out, wall, status = fut.result()
             failed += status.startswith('failed')

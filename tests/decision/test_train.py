@@ -139,3 +139,15 @@ def test_foreign_env_spaces_are_rejected(tmp_path):
     with pytest.raises(ValueError, match='Discrete'):
         train(TrainConfig(env_id='MountainCarContinuous-v0', num_envs=2, total_steps=10,
                           progress=False, out_dir=str(tmp_path / 'x')))
+
+
+def test_selection_prefers_safe_checkpoints():
+    from decision_node.evaluation import selection_key
+
+    def result(done, crash, v=30.0, r=0.0):
+        return {'completion_pct': done, 'collision_pct': crash, 'mean_speed_mps': v,
+                'mean_return': r}
+
+    assert selection_key(result(68, 9)) > selection_key(result(72, 26))
+    assert selection_key(result(100, 0, 31.0)) > selection_key(result(100, 0, 30.0))
+    assert selection_key(result(90, 5)) > selection_key(result(95, 10))
