@@ -220,28 +220,38 @@ class Policy:
         self.network = network.eval()
         self.spec = network.spec
         self.metadata = dict(metadata or {})
-        self._numpy = NumpyQ(network)
+        self._numpy = None if self.spec.is_grid else NumpyQ(network)
 
     def sync(self):
         """Refresh the numpy copy of the weights after the network was trained further."""
-        self._numpy.sync(self.network)
+        if self._numpy is not None:
+            self._numpy.sync(self.network)
 
     def q_values(self, obs):
-        """Q-values (B, n_actions) for observations (B, *obs_shape) or one observation."""
+        """Q-values (B, n_actions) for observations (B, *obs_shape) or one observation.
+
+        Vector observations go through the numpy copy of the network (a few numpy calls);
+        the grid goes through torch, whose convolutions beat an im2col in numpy.
+        """
         x = np.asarray(obs, dtype=np.float32)
         if x.shape == self.spec.obs_shape:
             x = x[None]
-        if tuple(x.shape[1:]) != self.spec.obs_shape:
-            raise ValueError(f'observation shape {tuple(x.shape[1:])} does not match the '
+        if x.shape[1:] != self.spec.obs_shape:
+            raise ValueError(f'observation shape {x.shape[1:]} does not match the '
                              f'policy input {self.spec.obs_shape}')
+        if self.spec.is_grid:
+            with torch.no_grad():
+                return self.network(torch.from_numpy(x)).numpy()
         return self._numpy(x)
 
     def act(self, obs, epsilon=0.0, rng=None, valid=None):
         """Greedy (or epsilon-greedy) actions for a batch of observations, int64 (B,)."""
         q = self.q_values(obs)
+        if epsilon == 0.0 and valid is None:
+            return q.argmax(axis=1)
         if epsilon > 0.0 and rng is None:
             raise ValueError('epsilon > 0 needs a numpy Generator rng')
-        return epsilon_greedy(q, epsilon, rng or np.random.default_rng(0), valid)
+        return epsilon_greedy(q, epsilon, rng, valid)
 
     @classmethod
     def load(cls, path):

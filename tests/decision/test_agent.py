@@ -6,7 +6,7 @@ import pickle
 import numpy as np
 import pytest
 import torch
-from decision_node.agent import (CheckpointError, NetworkSpec, Policy, QNetwork,
+from decision_node.agent import (CheckpointError, NetworkSpec, NumpyQ, Policy, QNetwork,
                                  epsilon_greedy, load_checkpoint, save_checkpoint)
 from decision_node.envs import HighwayEnv
 from safetensors.torch import save_file
@@ -142,6 +142,9 @@ def test_numpy_inference_matches_torch(shape, dueling):
     torch.manual_seed(2)
     net = QNetwork(NetworkSpec(shape, 11, dueling=dueling))
     policy = Policy(net)
+    np.testing.assert_allclose(
+        NumpyQ(net)(np.ones((2, *shape), dtype=np.float32)),
+        net(torch.ones(2, *shape)).detach().numpy(), rtol=1e-5, atol=1e-5)
     x = np.random.default_rng(0).standard_normal((9, *shape)).astype(np.float32)
     with torch.no_grad():
         expected = net(torch.from_numpy(x)).numpy()
