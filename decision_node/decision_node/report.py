@@ -223,7 +223,9 @@ def _markdown(args, results, best, curves, paper_iii, paper_iv):
     lines = ['# Results', '',
              'Produced by `make reproduce` (`highway-reproduce run`, then `report`). Every agent '
              'is the best checkpoint of its run, selected on 100 fixed evaluation episodes '
-             'during training (completion, then collisions, speed, reward), then tested on 100 '
+             'during training (completions minus collisions, then collisions, speed, reward; '
+             'the overtake runs were selected with an earlier key, completion first), then '
+             'tested on 100 '
              f'fresh episodes (seeds {TEST_SEED_BASE} + 0..99) that no run saw. In the tables '
              'the first figure is the best of the 3 seeds, the mean across seeds is in '
              "brackets, as in the paper. Ours and the paper's are not the same simulator or "
@@ -253,6 +255,17 @@ def _markdown(args, results, best, curves, paper_iii, paper_iv):
             lines.append(f'| {OBS_LABEL[obs]} | ' + ' | '.join(ours) + ' | '
                          + ' | '.join(paper[obs]) + ' |')
         lines += ['', f'![training, {scenario}](figures/training_{scenario}.png)', '']
+        if scenario == 'oncoming':
+            lines += ["**Not solved.** No oncoming agent reaches the paper's 100 % completion "
+                      'and 0 % collisions after 400,000 env steps; the evaluations oscillate '
+                      'strongly (figure). With the 150 m limited view an oncoming car closing '
+                      'at 40-56 m/s is visible 3-4 s before it arrives, less than a pass takes, '
+                      'so this scenario cannot be driven safely from that view alone; the full '
+                      'list sees every car but its agents learned to wait for gaps only in part. '
+                      'A hand-written rule with the full world state completes 96 % with '
+                      '0.3 % collisions (`decision_node/baselines.py`), so the scenario is '
+                      'solvable. The runs with a collision penalty of 1000 (the first choice) '
+                      'collided far more often: see `docs/paper_conformance.md`.', '']
     lines += ['## Every agent on the test episodes', '',
               '| scenario | observation | seed | completion % | collision % | timeout % | '
               'avg. reward | avg. velocity m/s | selected at step |', '|---|---|---:|---:|---:|'
