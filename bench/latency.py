@@ -3,7 +3,9 @@
 * Planner: one quintic QP per call, solved by OSQP (``OsqpQuinticPlanner.plan``: update the
   bounds and solve; the problem is built once) and by the closed form (``solve_quintic`` via
   ``plan_batch`` with B = 1), on targets a policy would pick from states of real episodes.
-* Policy: Q-values of one observation, numpy (what the node and the trainer use) and torch.
+* Policy: the greedy action for one observation through ``Policy.act`` (numpy for the list
+  observations, torch for the grid: what the node and the trainer use) and through the raw
+  torch module.
 
 Prints p50, p99 and max in microseconds against DESIGN.md's targets (QP solve p99 < 0.5 ms,
 policy inference < 0.1 ms). Run it on an otherwise idle machine.
@@ -84,8 +86,8 @@ def main(argv=None):
         policy = Policy(net)
         obs = np.zeros(shape, dtype=np.float32)
         timings = {}
-        for name, fn in (('numpy', lambda: policy.act(obs)),
-                         ('torch', lambda: net(torch.from_numpy(obs[None])))):
+        for name, fn in (('Policy.act', lambda: policy.act(obs)),
+                         ('torch module', lambda: net(torch.from_numpy(obs[None])))):
             with torch.no_grad():
                 for _ in range(200):
                     fn()
@@ -96,10 +98,10 @@ def main(argv=None):
                     samples.append(time.perf_counter() - t)
             timings[name] = _percentiles(samples)
             p50, p99, worst = timings[name]
-            print(f'  {label:16s} {name:6s} p50 {p50:7.1f} us  p99 {p99:7.1f} us  '
+            print(f'  {label:16s} {name:12s} p50 {p50:7.1f} us  p99 {p99:7.1f} us  '
                   f'max {worst:8.1f} us')
-        print(f'  target {label}: inference < 100 us (p50, numpy): '
-              f'{"met" if timings["numpy"][0] < 100 else "not met"}')
+        print(f'  target {label}: inference < 100 us (Policy.act, p50): '
+              f'{"met" if timings["Policy.act"][0] < 100 else "not met"}')
     return 0
 
 
