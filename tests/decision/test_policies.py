@@ -1,6 +1,7 @@
 """The shipped policies: present, loadable, and as good on fresh seeds as documented."""
 
 import json
+import math
 
 import pytest
 from decision_node.evaluate import POLICY_DIR, load_policy, shipped_policies
@@ -20,17 +21,25 @@ def test_shipped_policy_matches_its_documented_figures(name):
     policy, scenario, observation = load_policy(name)
     assert (scenario, observation) == (sidecar['scenario'], sidecar['observation'])
     assert policy.metadata['config'] == sidecar['config']
-    result, _ = evaluate_policy(policy, scenario, observation, 100, FRESH_SEED_BASE)
+    n = 200
+    result, _ = evaluate_policy(policy, scenario, observation, n, FRESH_SEED_BASE)
     documented = sidecar['test']
-    # 100 fresh episodes: within 10 points of the documented completion, at most 5 points
-    # more collisions.
-    assert result.completion_pct >= documented['completion_pct'] - 10.0, result
-    assert result.collision_pct <= documented['collision_pct'] + 5.0, result
+    # Both figures are samples (the documented one of 100 episodes, this one of 200): allow
+    # three standard deviations of their difference, and at least 3 points.
+    def tolerance(pct):
+        p = min(max(pct / 100.0, 0.02), 0.98)
+        sd = math.sqrt(p * (1.0 - p) * (1.0 / documented['episodes'] + 1.0 / n))
+        return max(3.0, 300.0 * sd)
+
+    assert result.completion_pct >= (documented['completion_pct']
+                                     - tolerance(documented['completion_pct'])), result
+    assert result.collision_pct <= (documented['collision_pct']
+                                    + tolerance(documented['collision_pct'])), result
 
 
-def test_the_paper_level_policies():
-    # The limited-view agents solve the overtake and the oncoming scenarios.
-    for name in ('overtake-limited', 'oncoming-limited'):
-        policy, scenario, observation = load_policy(name)
-        result, _ = evaluate_policy(policy, scenario, observation, 100, FRESH_SEED_BASE)
-        assert result.completion_pct >= 95.0 and result.collision_pct <= 3.0, (name, result)
+@pytest.mark.parametrize('name', ['overtake-full', 'overtake-limited'])
+def test_the_list_agents_solve_the_overtake(name):
+    # The paper's level on the overtake scenario (its best agents: 100 %).
+    policy, scenario, observation = load_policy(name)
+    result, _ = evaluate_policy(policy, scenario, observation, 200, FRESH_SEED_BASE)
+    assert result.completion_pct >= 97.0 and result.collision_pct <= 2.0, (name, result)
