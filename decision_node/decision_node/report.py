@@ -257,8 +257,9 @@ def _markdown(args, results, best, curves, paper_iii, paper_iv):
         lines += ['', f'![training, {scenario}](figures/training_{scenario}.png)', '']
         if scenario == 'oncoming':
             lines += ["**Not solved.** No oncoming agent reaches the paper's 100 % completion "
-                      'and 0 % collisions after 400,000 env steps; the evaluations oscillate '
-                      'strongly (figure). With the 150 m limited view an oncoming car closing '
+                      'and 0 % collisions on the test episodes (trained env steps per run in '
+                      'the table below); the evaluations oscillate strongly (figure). '
+                      'With the 150 m limited view an oncoming car closing '
                       'at 40-56 m/s is visible 3-4 s before it arrives, less than a pass takes, '
                       'so this scenario cannot be driven safely from that view alone; the full '
                       'list sees every car but its agents learned to wait for gaps only in part. '
@@ -267,13 +268,15 @@ def _markdown(args, results, best, curves, paper_iii, paper_iv):
                       'solvable. The runs with a collision penalty of 1000 (the first choice) '
                       'collided far more often: see `docs/paper_conformance.md`.', '']
     lines += ['## Every agent on the test episodes', '',
-              '| scenario | observation | seed | completion % | collision % | timeout % | '
-              'avg. reward | avg. velocity m/s | selected at step |', '|---|---|---:|---:|---:|'
-              '---:|---:|---:|---:|']
+              '| scenario | observation | seed | env steps trained | completion % | '
+              'collision % | timeout % | avg. reward | avg. velocity m/s | selected at step |',
+              '|---|---|---:|---:|---:|---:|---:|---:|---:|---:|']
     for (scenario, obs, seed), r in sorted(results.items()):
         t = r['test']
         step = (r['train_eval'] or {}).get('step', '')
-        lines.append(f'| {scenario} | {obs} | {seed} | {t["completion_pct"]:.0f} | '
+        done = r['folder'] / 'done'
+        trained = json.loads(done.read_text())['total_steps'] if done.exists() else ''
+        lines.append(f'| {scenario} | {obs} | {seed} | {trained:,} | {t["completion_pct"]:.0f} | '
                      f'{t["collision_pct"]:.0f} | {t["timeout_pct"]:.0f} | '
                      f'{t["mean_return"]:.0f} | {t["mean_speed_mps"]:.2f} | {step} |')
     first = []

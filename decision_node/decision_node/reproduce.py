@@ -40,6 +40,12 @@ PAPER_TABLE_IV = {  # oncoming: completion %, collision %, avg velocity m/s; bes
 }
 
 
+RUN_STEPS = {('oncoming', 'full'): 1_000_000, ('oncoming', 'limited'): 1_000_000}
+"""Env steps per run where not 400,000: the oncoming list agents were still improving at
+400,000 (the grid runs, three times slower per step, stayed at 400,000)."""
+DEFAULT_STEPS = 400_000
+
+
 def run_dir(root, scenario, observation, seed):
     """Folder of one training run."""
     return pathlib.Path(root) / f'{scenario}-{observation}-s{seed}'
@@ -71,11 +77,13 @@ def _train_one(root, scenario, observation, seed, total_steps, extra):
 def cmd_run(args):
     """Train every (scenario, observation, seed) not finished yet."""
     jobs = [(s, o, seed) for s in args.scenarios for o in args.observations for seed in args.seeds]
-    print(f'highway-reproduce: {len(jobs)} runs of {args.total_steps:,} env steps, '
-          f'{args.workers} at a time, into {args.root}')
+    steps = {(s, o): args.total_steps or RUN_STEPS.get((s, o), DEFAULT_STEPS)
+             for s, o, _ in jobs}
+    print(f'highway-reproduce: {len(jobs)} runs ({sum(steps[s, o] for s, o, _ in jobs):,} env '
+          f'steps in all), {args.workers} at a time, into {args.root}')
     failed = 0
     with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futures = [pool.submit(_train_one, args.root, s, o, seed, args.total_steps,
+        futures = [pool.submit(_train_one, args.root, s, o, seed, steps[s, o],
                                SCENARIO_FLAGS[s]) for s, o, seed in jobs]
         for k, fut in enumerate(concurrent.futures.as_completed(futures), 1):
             out, wall, status = fut.result()
@@ -97,8 +105,9 @@ def main(argv=None):
         p.add_argument('--observations', nargs='+', choices=OBSERVATIONS,
                        default=list(OBSERVATIONS))
         p.add_argument('--seeds', nargs='+', type=int, default=list(SEEDS))
-    sub.choices['run'].add_argument('--total-steps', type=int, default=400_000,
-                                    help='env steps per run')
+    sub.choices['run'].add_argument('--total-steps', type=int, default=None,
+                                    help='env steps per run (default: 400,000, and 1,000,000 '
+                                         'for the oncoming full and limited runs)')
     sub.choices['run'].add_argument('--workers', type=int, default=2,
                                     help='training processes at a time')
     report = sub.choices['report']
