@@ -8,7 +8,8 @@ paper's assumption, sec. II.D) and its longitudinal motion comes from an acceler
 The state lives in the packed arrays of :class:`~sim_node.world.WorldState`. One decision
 step of one environment is the compiled function :func:`step_env`; the batch API loops over
 environments inside compiled code, so a batch of 4096 costs one Python call, and a single
-environment is a batch of one. Python loops run only over the (rare) environments that reset.
+environment is a batch of one. Resets draw their traffic in one compiled call as well; Python
+loops only over explicitly given seeds.
 
 Collisions are checked between the ego's and each car's axis-aligned rectangle, swept over the
 substep: the relative x motion is taken as linear within it, which gives the time window in
