@@ -20,10 +20,10 @@ no ROS package.
 """
 
 import math
-from dataclasses import astuple, dataclass, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
-from planner_node.jit import kernel
+from planner_node.jit import float_fields, kernel
 from sim_node.world import EGO_LENGTH, EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X, VEH_Y
 
 
@@ -71,7 +71,7 @@ class ControllerParams:
 
     def kernel_args(self):
         """The fields as a float tuple, in declaration order, for the compiled functions."""
-        return tuple(float(v) for v in astuple(self))
+        return float_fields(self)
 
 
 @kernel

@@ -14,7 +14,6 @@ and the problem.
 """
 
 import json
-import math
 import pathlib
 from dataclasses import asdict, dataclass
 
@@ -340,8 +339,3 @@ def load_checkpoint(path):
             raise CheckpointError(f'{path}: weight {name!r} is not finite')
     network.load_state_dict(weights)
     return network, metadata
-
-
-def count_parameters(network):
-    """Number of trainable parameters."""
-    return sum(math.prod(p.shape) for p in network.parameters() if p.requires_grad)

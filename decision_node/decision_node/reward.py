@@ -16,10 +16,10 @@ the ego to the nearest lane centre [m]: r2 is +5 on a centre and negative half-w
 1.75 m).
 """
 
-from dataclasses import astuple, dataclass, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
-from planner_node.jit import kernel
+from planner_node.jit import float_fields, kernel
 from sim_node.world import EGO_AX, EGO_AY, EGO_VX, EGO_Y, VEH_VDES, VEH_VX
 
 
@@ -66,7 +66,7 @@ class RewardParams:
 
     def kernel_args(self):
         """The fields as a float tuple, in declaration order, for the compiled functions."""
-        return tuple(float(v) for v in astuple(self))
+        return float_fields(self)
 
 
 @kernel

@@ -9,6 +9,7 @@ core package's sources: any edit selects a fresh folder and recompiles. The fold
 packages are installed read-only; a user-set ``NUMBA_CACHE_DIR`` wins.
 """
 
+import dataclasses
 import hashlib
 import importlib.util
 import os
@@ -55,3 +56,12 @@ CACHE_DIR = _configure_cache()
 def kernel(func):
     """Compile ``func`` with numba in nopython mode, cached in :data:`CACHE_DIR`."""
     return njit(cache=CACHE_DIR is not None)(func)
+
+
+def float_fields(params):
+    """A frozen parameter dataclass's fields as a float tuple, in declaration order.
+
+    Compiled kernels take parameters as tuples (numba cannot take dataclasses); each kernel
+    unpacks them in the same order as the dataclass declares its fields.
+    """
+    return tuple(float(v) for v in dataclasses.astuple(params))

@@ -6,10 +6,10 @@ Oncoming cars drive at constant speed: they are the hazard the decision layer ha
 """
 
 import math
-from dataclasses import astuple, dataclass, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
-from planner_node.jit import kernel
+from planner_node.jit import float_fields, kernel
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ class IDMParams:
 
     def kernel_args(self):
         """The fields as a float tuple, in declaration order, for the compiled functions."""
-        return tuple(float(v) for v in astuple(self))
+        return float_fields(self)
 
 
 @kernel
