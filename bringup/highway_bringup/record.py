@@ -1,0 +1,315 @@
+"""Recorder: a node that writes the graph's topics to a rosbag2 MCAP bag (``highway-record``).
+
+It subscribes with ``raw=True`` (the CDR bytes, never deserialized) to the chosen topics:
+by default every topic of docs/interfaces.md, ``/clock``, ``viz/markers`` and ``/diagnostics``
+included; ``--all`` also subscribes to every other topic that appears in the graph later (not
+``/rosout`` and ``/parameter_events`` unless named). Each subscription asks for the QoS the
+topic's publishers offer (reliable unless one of them is best effort, transient local only if
+all of them are), or the interface QoS (reliable, volatile, keep-last) when none is known
+yet. A message's log time is its reception time (wall clock, ns since the epoch), its publish
+time the sender's source time stamp. The bag is written by :mod:`highway_bringup.rosbag`;
+the open chunk is handed to the OS every ``flush_interval_s``, so a killed recorder loses at
+most that much (see the module docstring there). SIGINT or SIGTERM finish the bag (summary,
+footer, ``metadata.yaml``) and exit 0.
+
+Entry points: ``highway-record -o DIR [--topics ...] [--compression none|zstd|lz4]
+[--duration S]`` (:func:`main`) and the ROS executable ``bag_recorder`` (:func:`node_main`,
+parameters ``output``, ``topics``, ``compression``, ``all_topics``). rclpy is imported inside
+the functions so that importing this module stays free of ROS.
+"""
+
+import argparse
+import importlib
+import os
+import sys
+import time
+
+from highway_bringup.rosbag import (BagError, BagWriter, COMPRESSIONS, INFINITE_NS,
+                                    qos_profile)
+
+GRAPH_TOPICS = {
+    '/clock': 'rosgraph_msgs/msg/Clock',
+    'ego/odometry': 'nav_msgs/msg/Odometry',
+    'traffic/objects': 'sensor_msgs/msg/PointCloud2',
+    'sim/episode': 'diagnostic_msgs/msg/DiagnosticStatus',
+    'decision/target': 'geometry_msgs/msg/PointStamped',
+    'planning/trajectory': 'nav_msgs/msg/Path',
+    'control/command': 'geometry_msgs/msg/AccelStamped',
+    'viz/markers': 'visualization_msgs/msg/MarkerArray',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+}
+"""The topics of docs/interfaces.md and their types (relative names resolve in the node's
+namespace)."""
+
+IGNORED_TOPICS = ('/rosout', '/parameter_events')
+"""Topics that ``--all`` leaves out unless they are named."""
+
+DEFAULT_QOS_DEPTH = 100
+"""Keep-last depth of the recorder's subscriptions: room to absorb a burst without a drop."""
+
+FLUSH_INTERVAL_S = 1.0
+"""Wall time between chunk flushes [s]: the most a killed recorder loses."""
+
+DISCOVERY_PERIOD_S = 0.25
+"""Wall time between two looks at the ROS graph [s] (new topics, publishers' QoS)."""
+
+
+def message_class(type_name):
+    """Return the Python class of ``pkg/msg/Type``; BagError if it is not installed."""
+    parts = type_name.split('/')
+    pkg, name = parts[0], parts[-1]
+    try:
+        return getattr(importlib.import_module(f'{pkg}.msg'), name)
+    except (ImportError, AttributeError):
+        raise BagError(f'message type {type_name} is not installed') from None
+
+
+def profile_dict(qos):
+    """Convert an rclpy ``QoSProfile`` into the metadata form of :func:`rosbag.qos_profile`."""
+    def ns(duration):
+        value = duration.nanoseconds
+        return INFINITE_NS if value <= 0 or value >= INFINITE_NS else value
+
+    return qos_profile(reliability=qos.reliability.name, durability=qos.durability.name,
+                       history=qos.history.name, depth=qos.depth,
+                       deadline_ns=ns(qos.deadline), lifespan_ns=ns(qos.lifespan),
+                       liveliness=qos.liveliness.name,
+                       liveliness_lease_duration_ns=ns(qos.liveliness_lease_duration),
+                       avoid_ros_namespace_conventions=qos.avoid_ros_namespace_conventions)
+
+
+def subscription_qos(offered, depth):
+    """The QoS that matches every offered profile (list of dicts), as rosbag2 adapts it."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    reliable = all(p['reliability'] != 'best_effort' for p in offered)
+    transient = bool(offered) and all(p['durability'] == 'transient_local' for p in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if transient
+                    else DurabilityPolicy.VOLATILE))
+
+
+class Recorder:
+    """Subscribes raw to topics of ``node`` and writes every message to ``writer``.
+
+    ``topics``: names to record (relative or absolute); a name of :data:`GRAPH_TOPICS` is
+    subscribed at once with its known type, any other name as soon as the graph shows its
+    type. ``all_topics``: also record every topic that appears later. ``stop_after_s``: stop
+    (``done`` becomes True) after that much wall time.
+    """
+
+    def __init__(self, node, writer, topics=None, all_topics=False,
+                 qos_depth=DEFAULT_QOS_DEPTH, flush_interval_s=FLUSH_INTERVAL_S,
+                 stop_after_s=None):
+        self.node = node
+        self.writer = writer
+        self.all_topics = all_topics
+        self.qos_depth = int(qos_depth)
+        self.subscriptions = {}          # resolved name -> Subscription
+        self.types = {}                  # resolved name -> type name
+        self.wanted = []                 # requested names whose type is not known yet
+        self.received = 0
+        self.started = time.monotonic()
+        self.stop_after_s = stop_after_s
+        self.done = False
+        for name in (list(GRAPH_TOPICS) if topics is None else list(topics)):
+            type_name = GRAPH_TOPICS.get(name) or GRAPH_TOPICS.get(name.lstrip('/'))
+            if type_name is None:
+                self.wanted.append(self._resolve(name))
+            else:
+                self._subscribe(name, type_name)
+        self._discovery = node.create_timer(DISCOVERY_PERIOD_S, self.discover)
+        self._flush = node.create_timer(flush_interval_s, self.writer.flush)
+        self.discover()
+
+    def _resolve(self, name):
+        if name.startswith('/'):
+            return name
+        ns = self.node.get_namespace().rstrip('/')
+        return f'{ns}/{name}'
+
+    def _subscribe(self, name, type_name, offered=()):
+        msg_type = message_class(type_name)
+        resolved = self._resolve(name)
+        qos = subscription_qos(list(offered), self.qos_depth)
+
+        def callback(data, info, topic=resolved):
+            self.on_message(topic, data, info)
+
+        self.subscriptions[resolved] = self.node.create_subscription(
+            msg_type, name, callback, qos, raw=True)
+        self.types[resolved] = type_name
+
+    def offered_profiles(self, topic):
+        """The QoS profiles the topic's publishers offer now (list of dicts)."""
+        try:
+            infos = self.node.get_publishers_info_by_topic(topic)
+        except Exception:        # the context may be shut down already (SIGTERM)
+            return []
+        own = (self.node.get_name(), self.node.get_namespace())
+        profiles = []
+        for info in infos:
+            if (info.node_name, info.node_namespace) == own:
+                continue
+            profile = profile_dict(info.qos_profile)
+            if profile not in profiles:
+                profiles.append(profile)
+        return profiles
+
+    def on_message(self, topic, data, info):
+        """Write one raw message (the subscription callback)."""
+        if topic not in self.writer.topics:
+            self.writer.add_topic(topic, self.types[topic], self.offered_profiles(topic))
+        log_ns = info.get('received_timestamp') or time.time_ns()
+        self.writer.write(topic, data, log_ns, info.get('source_timestamp') or log_ns)
+        self.received += 1
+
+    def discover(self):
+        """Subscribe to newly seen topics and collect the offered QoS of recorded ones."""
+        if self.stop_after_s is not None and \
+                time.monotonic() - self.started >= self.stop_after_s:
+            self.done = True
+        try:
+            graph = self.node.get_topic_names_and_types()
+        except Exception:
+            return
+        for name, types in graph:
+            if name in self.subscriptions or not types:
+                continue
+            if name in self.wanted or (self.all_topics and name not in IGNORED_TOPICS):
+                type_name = types[0]
+                try:
+                    self._subscribe(name, type_name, self.offered_profiles(name))
+                except BagError as exc:
+                    self.node.get_logger().warning(f'not recording {name}: {exc}')
+                    self.subscriptions[name] = None
+                    continue
+                if name in self.wanted:
+                    self.wanted.remove(name)
+        for topic in list(self.writer.topics):
+            self.writer.add_offered_qos(topic, self.offered_profiles(topic))
+
+    def summary(self):
+        """One line: messages and topics written, bag path."""
+        counts = self.writer.topics
+        return (f'{self.writer.message_count} messages on {len(counts)} topics '
+                f'in {self.writer.path}')
+
+
+def build_parser():
+    """Command-line options of ``highway-record``."""
+    p = argparse.ArgumentParser(
+        prog='highway-record',
+        description='Record topics of the highway graph to a rosbag2 MCAP bag. SIGINT or '
+                    'SIGTERM finish the bag and exit 0.')
+    p.add_argument('-o', '--output', required=True, help='bag directory to create')
+    p.add_argument('--topics', nargs='+', metavar='TOPIC',
+                   help='topics to record (default: every topic of docs/interfaces.md)')
+    p.add_argument('--all', action='store_true', dest='all_topics',
+                   help='also record every other topic that appears in the graph')
+    p.add_argument('--compression', choices=COMPRESSIONS, default='zstd',
+                   help='MCAP chunk compression (default: zstd)')
+    p.add_argument('--duration', type=float, metavar='S',
+                   help='stop after S seconds of wall time')
+    p.add_argument('--qos-depth', type=int, default=DEFAULT_QOS_DEPTH,
+                   help=f'keep-last depth of the subscriptions (default {DEFAULT_QOS_DEPTH})')
+    p.add_argument('--flush-interval', type=float, default=FLUSH_INTERVAL_S, metavar='S',
+                   help='close the open chunk every S seconds (default 1): the most a killed '
+                        'recorder loses')
+    return p
+
+
+def run(args, ros_args=None):
+    """Record until SIGINT/SIGTERM or ``args.duration``; returns the exit code."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if args.duration is not None and args.duration <= 0:
+        print('highway-record: --duration must be > 0', file=sys.stderr)
+        return 2
+    try:
+        writer = BagWriter(args.output, compression=args.compression)
+    except BagError as exc:
+        print(f'highway-record: {exc}', file=sys.stderr)
+        return 2
+    rclpy.init(args=ros_args)
+    node = recorder = None
+    try:
+        node = rclpy.create_node('bag_recorder')
+        recorder = Recorder(node, writer, topics=args.topics, all_topics=args.all_topics,
+                            qos_depth=args.qos_depth, flush_interval_s=args.flush_interval,
+                            stop_after_s=args.duration)
+        print(f'highway-record: recording to {writer.path}', file=sys.stderr, flush=True)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not recorder.done:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except BagError as exc:
+        print(f'highway-record: {exc}', file=sys.stderr)
+        return 2
+    finally:
+        writer.close()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if recorder is not None:
+        print(f'highway-record: {recorder.summary()}', file=sys.stderr, flush=True)
+    return 0
+
+
+def main(argv=None):
+    """``highway-record``: record to a new bag directory; exit 0 after SIGINT/SIGTERM."""
+    import rclpy.utilities
+
+    argv = sys.argv if argv is None else [sys.argv[0]] + list(argv)
+    args = build_parser().parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    return run(args, ros_args=argv)
+
+
+def node_main(args=None):
+    """ROS executable ``bag_recorder``: the same recorder configured by ROS parameters.
+
+    Parameters: ``output`` (bag directory, required), ``topics`` (string array, default: the
+    interface topics), ``compression`` (none, zstd, lz4), ``all_topics`` (bool).
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    rclpy.init(args=args)
+    node = rclpy.create_node('bag_recorder')
+    writer = recorder = None
+    try:
+        output = node.declare_parameter('output', '').value
+        topics = node.declare_parameter('topics', list(GRAPH_TOPICS)).value
+        compression = node.declare_parameter('compression', 'zstd').value
+        all_topics = node.declare_parameter('all_topics', False).value
+        if not output:
+            node.get_logger().error('parameter output (the bag directory) is required')
+            return 2
+        writer = BagWriter(output, compression=compression)
+        recorder = Recorder(node, writer, topics=topics, all_topics=all_topics)
+        node.get_logger().info(f'recording to {writer.path}')
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except BagError as exc:
+        node.get_logger().error(str(exc))
+        return 2
+    finally:
+        if writer is not None:
+            writer.close()
+        if recorder is not None:
+            print(f'bag_recorder: {recorder.summary()}', file=sys.stderr)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
