@@ -9,8 +9,9 @@ all of them are), or the interface QoS (reliable, volatile, keep-last) when none
 yet. A message's log time is its reception time (wall clock, ns since the epoch), its publish
 time the sender's source time stamp. The bag is written by :mod:`highway_bringup.rosbag`;
 the open chunk is handed to the OS every ``flush_interval_s``, so a killed recorder loses at
-most that much (see the module docstring there). SIGINT or SIGTERM finish the bag (summary,
-footer, ``metadata.yaml``) and exit 0.
+most that much (see the module docstring there). SIGINT or SIGTERM: the recorder takes the
+messages already delivered to it, finishes the bag (summary, footer, ``metadata.yaml``) and
+exits 0.
 
 Entry points: ``highway-record -o DIR [--topics ...] [--compression none|zstd|lz4]
 [--duration S]`` (:func:`main`) and the ROS executable ``bag_recorder`` (:func:`node_main`,
@@ -49,6 +50,9 @@ DEFAULT_QOS_DEPTH = 100
 
 FLUSH_INTERVAL_S = 1.0
 """Wall time between chunk flushes [s]: the most a killed recorder loses."""
+
+DRAIN_LIMIT_S = 2.0
+"""Longest time spent on taking delivered messages after SIGINT/SIGTERM [s]."""
 
 DISCOVERY_PERIOD_S = 0.25
 """Wall time between two looks at the ROS graph [s] (new topics, publishers' QoS)."""
@@ -191,6 +195,18 @@ class Recorder:
         for topic in list(self.writer.topics):
             self.writer.add_offered_qos(topic, self.offered_profiles(topic))
 
+    def drain(self, executor, quiet_s=0.05, limit_s=DRAIN_LIMIT_S):
+        """Take what the subscriptions already hold: spin until ``quiet_s`` pass without one.
+
+        Stops after ``limit_s`` even if publishers keep sending.
+        """
+        deadline = time.monotonic() + limit_s
+        while time.monotonic() < deadline:
+            before = self.received
+            executor.spin_once(timeout_sec=quiet_s)
+            if self.received == before:
+                return
+
     def summary(self):
         """One line: messages and topics written, bag path."""
         counts = self.writer.topics
@@ -222,9 +238,17 @@ def build_parser():
 
 
 def run(args, ros_args=None):
-    """Record until SIGINT/SIGTERM or ``args.duration``; returns the exit code."""
+    """Record until SIGINT/SIGTERM or ``args.duration``; returns the exit code.
+
+    The recorder handles SIGINT and SIGTERM itself (rclpy's handlers would shut the context
+    down at once): it stops waiting, takes the messages already delivered to its
+    subscriptions (:meth:`Recorder.drain`), then finishes the bag.
+    """
+    import signal
+
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if args.duration is not None and args.duration <= 0:
@@ -235,7 +259,10 @@ def run(args, ros_args=None):
     except BagError as exc:
         print(f'highway-record: {exc}', file=sys.stderr)
         return 2
-    rclpy.init(args=ros_args)
+    stop = []
+    previous = {sig: signal.signal(sig, lambda signum, frame: stop.append(signum))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
     node = recorder = None
     try:
         node = rclpy.create_node('bag_recorder')
@@ -245,8 +272,9 @@ def run(args, ros_args=None):
         print(f'highway-record: recording to {writer.path}', file=sys.stderr, flush=True)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not recorder.done:
+        while rclpy.ok() and not recorder.done and not stop:
             executor.spin_once(timeout_sec=0.1)
+        recorder.drain(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except BagError as exc:
@@ -257,6 +285,8 @@ def run(args, ros_args=None):
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if recorder is not None:
         print(f'highway-record: {recorder.summary()}', file=sys.stderr, flush=True)
     return 0
