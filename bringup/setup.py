@@ -9,6 +9,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', ['config/highway.yaml']),
+        ('share/' + package_name + '/launch', ['launch/highway.launch.py']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -18,6 +20,11 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'highway-run = highway_bringup.run:main',
+            'highway-record = highway_bringup.record:main',
+            'highway-replay = highway_bringup.replay:main',
+            'highway-bag = highway_bringup.bag_tools:main',
+            'bag_recorder = highway_bringup.record:node_main',
         ],
     },
 )

@@ -11,7 +11,7 @@ import pathlib
 import sys
 
 import numpy as np
-from sim_node.render import label, save_png
+from sim_node.render import filmstrip, label, save_png
 from sim_node.simulator import EpisodeStatus
 
 from .baselines import RuleBasedPolicy
@@ -65,16 +65,6 @@ def run_episode(env, driver, seed, frame_every_steps=0):
     return {'seed': seed, 'status': EpisodeStatus(info['status']).name.lower(),
             'steps': ep['l'], 'return': ep['r'], 'speed_mps': ep['v'],
             'lane_changes': lane_changes, 'infeasible': infeasible}, frames
-
-
-def filmstrip(frames, max_frames=8):
-    """Stack up to ``max_frames`` frames evenly picked from ``frames`` into one image."""
-    idx = np.unique(np.linspace(0, len(frames) - 1, min(max_frames, len(frames))).astype(int))
-    gap = np.full((4, frames[0].shape[1], 3), 255, dtype=np.uint8)
-    rows = []
-    for i in idx:
-        rows += [frames[i], gap]
-    return np.concatenate(rows[:-1], axis=0)
 
 
 def main(argv=None):

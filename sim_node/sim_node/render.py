@@ -85,3 +85,13 @@ def save_png(frame, path):
     from PIL import Image
 
     Image.fromarray(frame).save(path)
+
+
+def filmstrip(frames, max_frames=8):
+    """Stack up to ``max_frames`` frames evenly picked from ``frames`` into one image."""
+    idx = np.unique(np.linspace(0, len(frames) - 1, min(max_frames, len(frames))).astype(int))
+    gap = np.full((4, frames[0].shape[1], 3), 255, dtype=np.uint8)
+    rows = []
+    for i in idx:
+        rows += [frames[i], gap]
+    return np.concatenate(rows[:-1], axis=0)

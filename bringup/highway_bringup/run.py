@@ -1,0 +1,268 @@
+"""``highway-run``: start the node graph, run episodes, print the summary, shut down.
+
+Starts ``highway_sim``, ``dqn_policy``, ``trajectory_planner`` and ``longitudinal_controller``
+as separate processes (and the MCAP recorder, unless ``--no-record``) with the shipped params
+file, on a ``ROS_DOMAIN_ID`` of their own unless one is set and with discovery kept on this
+machine. The simulator starts the first tick once the graph is connected, runs the episodes
+and exits; the runner then prints the summary (completion, collisions, average velocity,
+real-time factor, tick latency, CPU use per node), stops the other nodes (SIGINT, then
+SIGKILL after a grace period) and exits non-zero if a node died. What ``ros2 launch
+highway_bringup highway.launch.py`` does on a ROS install.
+"""
+
+import argparse
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+from . import params_file
+
+NODES = {
+    'highway_sim': 'sim_node.highway_sim_node',
+    'dqn_policy': 'decision_node.dqn_policy',
+    'trajectory_planner': 'planner_node.trajectory_planner_node',
+    'longitudinal_controller': 'controller_node.longitudinal_controller_node',
+}
+"""Executable name -> module of the four nodes."""
+
+RECORDER_MODULE = 'highway_bringup.record'
+CLK_TCK = os.sysconf('SC_CLK_TCK')
+
+
+def cpu_seconds(pid):
+    """User + system CPU time of a running process [s] (None if it is gone)."""
+    try:
+        fields = pathlib.Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def graph_environment(domain_id=None):
+    """The environment of the graph's processes: own domain, discovery on localhost only."""
+    env = dict(os.environ)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    elif 'ROS_DOMAIN_ID' not in env:
+        env['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    return env
+
+
+class Graph:
+    """The node processes of one run."""
+
+    def __init__(self, out_dir, env):
+        self.out_dir = pathlib.Path(out_dir)
+        self.log_dir = self.out_dir / 'logs'
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.env = env
+        self.procs = {}
+        self.commands = {}
+        self.cpu = {}
+
+    def start(self, name, command):
+        """Start one process with its output in ``logs/<name>.log``."""
+        log = open(self.log_dir / f'{name}.log', 'ab')       # noqa: SIM115 (lives with proc)
+        self.commands[name] = command
+        self.procs[name] = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
+                                            env=self.env, start_new_session=True)
+        log.close()
+
+    def dead(self, exclude=()):
+        """Names of processes that have exited, with their codes."""
+        return {n: p.returncode for n, p in self.procs.items()
+                if n not in exclude and p.poll() is not None}
+
+    def sample_cpu(self):
+        """Remember each live process's CPU time."""
+        for name, proc in self.procs.items():
+            value = cpu_seconds(proc.pid)
+            if value is not None:
+                self.cpu[name] = value
+
+    def stop(self, grace_s=5.0):
+        """SIGINT every live process, then SIGKILL what is left after ``grace_s``."""
+        live = [p for p in self.procs.values() if p.poll() is None]
+        for proc in live:
+            try:
+                os.killpg(proc.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + grace_s
+        for proc in live:
+            try:
+                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+
+    def log_tail(self, name, lines=15):
+        """Last lines of a process's log."""
+        path = self.log_dir / f'{name}.log'
+        text = path.read_text(errors='replace') if path.exists() else ''
+        return '\n'.join(text.splitlines()[-lines:])
+
+
+def node_command(name, params, overrides):
+    """Command line of one node: python -m module --ros-args --params-file F -p name:k:=v ...
+
+    The overrides name the node: a plain ``-p k:=v`` is a wildcard rule, which the node's own
+    section of the params file would beat.
+    """
+    module = NODES[name]
+    command = [sys.executable, '-m', module, '--ros-args', '--params-file', str(params)]
+    for key, value in overrides.items():
+        if value == '':
+            continue                  # rcl cannot parse 'k:='; the params file has ''
+        if isinstance(value, bool):
+            value = 'true' if value else 'false'
+        command += ['-p', f'{name}:{key}:={value}']
+    return command
+
+
+def parse_args(argv):
+    parser = argparse.ArgumentParser(
+        prog='highway-run', description=__doc__,
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument('--scenario', choices=['overtake', 'oncoming'], default='oncoming')
+    parser.add_argument('--episodes', type=int, default=3, help='episodes to run (>= 1)')
+    parser.add_argument('--seed', type=int, default=2_000_000_000,
+                        help='episode i runs seed + i (default: the first test seed)')
+    parser.add_argument('--policy', default='',
+                        help='shipped policy name or checkpoint path (default: the best '
+                             'shipped policy of the scenario)')
+    parser.add_argument('--clock-mode', choices=['lockstep', 'realtime'], default='lockstep')
+    parser.add_argument('--realtime-factor', type=float, default=1.0,
+                        help='realtime mode: speed relative to wall time')
+    parser.add_argument('--solver', choices=['osqp', 'closed_form'], default='osqp',
+                        help='how the planner solves its QP')
+    parser.add_argument('--params-file', type=pathlib.Path, default=None,
+                        help='ROS params YAML (default: the shipped highway.yaml)')
+    parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('out/run'),
+                        help='folder for the summary, the logs, the filmstrip and the bag')
+    parser.add_argument('--no-record', dest='record', action='store_false',
+                        help='do not record the run to an MCAP bag')
+    parser.add_argument('--no-filmstrip', dest='filmstrip', action='store_false',
+                        help='do not write the filmstrip PNG of the first episode')
+    parser.add_argument('--timeout', type=float, default=600.0,
+                        help='give up after this many seconds of wall time')
+    parser.add_argument('--domain-id', type=int, default=None,
+                        help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one of its own)')
+    parser.add_argument('--json', action='store_true', help='print the summary as JSON')
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error('--episodes must be >= 1')
+    if not args.realtime_factor > 0:
+        parser.error('--realtime-factor must be > 0')
+    return args
+
+
+def recorder_available():
+    """Whether the MCAP recorder module is installed."""
+    import importlib.util
+    return importlib.util.find_spec(RECORDER_MODULE) is not None
+
+
+def main(argv=None):
+    """Entry point of ``highway-run``."""
+    args = parse_args(argv)
+    params = args.params_file or params_file()
+    if not pathlib.Path(params).is_file():
+        print(f'highway-run: params file {params} not found', file=sys.stderr)
+        return 2
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    summary_path = out / 'summary.json'
+    summary_path.unlink(missing_ok=True)
+    env = graph_environment(args.domain_id)
+    graph = Graph(out, env)
+    record = args.record and recorder_available()
+    bag_dir = out / 'bag'
+    common = {'scenario.name': args.scenario}
+    sim = {**common, 'episodes': args.episodes, 'seed': args.seed,
+           'clock_mode': args.clock_mode, 'realtime_factor': args.realtime_factor,
+           'summary_path': str(summary_path.resolve()),
+           'min_subscribers': 4 if record else 3,
+           'filmstrip_path': str((out / 'episode0.png').resolve()) if args.filmstrip else ''}
+    policy = {**common, 'policy': args.policy, 'lockstep': args.clock_mode == 'lockstep'}
+    print(f"highway-run: {args.episodes} episode(s) of {args.scenario!r}, {args.clock_mode}, "
+          f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, logs in {graph.log_dir}")
+    interrupted = False
+    failed = {}
+    try:
+        if record:
+            if bag_dir.exists():
+                import shutil
+                shutil.rmtree(bag_dir)
+            graph.start('recorder', [sys.executable, '-m', RECORDER_MODULE, '-o', str(bag_dir)])
+        graph.start('dqn_policy', node_command('dqn_policy', params, policy))
+        graph.start('trajectory_planner', node_command('trajectory_planner', params,
+                                                       {'solver': args.solver}))
+        graph.start('longitudinal_controller',
+                    node_command('longitudinal_controller', params, common))
+        graph.start('highway_sim', node_command('highway_sim', params, sim))
+        deadline = time.monotonic() + args.timeout
+        while graph.procs['highway_sim'].poll() is None:
+            failed = graph.dead(exclude=('highway_sim',))
+            if failed or time.monotonic() > deadline:
+                break
+            graph.sample_cpu()
+            time.sleep(0.05)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        graph.sample_cpu()
+        graph.stop()
+    sim_code = graph.procs['highway_sim'].returncode
+    if interrupted:
+        print('highway-run: interrupted; nodes stopped', file=sys.stderr)
+        return 130
+    if failed or sim_code != 0 or not summary_path.exists():
+        died = failed or {'highway_sim': sim_code}
+        for name, code in died.items():
+            print(f'highway-run: node {name} exited with status {code}; its log ends:\n'
+                  f'{graph.log_tail(name)}', file=sys.stderr)
+        if not died or all(code == 0 for code in died.values()):
+            print(f'highway-run: no summary after {args.timeout:.0f} s', file=sys.stderr)
+        return 1
+    summary = json.loads(summary_path.read_text())
+    summary['cpu_s'] = graph.cpu
+    if record:
+        summary['bag'] = str(bag_dir)
+    summary_path.write_text(json.dumps(summary, indent=2) + '\n')
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print_summary(summary, out)
+    return 0
+
+
+def print_summary(summary, out):
+    """Human-readable summary of a run."""
+    for r in summary['results']:
+        print(f"  episode {r['episode']} (seed {r['seed']}): {r['status']:9s} after "
+              f"{r['steps'] * 0.2:5.1f} s, mean speed {r['mean_speed_mps']:5.2f} m/s")
+    lat = summary['tick_latency_ms']
+    print(f"summary: {summary['episodes']} episodes, completed {summary['completion_pct']:.0f} %,"
+          f" collisions {summary['collision_pct']:.0f} %, mean speed "
+          f"{summary['mean_speed_mps']:.2f} m/s")
+    print(f"  {summary['sim_s']:.1f} s simulated in {summary['wall_s']:.1f} s wall time: "
+          f"real-time factor {summary['realtime_factor']:.1f}; tick latency p50 "
+          f"{lat['p50'] or 0:.2f} ms, p99 {lat['p99'] or 0:.2f} ms")
+    cpu = ', '.join(f'{k} {v:.1f} s' for k, v in summary.get('cpu_s', {}).items())
+    print(f'  CPU time: {cpu}')
+    print(f'  summary: {out / "summary.json"}')
+    if (out / 'episode0.png').exists():
+        print(f'  filmstrip of the first episode: {out / "episode0.png"}')
+    if summary.get('bag'):
+        print(f"  bag: {summary['bag']} (inspect with: highway-bag info {summary['bag']})")
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,122 @@
+"""``trajectory_planner``: the quintic QP planner as a node.
+
+Per tick (matched by stamp): ``decision/target``, ``ego/odometry`` and ``sim/episode`` in,
+``planning/trajectory`` out. A target equal to the end of the current path keeps the path
+(the keep action); any other target is planned from the ego's lateral state on the current
+path, with OSQP (default) or the closed-form solver of the same QP; an infeasible target is
+rejected and the current path republished. Interfaces: ``docs/interfaces.md``.
+"""
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PointStamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.node import Node
+
+from .quintic import OsqpQuinticPlanner, PlannerParams, QuinticPath, eval_quintic, solve_quintic
+from .ros_common import (QOS, MessageError, TickSync, declare_dataclass, declare_value,
+                         ego_of_odometry, main_of, ns_of_stamp, path_msg, target_of_msg)
+
+RUNNING = 'running'
+
+
+class TrajectoryPlannerNode(Node):
+    """The planner as a node; see the module docstring."""
+
+    def __init__(self):
+        super().__init__('trajectory_planner')
+        # 1. Parameters.
+        self.params = declare_dataclass(self, PlannerParams, 'planner')
+        self.solver = declare_value(self, 'solver', 'osqp',
+                                    'osqp (the QP solved by OSQP) or closed_form (the same QP '
+                                    'solved analytically, as in training).')
+        self.n_samples = declare_value(self, 'path_samples', 11,
+                                       'Poses per published path (>= 6).')
+        if self.solver not in ('osqp', 'closed_form'):
+            raise ValueError(f"solver must be 'osqp' or 'closed_form', got {self.solver!r}")
+        if self.n_samples < 6:
+            raise ValueError(f'path_samples must be >= 6, got {self.n_samples}')
+        # 2. The core.
+        self.osqp = OsqpQuinticPlanner(self.params) if self.solver == 'osqp' else None
+        self.args = self.params.kernel_args()
+        self.path = None
+        self.last_stamp = -1
+        self.last_msg = None
+        self.rejected = 0
+        # 3. Topics.
+        self.sync = TickSync(('target', 'odometry', 'episode'))
+        self.pub_path = self.create_publisher(Path, 'planning/trajectory', QOS)
+        self.create_subscription(PointStamped, 'decision/target',
+                                 lambda m: self.on_msg('target', m, m.header.stamp), QOS)
+        self.create_subscription(Odometry, 'ego/odometry',
+                                 lambda m: self.on_msg('odometry', m, m.header.stamp), QOS)
+        self.create_subscription(DiagnosticStatus, 'sim/episode', self.on_episode, QOS)
+
+    def on_episode(self, msg):
+        """sim/episode has no header: its stamp is a value."""
+        stamp = next((kv.value for kv in msg.values if kv.key == 'stamp_ns'), None)
+        try:
+            self.on_msg('episode', msg, int(stamp))
+        except (TypeError, ValueError):
+            self.get_logger().warn('rejected sim/episode: no integer stamp_ns value',
+                                   throttle_duration_sec=1.0)
+
+    def on_msg(self, topic, msg, stamp):
+        """Collect a tick's messages; plan when the tick is complete."""
+        stamp = stamp if isinstance(stamp, int) else ns_of_stamp(stamp)
+        tick = self.sync.add(topic, stamp, msg)
+        if tick is not None:
+            self.on_tick(stamp, tick)
+
+    def on_tick(self, stamp, tick):
+        """1. validate, 2. reset on a new episode, 3. keep or plan, 4. publish."""
+        if stamp == self.last_stamp and self.last_msg is not None:
+            self.pub_path.publish(self.last_msg)          # the tick was sent again
+            return
+        if stamp < self.last_stamp:
+            self.get_logger().warn('time went backwards; tick ignored', throttle_duration_sec=1.0)
+            return
+        values = {kv.key: kv.value for kv in tick['episode'].values}
+        if values.get('status') != RUNNING:
+            return
+        try:
+            x, y, vx, _ = ego_of_odometry(tick['odometry'])
+            tx, ty = target_of_msg(tick['target'])
+            step = int(values['step'])
+        except (MessageError, KeyError, ValueError) as exc:
+            self.get_logger().warn(f'rejected tick: {exc}', throttle_duration_sec=1.0)
+            return
+        if step == 0 or self.path is None:
+            self.path = QuinticPath.straight(x, y)
+        end_x, end_y = self.path.end_x_m[0], self.path.end_y_m[0]
+        if tx != end_x or ty != end_y:
+            self.plan(x, y, vx, tx, ty)
+        self.last_stamp = stamp
+        self.last_msg = path_msg(stamp, self.path, self.n_samples, self.last_msg)
+        self.pub_path.publish(self.last_msg)
+
+    def plan(self, x, y, vx, tx, ty):
+        """Replace the path by a plan to (tx, ty) from the ego's state, if feasible."""
+        p = self.path
+        _, dy, ddy = eval_quintic(x, p.x0_m[0], p.length_m[0], p.y0_m[0], p.coeffs[0])
+        if self.osqp is not None:
+            result = self.osqp.plan(x, y, dy, ddy, tx, ty, vx)
+            feasible, new_path = result.feasible, result.path
+        else:
+            coeffs = np.empty(6)
+            length, feasible = solve_quintic(x, y, dy, ddy, tx, ty, vx, self.args, coeffs)
+            new_path = QuinticPath([x], [length], [y], [coeffs]) if feasible else None
+        if feasible:
+            self.path = new_path
+        else:
+            self.rejected += 1
+            self.get_logger().debug(f'target ({tx:.1f}, {ty:.2f}) infeasible; path kept')
+
+
+def main(args=None):
+    """Entry point of ``trajectory_planner``."""
+    raise SystemExit(main_of(TrajectoryPlannerNode, args))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,317 @@
+"""``highway_sim``: the simulator node, the clock of the graph.
+
+Each tick it publishes ``/clock``, ``ego/odometry``, ``traffic/objects``, ``sim/episode`` and
+``viz/markers`` with one stamp; it applies the ``planning/trajectory`` and ``control/command``
+of that stamp and advances 0.2 s. In lockstep mode it waits for them (and repeats the tick if
+they do not come within ``tick_timeout_s``); in real time it advances on a wall timer with the
+latest ones. After ``episodes`` episodes it writes a JSON summary and exits. Interfaces:
+``docs/interfaces.md``.
+"""
+
+import json
+import pathlib
+import time
+
+import numpy as np
+from geometry_msgs.msg import AccelStamped
+from nav_msgs.msg import Odometry, Path
+from planner_node.ros_common import (QOS, MessageError, declare_dataclass, declare_value,
+                                     main_of, ns_of_stamp, odometry_msg, path_of_msg)
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import PointCloud2
+from visualization_msgs.msg import MarkerArray
+from diagnostic_msgs.msg import DiagnosticStatus
+
+from .idm import IDMParams
+from .render import filmstrip, label, render_frame, save_png
+from .ros_messages import STATUS_NAMES, MarkerWriter, cloud_msg, episode_msg
+from .scenario import ScenarioParams, get_scenario
+from .simulator import EpisodeStatus, HighwaySim
+from .world import EGO_VX, EGO_VY, EGO_X, EGO_Y
+
+DT_NS = 200_000_000
+"""Length of one tick in nanoseconds (0.2 s, the decision period)."""
+
+TEST_SEED_BASE = 2_000_000_000
+"""Default seed: the first test seed of ``highway-evaluate``, so runs compare with it."""
+
+
+class HighwaySimNode(Node):
+    """The simulator as a node; see the module docstring."""
+
+    def __init__(self):
+        super().__init__('highway_sim')
+        # 1. Parameters (docs/interfaces.md; defaults from the core dataclasses).
+        name = declare_value(self, 'scenario.name', 'oncoming',
+                             'Base scenario, overtake or oncoming; the other scenario.* '
+                             'parameters override its fields.')
+        base = get_scenario(name)
+        self.scenario = declare_dataclass(self, ScenarioParams, 'scenario', base, skip=('name',))
+        self.idm = declare_dataclass(self, IDMParams, 'idm')
+        self.episodes = declare_value(self, 'episodes', 1,
+                                      'Episodes to run, then exit (0: run until stopped).')
+        self.seed = declare_value(self, 'seed', TEST_SEED_BASE,
+                                  'Episode i of the run is episode 0 of seed seed + i (the '
+                                  'protocol of highway-evaluate).')
+        self.clock_mode = declare_value(self, 'clock_mode', 'lockstep',
+                                        'lockstep: wait for the command of each tick; '
+                                        'realtime: advance on a wall timer.')
+        self.rate = declare_value(self, 'realtime_factor', 1.0,
+                                  'Speed of the realtime mode relative to wall time.')
+        self.tick_timeout_s = declare_value(self, 'tick_timeout_s', 2.0,
+                                            'Lockstep: repeat a tick not answered in this '
+                                            'time [s].')
+        self.start_timeout_s = declare_value(self, 'start_timeout_s', 60.0,
+                                             'Wait at most this long for the graph to '
+                                             'connect before the first tick [s].')
+        self.min_subscribers = declare_value(self, 'min_subscribers', 3,
+                                             'Start once ego/odometry has this many matched '
+                                             'subscribers (decision, planner, controller).')
+        self.publish_markers = declare_value(self, 'publish_markers', True,
+                                             'Publish viz/markers every tick.')
+        self.summary_path = declare_value(self, 'summary_path', '',
+                                          'Write the run summary (JSON) here at the end.')
+        self.filmstrip_path = declare_value(self, 'filmstrip_path', '',
+                                            'Write a filmstrip PNG of the first episode here.')
+        if self.clock_mode not in ('lockstep', 'realtime'):
+            raise ValueError(f"clock_mode must be 'lockstep' or 'realtime', "
+                             f'got {self.clock_mode!r}')
+        if self.episodes < 0:
+            raise ValueError(f'episodes must be >= 0, got {self.episodes}')
+        if not self.rate > 0 or not self.tick_timeout_s > 0:
+            raise ValueError('realtime_factor and tick_timeout_s must be > 0')
+
+        # 2. The core: a batch of one environment.
+        self.sim = HighwaySim(self.scenario, 1, self.idm)
+        self.markers = MarkerWriter(self.scenario.n_vehicles, self.scenario.lane_width_m,
+                                    self.scenario.n_lanes)
+        self.episode = 0
+        self.sim.reset([0], [self.seed])
+        self.tick = 0
+        self.speed_sum = 0.0
+        self.results = []
+        self.paths = {}                  # stamp -> path (lockstep: the one of this tick)
+        self.commands = {}
+        self.latest_path = None
+        self.latest_accel = 0.0
+        self.started = None
+        self.last_publish = None
+        self.tick_latency_s = []
+        self.done = False
+        self.exit_code = 0
+
+        # 3. Topics.
+        self.frames = []
+        self.pub_clock = self.create_publisher(Clock, '/clock', QOS)
+        self.pub_odom = self.create_publisher(Odometry, 'ego/odometry', QOS)
+        self.pub_objects = self.create_publisher(PointCloud2, 'traffic/objects', QOS)
+        self.pub_episode = self.create_publisher(DiagnosticStatus, 'sim/episode', QOS)
+        self.pub_markers = self.create_publisher(MarkerArray, 'viz/markers', QOS)
+        self.sub_path = self.create_subscription(Path, 'planning/trajectory', self.on_path, QOS)
+        self.sub_cmd = self.create_subscription(AccelStamped, 'control/command',
+                                                self.on_command, QOS)
+        self.created = time.monotonic()
+        self.wait_timer = self.create_timer(0.01, self.wait_for_graph)
+        self.step_timer = None
+
+    # -- start --------------------------------------------------------------------------
+
+    def wait_for_graph(self):
+        """Start the first tick once the graph is connected (or the deadline passed)."""
+        # Every link of the tick must be up: the simulator's own topics (matched counts) and
+        # the decision -> planner link (seen in the graph; its matching happens alongside).
+        ready = (self.pub_odom.get_subscription_count() >= self.min_subscribers
+                 and self.pub_objects.get_subscription_count() >= min(2, self.min_subscribers)
+                 and self.pub_episode.get_subscription_count() >= min(2, self.min_subscribers)
+                 and self.sub_cmd.get_publisher_count() >= 1
+                 and self.sub_path.get_publisher_count() >= 1
+                 and (self.min_subscribers < 3
+                      or (self.count_publishers('decision/target') >= 1
+                          and self.count_subscribers('decision/target') >= 1)))
+        late = time.monotonic() - self.created > self.start_timeout_s
+        if not (ready or late):
+            return
+        if late and not ready:
+            self.get_logger().warn('graph not connected before start_timeout_s; starting anyway')
+        self.wait_timer.cancel()
+        self.started = time.monotonic()
+        self.publish_tick()
+        if self.clock_mode == 'lockstep':
+            self.step_timer = self.create_timer(self.tick_timeout_s, self.on_tick_timeout)
+        else:
+            self.step_timer = self.create_timer(0.2 / self.rate, self.on_realtime_timer)
+
+    # -- inputs -------------------------------------------------------------------------
+
+    def on_path(self, msg):
+        """Keep the path of a tick (lockstep) or the latest path (real time)."""
+        try:
+            path, _, _ = path_of_msg(msg)
+        except MessageError as exc:
+            self.get_logger().warn(f'rejected: {exc}', throttle_duration_sec=1.0)
+            return
+        stamp = ns_of_stamp(msg.header.stamp)
+        self.latest_path = path
+        if self.clock_mode == 'lockstep' and stamp == self.stamp_ns:
+            self.paths[stamp] = path
+            self.try_advance()
+
+    def on_command(self, msg):
+        """Keep the command of a tick (lockstep) or the latest command (real time)."""
+        accel = msg.accel.linear.x
+        if msg.header.frame_id != 'base_link' or not np.isfinite(accel):
+            self.get_logger().warn('rejected control/command: frame_id must be base_link and '
+                                   'accel.linear.x finite', throttle_duration_sec=1.0)
+            return
+        stamp = ns_of_stamp(msg.header.stamp)
+        self.latest_accel = float(accel)
+        if self.clock_mode == 'lockstep' and stamp == self.stamp_ns:
+            self.commands[stamp] = float(accel)
+            self.try_advance()
+
+    # -- ticks --------------------------------------------------------------------------
+
+    @property
+    def stamp_ns(self):
+        """Stamp of the current tick."""
+        return self.tick * DT_NS
+
+    def try_advance(self):
+        """Lockstep: advance once both the path and the command of this tick are in."""
+        stamp = self.stamp_ns
+        if stamp in self.paths and stamp in self.commands and not self.done:
+            self.tick_latency_s.append(time.perf_counter() - self.last_publish)
+            self.advance(self.paths.pop(stamp), self.commands.pop(stamp))
+            self.paths.clear()
+            self.commands.clear()
+            if self.step_timer is not None:
+                self.step_timer.reset()
+
+    def on_tick_timeout(self):
+        """Lockstep: nothing came for the current tick; send it again."""
+        if not self.done:
+            self.get_logger().warn(f'tick {self.tick} not answered in {self.tick_timeout_s} s; '
+                                   'repeating it', throttle_duration_sec=5.0)
+            self.publish_tick()
+
+    def on_realtime_timer(self):
+        """Real time: advance with the latest path and command."""
+        if not self.done:
+            self.advance(self.latest_path, self.latest_accel)
+
+    def advance(self, path, accel):
+        """Apply the path and the command, step 0.2 s, publish the next tick."""
+        if path is not None:
+            self.sim.set_paths([0], path)
+        status = int(self.sim.step(accel)[0])
+        self.speed_sum += float(self.sim.state.ego[0, EGO_VX])
+        self.tick += 1
+        if status == EpisodeStatus.RUNNING:
+            self.publish_tick()
+            return
+        self.publish_tick(status)              # the tick that ends the episode
+        self.finish_episode(status)
+
+    def finish_episode(self, status):
+        """Record the episode; start the next one or end the run."""
+        st = self.sim.state
+        steps = int(st.step[0])
+        self.results.append({'episode': self.episode, 'seed': self.seed + self.episode,
+                             'status': STATUS_NAMES[status], 'steps': steps,
+                             'mean_speed_mps': self.speed_sum / max(steps, 1),
+                             'x_m': float(st.ego[0, EGO_X]),
+                             'final_ego': st.ego[0].tolist(),
+                             'final_vehicles': st.vehicles[0].tolist()})
+        self.get_logger().info(f'episode {self.episode}: {STATUS_NAMES[status]} after {steps} '
+                               f'steps')
+        if self.frames:
+            path = pathlib.Path(self.filmstrip_path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            save_png(filmstrip(self.frames), path)
+            self.frames = []
+        self.episode += 1
+        self.speed_sum = 0.0
+        self.latest_path = None
+        self.latest_accel = 0.0
+        if self.episodes and self.episode >= self.episodes:
+            self.end_run()
+            return
+        self.sim.reset([0], [self.seed + self.episode])
+        self.tick += 1
+        self.publish_tick()
+
+    def publish_tick(self, status=EpisodeStatus.RUNNING):
+        """Publish the current state with the current stamp."""
+        stamp = self.stamp_ns
+        world = self.sim.world()
+        ego = world.ego[0]
+        clock = Clock()
+        clock.clock.sec, clock.clock.nanosec = divmod(stamp, 1_000_000_000)
+        self.pub_clock.publish(clock)
+        self.pub_odom.publish(odometry_msg(stamp, ego[EGO_X], ego[EGO_Y], ego[EGO_VX],
+                                           ego[EGO_VY]))
+        self.pub_objects.publish(cloud_msg(stamp, world.vehicles[0], world.present[0]))
+        steps = int(world.step[0])
+        values = {'episode': self.episode, 'seed': self.seed + self.episode,
+                  'seed_episode': 0, 'step': steps, 'speed_mps': float(ego[EGO_VX]),
+                  'mean_speed_mps': self.speed_sum / max(steps, 1), 'x_m': float(ego[EGO_X])}
+        self.pub_episode.publish(episode_msg(stamp, self.scenario.name, values, status))
+        if self.publish_markers:
+            px, py = self.sim.path.sample(11)
+            self.pub_markers.publish(self.markers.update(stamp, world, px[0], py[0]))
+        if self.filmstrip_path and self.episode == 0 and steps % 20 == 0 or (
+                self.frames and status != EpisodeStatus.RUNNING):
+            frame = render_frame(world, self.scenario, self.sim.path, 0)
+            self.frames.append(label(frame, f'episode 0, t = {steps * self.scenario.dt_s:.1f} s'
+                                     f' ({STATUS_NAMES[status]})'))
+        self.last_publish = time.perf_counter()
+
+    def end_run(self):
+        """Write the summary and let main() return."""
+        wall = time.monotonic() - (self.started or time.monotonic())
+        summary = summarize(self.results, wall, self.tick * DT_NS / 1e9, self.tick_latency_s)
+        summary.update(scenario=self.scenario.name, clock_mode=self.clock_mode,
+                       seed=self.seed)
+        if self.summary_path:
+            path = pathlib.Path(self.summary_path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(summary, indent=2) + '\n')
+        self.get_logger().info(
+            f"{summary['episodes']} episodes: {summary['completion_pct']:.0f} % completed, "
+            f"{summary['collision_pct']:.0f} % collisions, real-time factor "
+            f"{summary['realtime_factor']:.1f}")
+        # Give the last tick's messages a moment to leave before the node goes away.
+        self.step_timer.cancel() if self.step_timer is not None else None
+        self.create_timer(0.2, self._set_done)
+
+    def _set_done(self):
+        self.done = True
+
+
+def summarize(results, wall_s, sim_s, latencies_s):
+    """Run summary: counts and percentages of the episodes, speed, real-time factor."""
+    n = len(results)
+
+    def pct(status):
+        return 100.0 * sum(r['status'] == status for r in results) / max(n, 1)
+
+    lat = np.asarray(latencies_s) * 1e3
+    return {'episodes': n, 'completion_pct': pct('completed'),
+            'collision_pct': pct('collision') + pct('off_road'), 'timeout_pct': pct('timeout'),
+            'mean_speed_mps': float(np.mean([r['mean_speed_mps'] for r in results])) if n
+            else 0.0,
+            'wall_s': wall_s, 'sim_s': sim_s,
+            'realtime_factor': sim_s / wall_s if wall_s > 0 else float('inf'),
+            'tick_latency_ms': {'p50': float(np.percentile(lat, 50)) if lat.size else None,
+                                'p99': float(np.percentile(lat, 99)) if lat.size else None},
+            'results': results}
+
+
+def main(args=None):
+    """Entry point of ``highway_sim``."""
+    raise SystemExit(main_of(HighwaySimNode, args))
+
+
+if __name__ == '__main__':
+    main()

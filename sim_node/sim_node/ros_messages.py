@@ -1,0 +1,242 @@
+"""Messages of the simulator: the traffic point cloud, the episode status, the markers.
+
+The formats are fixed in ``docs/interfaces.md``. The decision and controller nodes rebuild a
+:class:`sim_node.world.WorldState` of one environment from the odometry and the cloud with
+:func:`world_of`, so that they run the same observation and controller code as training.
+"""
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point
+from planner_node.ros_common import MAP_FRAME, MessageError, check_frame, stamp_of_ns
+from sensor_msgs.msg import PointCloud2, PointField
+from visualization_msgs.msg import Marker, MarkerArray
+
+from .simulator import EpisodeStatus
+from .world import (EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X, EGO_Y, VEH_LENGTH, VEH_VDES,
+                    VEH_VX, VEH_WIDTH, VEH_X, VEH_Y, WorldState)
+
+CLOUD_FIELDS = ('id', 'x', 'y', 'vx', 'vy', 'length', 'width', 'v_desired')
+"""Fields of ``traffic/objects``, float64 each, in this order."""
+REQUIRED_FIELDS = CLOUD_FIELDS[:7]
+"""Fields a reader needs; ``v_desired`` is only for offline reward computation."""
+
+STATUS_NAMES = {EpisodeStatus.RUNNING: 'running', EpisodeStatus.COMPLETED: 'completed',
+                EpisodeStatus.COLLISION: 'collision', EpisodeStatus.OFF_ROAD: 'off_road',
+                EpisodeStatus.TIMEOUT: 'timeout'}
+"""``sim/episode`` message text of each episode status."""
+STATUS_OF_NAME = {v: k for k, v in STATUS_NAMES.items()}
+EPISODE_NAME = 'highway_sim/episode'
+_CLOUD_DTYPE = np.dtype([(name, '<f8') for name in CLOUD_FIELDS])
+
+
+def cloud_msg(stamp_ns, vehicles, present):
+    """sensor_msgs/PointCloud2 of one environment's vehicles (N, 6) where ``present``."""
+    slots = np.flatnonzero(present)
+    points = np.empty(len(slots), dtype=_CLOUD_DTYPE)
+    points['id'] = slots
+    points['x'] = vehicles[slots, VEH_X]
+    points['y'] = vehicles[slots, VEH_Y]
+    points['vx'] = vehicles[slots, VEH_VX]
+    points['vy'] = 0.0                         # traffic keeps its lane
+    points['length'] = vehicles[slots, VEH_LENGTH]
+    points['width'] = vehicles[slots, VEH_WIDTH]
+    points['v_desired'] = vehicles[slots, VEH_VDES]
+    msg = PointCloud2()
+    msg.header.stamp = stamp_of_ns(stamp_ns)
+    msg.header.frame_id = MAP_FRAME
+    msg.height = 1
+    msg.width = len(slots)
+    msg.fields = [PointField(name=name, offset=8 * k, datatype=PointField.FLOAT64, count=1)
+                  for k, name in enumerate(CLOUD_FIELDS)]
+    msg.is_bigendian = False
+    msg.point_step = _CLOUD_DTYPE.itemsize
+    msg.row_step = msg.point_step * msg.width
+    msg.data = points.tobytes()
+    msg.is_dense = True
+    return msg
+
+
+def vehicles_of_cloud(msg, n_slots):
+    """Return (vehicles (N, 6), present (N,)) of a ``traffic/objects`` cloud, validated.
+
+    Raises MessageError naming the field for a wrong frame, missing or non-float64 fields,
+    sizes that do not add up, non-finite values, ids that are not slot numbers 0..N-1 or that
+    repeat.
+    """
+    check_frame(msg.header, MAP_FRAME, 'traffic/objects')
+    if msg.is_bigendian:
+        raise MessageError('traffic/objects: is_bigendian must be false')
+    offsets = {}
+    for field in msg.fields:
+        if field.name in REQUIRED_FIELDS:
+            if field.datatype != PointField.FLOAT64 or field.count != 1:
+                raise MessageError(f'traffic/objects: field {field.name!r} must be one FLOAT64')
+            offsets[field.name] = field.offset
+    missing = [name for name in REQUIRED_FIELDS if name not in offsets]
+    if missing:
+        raise MessageError(f'traffic/objects: fields {missing} are missing')
+    count = msg.width * msg.height
+    step = msg.point_step
+    if step < 8 or max(offsets.values()) + 8 > step:
+        raise MessageError(f'traffic/objects: point_step {step} is too small for the fields')
+    if msg.height > 1 and msg.row_step != step * msg.width:
+        raise MessageError('traffic/objects: row_step does not equal point_step * width')
+    data = bytes(msg.data)
+    if len(data) != count * step:
+        raise MessageError(f'traffic/objects: data has {len(data)} bytes, expected '
+                           f'{count} points x {step}')
+    if count > n_slots:
+        raise MessageError(f'traffic/objects: {count} points, at most {n_slots} vehicles')
+    raw = np.frombuffer(data, dtype=np.uint8).reshape(count, step)
+
+    def column(name):
+        off = offsets[name]
+        return raw[:, off:off + 8].copy().view('<f8')[:, 0]
+
+    cols = {name: column(name) for name in REQUIRED_FIELDS}
+    for name, values in cols.items():
+        if not np.all(np.isfinite(values)):
+            raise MessageError(f'traffic/objects: field {name!r} has non-finite values')
+    ids = cols['id']
+    if np.any(ids != np.round(ids)) or np.any(ids < 0) or np.any(ids >= n_slots):
+        raise MessageError(f"traffic/objects: field 'id' must hold slot numbers 0..{n_slots - 1}")
+    slots = ids.astype(np.int64)
+    if len(np.unique(slots)) != len(slots):
+        raise MessageError("traffic/objects: field 'id' repeats a vehicle id")
+    if np.any(cols['length'] <= 0) or np.any(cols['width'] <= 0):
+        raise MessageError('traffic/objects: fields length and width must be > 0')
+    vehicles = np.zeros((n_slots, 6))
+    present = np.zeros(n_slots, dtype=bool)
+    vehicles[slots, VEH_X] = cols['x']
+    vehicles[slots, VEH_Y] = cols['y']
+    vehicles[slots, VEH_VX] = cols['vx']
+    vehicles[slots, VEH_VDES] = cols['vx']
+    vehicles[slots, VEH_LENGTH] = cols['length']
+    vehicles[slots, VEH_WIDTH] = cols['width']
+    present[slots] = True
+    return vehicles, present
+
+
+def world_of(ego, vehicles, present, target_xy, length_m, width_m, step=0):
+    """A WorldState of one environment from the decoded messages.
+
+    ``ego`` is (x, y, vx, vy) from the odometry; ``target_xy`` the end of the current path.
+    The ego's accelerations are not in the messages and are zero here (no observation or
+    controller reads them).
+    """
+    world = WorldState.empty(1, len(present))
+    world.ego[0, [EGO_X, EGO_Y, EGO_VX, EGO_VY]] = ego
+    world.ego[0, EGO_LENGTH] = length_m
+    world.ego[0, EGO_WIDTH] = width_m
+    world.vehicles[0] = vehicles
+    world.present[0] = present
+    world.target_x_m[0], world.target_y_m[0] = target_xy
+    world.step[0] = step
+    return world
+
+
+def episode_msg(stamp_ns, scenario, values, status):
+    """diagnostic_msgs/DiagnosticStatus of one tick (``values``: name -> number)."""
+    level = {EpisodeStatus.RUNNING: DiagnosticStatus.OK,
+             EpisodeStatus.COMPLETED: DiagnosticStatus.OK,
+             EpisodeStatus.TIMEOUT: DiagnosticStatus.WARN}.get(status, DiagnosticStatus.ERROR)
+    msg = DiagnosticStatus(level=level, name=EPISODE_NAME, message=STATUS_NAMES[status],
+                           hardware_id=scenario)
+    items = {'stamp_ns': stamp_ns, **values, 'status': STATUS_NAMES[status]}
+    msg.values = [KeyValue(key=k, value=_fmt(v)) for k, v in items.items()]
+    return msg
+
+
+def _fmt(value):
+    if isinstance(value, float):
+        return repr(value)                    # round-trips exactly
+    return str(value)
+
+
+def episode_of_msg(msg):
+    """Return the values of a ``sim/episode`` message as a dict (numbers parsed), validated."""
+    if msg.name != EPISODE_NAME:
+        raise MessageError(f'sim/episode: name is {msg.name!r}, expected {EPISODE_NAME!r}')
+    values = {kv.key: kv.value for kv in msg.values}
+    out = {}
+    try:
+        for key in ('stamp_ns', 'episode', 'step'):
+            out[key] = int(values[key])
+    except KeyError as exc:
+        raise MessageError(f'sim/episode: value {exc.args[0]!r} is missing') from None
+    except ValueError:
+        raise MessageError(f'sim/episode: value {key!r} is not an integer') from None
+    if values.get('status') not in STATUS_OF_NAME:
+        raise MessageError(f'sim/episode: status {values.get("status")!r} is unknown')
+    out['status'] = STATUS_OF_NAME[values['status']]
+    for key, value in values.items():
+        if key not in out:
+            try:
+                out[key] = int(value)
+            except ValueError:
+                try:
+                    out[key] = float(value)
+                except ValueError:
+                    out[key] = value
+    return out
+
+
+class MarkerWriter:
+    """visualization_msgs/MarkerArray of a world: cars as cubes, lane lines, the path.
+
+    The marker objects are built once and updated in place each tick (building them costs
+    about a millisecond). Absent vehicles are sent with action DELETE.
+    """
+
+    def __init__(self, n_vehicles, lane_width_m, n_lanes):
+        self.lane_width_m, self.n_lanes = lane_width_m, n_lanes
+        self.cars = [self._marker('ego', 0, Marker.CUBE, (0.1, 0.4, 0.9))]
+        self.cars += [self._marker('vehicles', j, Marker.CUBE, (0.5, 0.5, 0.5))
+                      for j in range(n_vehicles)]
+        self.lines = self._marker('road', 0, Marker.LINE_LIST, (1.0, 1.0, 1.0))
+        self.lines.scale.x = 0.15
+        self.lines.points = [Point() for _ in range(2 * (n_lanes + 1))]
+        for lane in range(n_lanes + 1):
+            self.lines.points[2 * lane].y = self.lines.points[2 * lane + 1].y = (
+                lane * lane_width_m)
+        self.path = self._marker('path', 0, Marker.LINE_STRIP, (0.1, 0.9, 0.2))
+        self.path.scale.x = 0.3
+        self.msg = MarkerArray(markers=[*self.cars, self.lines, self.path])
+
+    @staticmethod
+    def _marker(ns, ident, kind, colour):
+        m = Marker(ns=ns, id=ident, type=kind, action=Marker.ADD)
+        m.header.frame_id = MAP_FRAME
+        m.pose.orientation.w = 1.0
+        m.color.r, m.color.g, m.color.b = colour
+        m.color.a = 1.0
+        m.scale.z = 1.5
+        m.pose.position.z = 0.75
+        return m
+
+    def update(self, stamp_ns, world, path_x, path_y):
+        """Return the MarkerArray of environment 0 of ``world`` and the sampled path."""
+        stamp = stamp_of_ns(stamp_ns)
+        ego = world.ego[0]
+        rows = [(ego[EGO_X], ego[EGO_Y], ego[EGO_LENGTH], ego[EGO_WIDTH], True, 1.0)]
+        for j in range(world.n_vehicles):
+            v = world.vehicles[0, j]
+            rows.append((v[VEH_X], v[VEH_Y], v[VEH_LENGTH], v[VEH_WIDTH],
+                         bool(world.present[0, j]), v[VEH_VX]))
+        for m, (x, y, length, width, present, vx) in zip(self.cars, rows):
+            m.header.stamp = stamp
+            m.action = Marker.ADD if present else Marker.DELETE
+            m.pose.position.x, m.pose.position.y = float(x), float(y)
+            m.scale.x, m.scale.y = float(max(length, 0.1)), float(max(width, 0.1))
+            if m.ns == 'vehicles':
+                m.color.r = 0.9 if vx < 0 else 0.5            # oncoming cars in red
+        self.lines.header.stamp = self.path.header.stamp = stamp
+        x0, x1 = float(ego[EGO_X]) - 100.0, float(ego[EGO_X]) + 300.0
+        for k, point in enumerate(self.lines.points):
+            point.x = x0 if k % 2 == 0 else x1
+        if len(self.path.points) != len(path_x):
+            self.path.points = [Point(z=0.05) for _ in path_x]
+        for point, x, y in zip(self.path.points, path_x, path_y):
+            point.x, point.y = float(x), float(y)
+        return self.msg
