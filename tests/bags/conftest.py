@@ -7,6 +7,7 @@ import pathlib
 import shutil
 import sys
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -214,3 +215,13 @@ def graph_bag(tmp_path_factory):
     bag = tmp_path_factory.mktemp('graph') / 'run'
     reference = simulate_run(bag)
     return bag, reference
+
+
+@pytest.fixture(scope='session')
+def kit():
+    """The helpers above for the test modules (importlib mode: conftest is not importable)."""
+    return SimpleNamespace(
+        here=HERE, simulate_run=simulate_run, wait_for=wait_for, wait_line=wait_line,
+        record=console_script('highway-record', 'highway_bringup.record'),
+        replay=console_script('highway-replay', 'highway_bringup.replay'),
+        bag=console_script('highway-bag', 'highway_bringup.bag_tools'))
