@@ -419,9 +419,19 @@ def _mcap_error_text(exc):
 
 
 def _read_errors():
+    """The exceptions that a damaged file raises in mcap, its decompressors and struct."""
+    import struct
+
     from mcap.exceptions import McapError
-    return (McapError, ValueError, KeyError, IndexError, EOFError, OSError, UnicodeError,
-            __import__('struct').error, zlib.error, RuntimeError)
+
+    errors = [McapError, ValueError, KeyError, IndexError, EOFError, OSError, UnicodeError,
+              struct.error, zlib.error, RuntimeError, MemoryError]
+    try:
+        import zstandard
+        errors.append(zstandard.ZstdError)
+    except ImportError:
+        pass
+    return tuple(errors)
 
 
 class BagReader:
