@@ -101,19 +101,23 @@ class Recorder:
     ``topics``: names to record (relative or absolute); a name of :data:`GRAPH_TOPICS` is
     subscribed at once with its known type, any other name as soon as the graph shows its
     type. ``all_topics``: also record every topic that appears later. ``stop_after_s``: stop
-    (``done`` becomes True) after that much wall time.
+    (``done`` becomes True) after that much wall time. ``message_info``: take rmw's message
+    info with each message (reception time as log time, source time as publish time); without
+    it (the EventsExecutor of rclpy 7.1 cannot pass it) both are the wall time of the callback.
     """
 
     def __init__(self, node, writer, topics=None, all_topics=False,
                  qos_depth=DEFAULT_QOS_DEPTH, flush_interval_s=FLUSH_INTERVAL_S,
-                 stop_after_s=None):
+                 stop_after_s=None, message_info=True):
         self.node = node
+        self.message_info = message_info
         self.writer = writer
         self.all_topics = all_topics
         self.qos_depth = int(qos_depth)
         self.subscriptions = {}          # resolved name -> Subscription
         self.types = {}                  # resolved name -> type name
         self.wanted = []                 # requested names whose type is not known yet
+        self.registered = set()          # topics that have a channel in the bag
         self.received = 0
         self.started = time.monotonic()
         self.stop_after_s = stop_after_s
@@ -139,8 +143,12 @@ class Recorder:
         resolved = self._resolve(name)
         qos = subscription_qos(list(offered), self.qos_depth)
 
-        def callback(data, info, topic=resolved):
-            self.on_message(topic, data, info)
+        if self.message_info:
+            def callback(data, info, topic=resolved):
+                self.on_message(topic, data, info)
+        else:
+            def callback(data, topic=resolved):
+                self.on_message(topic, data, None)
 
         self.subscriptions[resolved] = self.node.create_subscription(
             msg_type, name, callback, qos, raw=True)
@@ -164,10 +172,15 @@ class Recorder:
 
     def on_message(self, topic, data, info):
         """Write one raw message (the subscription callback)."""
-        if topic not in self.writer.topics:
+        if topic not in self.registered:
             self.writer.add_topic(topic, self.types[topic], self.offered_profiles(topic))
-        log_ns = info.get('received_timestamp') or time.time_ns()
-        self.writer.write(topic, data, log_ns, info.get('source_timestamp') or log_ns)
+            self.registered.add(topic)
+        if info is None:
+            log_ns = publish_ns = time.time_ns()
+        else:
+            log_ns = info.get('received_timestamp') or time.time_ns()
+            publish_ns = info.get('source_timestamp') or log_ns
+        self.writer.write(topic, data, log_ns, publish_ns)
         self.received += 1
 
     def discover(self):
@@ -214,6 +227,28 @@ class Recorder:
                 f'in {self.writer.path}')
 
 
+def make_executor():
+    """Return the executor of the recorder: EventsExecutor, else SingleThreadedExecutor.
+
+    rclpy's experimental EventsExecutor takes several times as many messages per second as
+    the SingleThreadedExecutor; ``HIGHWAY_RECORD_EXECUTOR=single`` picks the latter.
+    """
+    if os.environ.get('HIGHWAY_RECORD_EXECUTOR', 'events') == 'events':
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor()
+        except ImportError:
+            pass
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor()
+
+
+def is_events_executor(executor):
+    """Whether ``executor`` is rclpy's EventsExecutor (no message info in callbacks)."""
+    from rclpy.executors import SingleThreadedExecutor, MultiThreadedExecutor
+    return not isinstance(executor, (SingleThreadedExecutor, MultiThreadedExecutor))
+
+
 def build_parser():
     """Command-line options of ``highway-record``."""
     p = argparse.ArgumentParser(
@@ -247,7 +282,7 @@ def run(args, ros_args=None):
     import signal
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -266,12 +301,13 @@ def run(args, ros_args=None):
     node = recorder = None
     try:
         node = rclpy.create_node('bag_recorder')
+        executor = make_executor()
         recorder = Recorder(node, writer, topics=args.topics, all_topics=args.all_topics,
                             qos_depth=args.qos_depth, flush_interval_s=args.flush_interval,
-                            stop_after_s=args.duration)
-        print(f'highway-record: recording to {writer.path}', file=sys.stderr, flush=True)
-        executor = SingleThreadedExecutor()
+                            stop_after_s=args.duration,
+                            message_info=not is_events_executor(executor))
         executor.add_node(node)
+        print(f'highway-record: recording to {writer.path}', file=sys.stderr, flush=True)
         while rclpy.ok() and not recorder.done and not stop:
             executor.spin_once(timeout_sec=0.1)
         recorder.drain(executor)
