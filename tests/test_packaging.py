@@ -3,6 +3,7 @@
 import os
 import pathlib
 import shutil
+import signal
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -31,16 +32,27 @@ def test_package_xml_is_valid_format_3(folder, name):
     assert link.resolve() == (ROOT / folder).resolve()
 
 
-def test_colcon_build(tmp_path):
+EXECUTABLES = {'sim_node': 'highway_sim', 'planner_node': 'trajectory_planner',
+               'decision_node': 'dqn_policy', 'controller_node': 'longitudinal_controller'}
+ENV = dict(os.environ, PATH=f'{pathlib.Path(sys.executable).parent}:{os.environ["PATH"]}')
+
+
+@pytest.fixture(scope='module')
+def install(tmp_path_factory):
+    """ros2_ws built with the venv's colcon into a temporary folder."""
+    base = tmp_path_factory.mktemp('colcon')
     colcon = shutil.which('colcon', path=str(pathlib.Path(sys.executable).parent))
     assert colcon, 'colcon is not installed in the venv'
-    env = dict(os.environ, PATH=f'{pathlib.Path(sys.executable).parent}:{os.environ["PATH"]}')
     result = subprocess.run(
-        [colcon, '--log-base', str(tmp_path / 'log'), 'build', '--build-base',
-         str(tmp_path / 'build'), '--install-base', str(tmp_path / 'install')],
-        cwd=ROOT / 'ros2_ws', env=env, capture_output=True, text=True, timeout=600)
+        [colcon, '--log-base', str(base / 'log'), 'build', '--build-base',
+         str(base / 'build'), '--install-base', str(base / 'install')],
+        cwd=ROOT / 'ros2_ws', env=ENV, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout + result.stderr
-    install = tmp_path / 'install'
+    return base / 'install'
+
+
+def test_colcon_build(install):
+    env = ENV
     for name in PACKAGES.values():
         marker = install / name / 'share' / 'ament_index' / 'resource_index' / 'packages' / name
         assert marker.exists(), marker
@@ -50,3 +62,28 @@ def test_colcon_build(tmp_path):
     run = subprocess.run([str(demo), '--help'], capture_output=True, text=True, timeout=120,
                          env=env)
     assert run.returncode == 0 and 'highway-demo' in run.stdout
+
+
+def test_colcon_built_executables_start_their_nodes(install, peer, domain_id, tmp_path):
+    """What ``ros2 run <pkg> <exe>`` runs, after sourcing install/setup.bash, joins the graph."""
+    procs = []
+    for package, exe in EXECUTABLES.items():
+        path = install / package / 'lib' / package / exe
+        assert path.exists() and os.access(path, os.X_OK), path
+        log = open(tmp_path / f'{exe}.log', 'wb')      # noqa: SIM115
+        command = f'source {install}/setup.bash && exec {path} --ros-args -p episodes:=1'
+        proc = subprocess.Popen(['bash', '-c', command], stdout=log, stderr=subprocess.STDOUT,
+                                env={**ENV, 'ROS_DOMAIN_ID': str(domain_id)})
+        proc.log_path = tmp_path / f'{exe}.log'
+        procs.append(proc)
+    try:
+        peer.wait_for(lambda: set(EXECUTABLES.values()) <= set(peer.node.get_node_names()),
+                      timeout_s=120, what='the four nodes in the graph', procs=procs)
+        # The decision node found a shipped policy in the installed package.
+        assert 'policy oncoming-' in (tmp_path / 'dqn_policy.log').read_text()
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        codes = [proc.wait(timeout=30) for proc in procs]
+    assert codes == [0, 0, 0, 0], codes           # a clean exit on SIGINT

@@ -5,7 +5,8 @@ as separate processes (and the MCAP recorder, unless ``--no-record``) with the s
 file, on a ``ROS_DOMAIN_ID`` of their own unless one is set and with discovery kept on this
 machine. The simulator starts the first tick once the graph is connected, runs the episodes
 and exits; the runner then prints the summary (completion, collisions, average velocity,
-real-time factor, tick latency, CPU use per node), stops the other nodes (SIGINT, then
+real-time factor, tick latency, CPU use per node; ``summary.json`` and one line per decision
+in ``decisions.jsonl`` in ``--out``), stops the other nodes (SIGINT, then
 SIGKILL after a grace period) and exits non-zero if a node died. What ``ros2 launch
 highway_bringup highway.launch.py`` does on a ROS install.
 """
@@ -190,7 +191,10 @@ def main(argv=None):
            'summary_path': str(summary_path.resolve()),
            'min_subscribers': 4 if record else 3,
            'filmstrip_path': str((out / 'episode0.png').resolve()) if args.filmstrip else ''}
-    policy = {**common, 'policy': args.policy, 'lockstep': args.clock_mode == 'lockstep'}
+    decisions = out / 'decisions.jsonl'
+    decisions.unlink(missing_ok=True)
+    policy = {**common, 'policy': args.policy, 'lockstep': args.clock_mode == 'lockstep',
+              'decision_log': str(decisions.resolve())}
     print(f"highway-run: {args.episodes} episode(s) of {args.scenario!r}, {args.clock_mode}, "
           f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, logs in {graph.log_dir}")
     interrupted = False
@@ -257,7 +261,7 @@ def print_summary(summary, out):
           f"{lat['p50'] or 0:.2f} ms, p99 {lat['p99'] or 0:.2f} ms")
     cpu = ', '.join(f'{k} {v:.1f} s' for k, v in summary.get('cpu_s', {}).items())
     print(f'  CPU time: {cpu}')
-    print(f'  summary: {out / "summary.json"}')
+    print(f'  summary: {out / "summary.json"}, decisions: {out / "decisions.jsonl"}')
     if (out / 'episode0.png').exists():
         print(f'  filmstrip of the first episode: {out / "episode0.png"}')
     if summary.get('bag'):

@@ -82,7 +82,8 @@ def build(cls, values, prefix, base=None):
     try:
         return dataclasses.replace(base, **changes)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f'{prefix}: {exc}') from None
+        # The dataclass names its fields Class.field; the user knows them as prefix.field.
+        raise ValueError(str(exc).replace(f'{cls.__name__}.', f'{prefix}.')) from None
 
 
 def flatten(mapping, prefix=''):

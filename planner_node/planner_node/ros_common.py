@@ -276,30 +276,36 @@ def make_executor():
 def main_of(node_class, args=None):
     """The Jazzy ``main()`` idiom: init, spin until Ctrl-C or the node is done, clean up.
 
-    A node signals the end of its work by setting ``node.done``; a parameter error (ValueError
-    while constructing the node) is printed as one line and the process exits with status 2.
+    A node signals the end of its work by setting ``node.done`` (and ``node.exit_code``). A
+    parameter error (ValueError while constructing the node) is printed as one line and the
+    process exits with status 2. An error raised by a callback after SIGINT or SIGTERM shut
+    the context down (a publisher whose context is gone) is part of the shutdown, not a failure.
     """
     default_environment()
     rclpy.init(args=args if args is not None else sys.argv)
-    node = None
-    status = 0
-    executor = None
     try:
         node = node_class()
-        executor = make_executor()
+    except ValueError as exc:
+        print(f'{node_class.__name__}: {exc}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        rclpy.try_shutdown()
+        return 0
+    executor = make_executor()
+    status = 0
+    try:
         executor.add_node(node)
         while rclpy.ok() and not getattr(node, 'done', False):
             executor.spin_once(timeout_sec=0.1)
         status = getattr(node, 'exit_code', 0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:
-        print(f'{node_class.__name__}: {exc}', file=sys.stderr)
-        status = 2
+    except Exception:
+        if rclpy.ok():
+            raise
     finally:
-        if executor is not None:
-            executor.shutdown()
-        if node is not None:
-            node.destroy_node()
+        executor.shutdown()
+        node.destroy_node()
         rclpy.try_shutdown()
     return status

@@ -1,0 +1,76 @@
+"""The whole graph, as a user runs it (``highway-run``), against the in-process episode."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from decision_node.envs import HighwayEnv
+from decision_node.evaluate import load_policy
+from sim_node.simulator import EpisodeStatus
+
+SEED = 2_000_000_003        # a collision (the shipped full-view agent's), then a completion
+
+
+def in_process(policy_name, scenario, seeds):
+    """Actions and final states of the in-process episodes of ``seeds``."""
+    policy, _, kind = load_policy(policy_name)
+    env = HighwayEnv(scenario, kind)
+    episodes = []
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        actions = []
+        while True:
+            actions.append(int(policy.act(obs)[0]))
+            obs, _, terminated, truncated, info = env.step(actions[-1])
+            if terminated or truncated:
+                break
+        st = env.core.sim.state
+        episodes.append({'actions': actions, 'status': EpisodeStatus(info['status']).name,
+                         'ego': st.ego[0].copy(), 'vehicles': st.vehicles[0].copy()})
+    return episodes
+
+
+def run_graph(tmp_path, domain_id, *args):
+    out = tmp_path / 'run'
+    result = subprocess.run([sys.executable, '-m', 'highway_bringup.run', '--out', str(out),
+                             '--domain-id', str(domain_id), '--no-record', *args],
+                            capture_output=True, text=True, timeout=300)
+    return result, out
+
+
+def test_lockstep_graph_reproduces_the_in_process_episodes(tmp_path, domain_id):
+    result, out = run_graph(tmp_path, domain_id, '--episodes', '2', '--seed', str(SEED),
+                            '--policy', 'oncoming-full', '--json')
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / 'summary.json').read_text())
+    decisions = [json.loads(line) for line in (out / 'decisions.jsonl').read_text().splitlines()]
+    expected = in_process('oncoming-full', 'oncoming', [SEED, SEED + 1])
+    assert [r['status'] for r in summary['results']] == [e['status'].lower() for e in expected]
+    assert expected[0]['status'] == 'COLLISION'
+    for k, (graph, local) in enumerate(zip(summary['results'], expected)):
+        actions = [d['action'] for d in decisions if d['episode'] == k]
+        assert actions == local['actions'], f'episode {k}: actions differ'
+        assert graph['steps'] == len(local['actions'])
+        np.testing.assert_allclose(graph['final_ego'], local['ego'], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(graph['final_vehicles'], local['vehicles'], rtol=0,
+                                   atol=1e-9)
+    assert (out / 'episode0.png').stat().st_size > 1000
+    assert summary['realtime_factor'] > 1.0
+    assert set(summary['cpu_s']) >= {'highway_sim', 'dqn_policy', 'trajectory_planner',
+                                     'longitudinal_controller'}
+
+
+def test_runner_exits_non_zero_and_names_the_node_that_died(tmp_path, domain_id):
+    result, _ = run_graph(tmp_path, domain_id, '--episodes', '1', '--policy',
+                          str(tmp_path / 'missing.safetensors'), '--timeout', '120')
+    assert result.returncode == 1
+    assert 'node dqn_policy exited with status 2' in result.stderr
+    assert 'missing.safetensors' in result.stderr
+    assert 'Traceback' not in result.stderr
+
+
+def test_runner_rejects_bad_arguments_with_usage(tmp_path, domain_id):
+    result, _ = run_graph(tmp_path, domain_id, '--episodes', '0')
+    assert result.returncode == 2 and '--episodes must be >= 1' in result.stderr

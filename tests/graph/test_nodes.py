@@ -1,0 +1,173 @@
+"""Each node alone over real DDS, in its own process, against a scripted peer (this test)."""
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import AccelStamped, PointStamped
+from nav_msgs.msg import Odometry, Path
+from sensor_msgs.msg import PointCloud2
+
+from controller_node.longitudinal import LongitudinalController
+from decision_node.actions import ActionCodec
+from decision_node.evaluate import load_policy
+from decision_node.observations import ObservationParams, observe
+from planner_node.quintic import PlannerParams, QuinticPath, eval_quintic, plan_batch
+from planner_node.ros_common import (ego_of_odometry, ns_of_stamp, odometry_msg, path_msg,
+                                     path_of_msg, target_msg)
+from sim_node.ros_messages import cloud_msg, episode_msg, vehicles_of_cloud, world_of
+from sim_node.scenario import get_scenario
+from sim_node.simulator import EpisodeStatus, HighwaySim
+from sim_node.world import (EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VDES, VEH_VX, VEH_WIDTH,
+                            VEH_X, VEH_Y)
+
+DT = 200_000_000
+SCENARIO = get_scenario('oncoming')
+
+
+def episode(stamp, step, status=EpisodeStatus.RUNNING):
+    return episode_msg(stamp, 'oncoming', {'episode': 0, 'seed': 1, 'seed_episode': 0,
+                                           'step': step}, status)
+
+
+def connect(peer, pubs, subs, procs):
+    peer.wait_for(lambda: all(p.get_subscription_count() >= 1 for p in pubs)
+                  and all(s.get_publisher_count() >= 1 for s in subs),
+                  what='the node to connect', procs=procs)
+
+
+def test_planner_answers_a_target_with_a_path_meeting_its_boundary_conditions(peer, nodes):
+    proc = nodes.start('planner_node.trajectory_planner_node')
+    pubs = [peer.publisher(PointStamped, 'decision/target'),
+            peer.publisher(Odometry, 'ego/odometry'),
+            peer.publisher(DiagnosticStatus, 'sim/episode')]
+    subs = [peer.subscribe(Path, 'planning/trajectory')]
+    connect(peer, pubs, subs, [proc])
+    target, odom, ep = pubs
+    v = 30.0
+
+    def tick(k, x, y, tx, ty):
+        stamp = k * DT
+        odom.publish(odometry_msg(stamp, x, y, v, 0.0))
+        ep.publish(episode(stamp, k))
+        target.publish(target_msg(stamp, tx, ty))
+        peer.wait_for(lambda: any(ns_of_stamp(m.header.stamp) == stamp
+                                  for m in peer.messages('planning/trajectory')),
+                      what=f'the path of tick {k}', procs=[proc])
+        return [m for m in peer.messages('planning/trajectory')
+                if ns_of_stamp(m.header.stamp) == stamp][-1]
+
+    # A lane change to the left lane, 3 s ahead, from a straight path.
+    msg = tick(0, 0.0, 1.75, 3 * v, 5.25)
+    path, end_x, end_y = path_of_msg(msg)
+    assert end_x == 3 * v and end_y == pytest.approx(5.25, abs=1e-9)
+    assert msg.poses[0].pose.position.x == 0.0 and msg.poses[0].pose.position.y == 1.75
+    p = (path.x0_m[0], path.length_m[0], path.y0_m[0], path.coeffs[0])
+    y0, dy0, ddy0 = eval_quintic(0.0, *p)
+    y1, dy1, _ = eval_quintic(3 * v, *p)
+    assert y0 == pytest.approx(1.75, abs=1e-9) and dy0 == pytest.approx(0.0, abs=1e-9)
+    assert ddy0 == pytest.approx(0.0, abs=1e-9)
+    assert y1 == pytest.approx(5.25, abs=1e-9) and dy1 == pytest.approx(0.0, abs=1e-9)
+    expected, ok = plan_batch(0.0, 1.75, 0.0, 0.0, 3 * v, 5.25, v, params=PlannerParams())
+    assert ok[0]
+    np.testing.assert_allclose(path.coeffs, expected.coeffs, atol=1e-6)
+    # The keep action (the current end point) keeps the path although the ego moved on.
+    kept, _, _ = path_of_msg(tick(1, 6.0, 1.76, end_x, end_y))
+    assert kept.x0_m[0] == 0.0
+    np.testing.assert_allclose(kept.coeffs, path.coeffs, atol=1e-12)
+    # An infeasible target (a lane change 2 m ahead) is rejected: the path is republished.
+    rejected, _, _ = path_of_msg(tick(2, 12.0, 1.8, 14.0, 5.25))
+    assert rejected.x0_m[0] == 0.0
+
+
+def test_controller_brakes_behind_a_slow_car_and_matches_the_core(peer, nodes):
+    proc = nodes.start('controller_node.longitudinal_controller_node')
+    pubs = [peer.publisher(Odometry, 'ego/odometry'),
+            peer.publisher(PointCloud2, 'traffic/objects'),
+            peer.publisher(Path, 'planning/trajectory')]
+    subs = [peer.subscribe(AccelStamped, 'control/command')]
+    connect(peer, pubs, subs, [proc])
+    odom, objects, path = pubs
+    vehicles = np.zeros((SCENARIO.n_vehicles, 6))
+    present = np.zeros(SCENARIO.n_vehicles, dtype=bool)
+    vehicles[0, [VEH_X, VEH_Y, VEH_VX, VEH_VDES, VEH_LENGTH, VEH_WIDTH]] = 25, 1.75, 15, 15, 5, 2
+    commands = []
+    for k, slow_car in enumerate((True, False)):
+        present[0] = slow_car
+        stamp = k * DT
+        odom.publish(odometry_msg(stamp, 0.0, 1.75, 30.0, 0.0))
+        objects.publish(cloud_msg(stamp, vehicles, present))
+        path.publish(path_msg(stamp, QuinticPath.straight(0.0, 1.75)))
+        peer.wait_for(lambda: len(peer.messages('control/command')) > k,
+                      what=f'the command of tick {k}', procs=[proc])
+        msg = peer.messages('control/command')[k]
+        assert ns_of_stamp(msg.header.stamp) == stamp and msg.header.frame_id == 'base_link'
+        world = world_of((0.0, 1.75, 30.0, 0.0), vehicles, present, (1.0, 1.75),
+                         SCENARIO.vehicle_length_m, SCENARIO.vehicle_width_m)
+        core = LongitudinalController().command(world, SCENARIO.v_max_mps,
+                                                SCENARIO.lane_width_m)[0]
+        assert msg.accel.linear.x == pytest.approx(core, abs=1e-12)
+        commands.append(msg.accel.linear.x)
+    brake, free = commands
+    assert brake < -1.0                 # 15 m behind a car 15 m/s slower: brake
+    assert free > 0.0                   # free road below the speed limit: accelerate
+
+
+def test_policy_answers_an_observation_with_the_in_process_agents_action(peer, nodes):
+    proc = nodes.start('decision_node.dqn_policy', '-p', 'policy:=oncoming-full')
+    pubs = [peer.publisher(Odometry, 'ego/odometry'),
+            peer.publisher(PointCloud2, 'traffic/objects'),
+            peer.publisher(DiagnosticStatus, 'sim/episode'),
+            peer.publisher(Path, 'planning/trajectory')]
+    subs = [peer.subscribe(PointStamped, 'decision/target')]
+    connect(peer, pubs, subs, [proc])
+    odom, objects, ep, path_pub = pubs
+    policy, _, kind = load_policy('oncoming-full')
+    codec = ActionCodec(SCENARIO.n_lanes, 5)
+    obs_params = ObservationParams(kind=kind)
+    sim = HighwaySim(SCENARIO, 1)
+    answered = 0
+    for k, seed in enumerate((11, 12, 13)):
+        sim.reset([0], [seed])
+        st = sim.state
+        st.ego[0, EGO_X] += 3.0 * k
+        x, y, v = st.ego[0, EGO_X], st.ego[0, EGO_Y], st.ego[0, EGO_VX]
+        # Tick 2k: step 0 (the target is the end of the initial straight path);
+        # tick 2k + 1: step 4, with the path of tick 2k ending at (x + 80, 5.25).
+        for stamp, step, current in ((2 * k * DT, 0, (x + 1.0, y)),
+                                     ((2 * k + 1) * DT, 4, (x + 80.0, 5.25))):
+            if step:
+                path = QuinticPath([x], [80.0], [y], [[0, 0, 0, 35.0, -52.5, 21.0]])
+                path_pub.publish(path_msg(stamp - DT, path))
+            odom.publish(odometry_msg(stamp, x, y, v, 0.0))
+            objects.publish(cloud_msg(stamp, st.vehicles[0], st.present[0]))
+            ep.publish(episode(stamp, step))
+            answered += 1
+            peer.wait_for(lambda: len(peer.messages('decision/target')) >= answered,
+                          what=f'the target of stamp {stamp}', procs=[proc])
+            msg = peer.messages('decision/target')[-1]
+            assert ns_of_stamp(msg.header.stamp) == stamp
+            world = world_of((x, y, v, 0.0), st.vehicles[0], st.present[0], current,
+                             SCENARIO.vehicle_length_m, SCENARIO.vehicle_width_m, step)
+            action = int(policy.act(observe(world, obs_params, SCENARIO.n_lanes,
+                                            SCENARIO.lane_width_m, SCENARIO.ego_lane))[0])
+            if action == codec.keep_action:
+                expected = current
+            else:
+                tx, ty, _ = codec.target(action, x, v, SCENARIO.lane_width_m)
+                expected = (float(tx), float(ty))
+            assert (msg.point.x, msg.point.y) == expected
+
+
+def test_the_cloud_and_odometry_conversions_round_trip():
+    sim = HighwaySim(SCENARIO, 1)
+    sim.reset([0], [5])
+    st = sim.state
+    st.present[0, 1] = False
+    vehicles, present = vehicles_of_cloud(cloud_msg(0, st.vehicles[0], st.present[0]),
+                                          SCENARIO.n_vehicles)
+    assert np.array_equal(present, st.present[0])
+    cols = [VEH_X, VEH_Y, VEH_VX, VEH_LENGTH, VEH_WIDTH]
+    assert np.array_equal(vehicles[present][:, cols], st.vehicles[0][present][:, cols])
+    x, y, vx, vy = ego_of_odometry(odometry_msg(0, 12.5, 2.0, 31.0, 0.7))
+    assert (x, y) == (12.5, 2.0)
+    assert vx == pytest.approx(31.0, abs=1e-12) and vy == pytest.approx(0.7, abs=1e-12)

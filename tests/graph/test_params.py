@@ -1,0 +1,102 @@
+"""The params YAML mirrors the core dataclasses; overrides reach the nodes; bad ones are named."""
+
+import dataclasses
+import os
+import subprocess
+import sys
+
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PointStamped
+from nav_msgs.msg import Odometry, Path
+
+from controller_node.longitudinal import ControllerParams
+from decision_node.observations import ObservationParams
+from highway_bringup import params_file
+from planner_node.params import build, field_docs, group, read_params_file
+from planner_node.quintic import PlannerParams
+from planner_node.ros_common import ns_of_stamp, odometry_msg, path_of_msg, target_msg
+from sim_node.idm import IDMParams
+from sim_node.ros_messages import episode_msg
+from sim_node.scenario import ScenarioParams, get_scenario
+from sim_node.simulator import EpisodeStatus
+
+SECTIONS = {('highway_sim', 'idm'): IDMParams,
+            ('trajectory_planner', 'planner'): PlannerParams,
+            ('longitudinal_controller', 'controller'): ControllerParams,
+            ('dqn_policy', 'observation'): ObservationParams}
+
+
+def test_params_yaml_mirrors_the_dataclass_defaults():
+    data = yaml.safe_load(params_file().read_text())
+    for (node, prefix), cls in SECTIONS.items():
+        section = data[node]['ros__parameters'][prefix]
+        skip = {'kind'} if cls is ObservationParams else set()
+        expected = {f.name: getattr(cls(), f.name) for f in dataclasses.fields(cls)
+                    if f.name not in skip}
+        assert section == expected, f'{node}.{prefix} differs from {cls.__name__}'
+        assert build(cls, section, prefix) == cls()
+    scenario = data['/**']['ros__parameters']['scenario']
+    assert set(scenario) <= {f.name for f in dataclasses.fields(ScenarioParams)}
+    base = get_scenario(scenario['name'])
+    params = group(read_params_file(params_file(), 'highway_sim'), 'scenario')
+    assert build(ScenarioParams, {k: v for k, v in params.items() if k != 'name'}, 'scenario',
+                 base) == base
+
+
+def test_every_field_has_a_description():
+    for cls in (*SECTIONS.values(), ScenarioParams):
+        docs = field_docs(cls)
+        missing = [f.name for f in dataclasses.fields(cls) if not docs.get(f.name)]
+        assert not missing, f'{cls.__name__} fields without a docstring: {missing}'
+
+
+def test_bad_values_name_the_field():
+    with pytest.raises(ValueError, match='planner.n_collocation'):
+        build(PlannerParams, {'n_collocation': 2.5}, 'planner')
+    with pytest.raises(ValueError, match='controller.alpha_per_s'):
+        build(ControllerParams, {'alpha_per_s': True}, 'controller')
+    with pytest.raises(ValueError, match='unknown parameter planner.lat_acel'):
+        build(PlannerParams, {'lat_acel': 1.0}, 'planner')
+    assert build(ControllerParams, {'alpha_per_s': 2}, 'controller').alpha_per_s == 2.0
+
+
+def test_a_ros_args_override_takes_effect(peer, nodes):
+    """With a 0.5 m/s^2 bound the planner rejects the lane change it accepts by default."""
+    procs = {5: nodes.start('planner_node.trajectory_planner_node', '-r', '__ns:=/b0',
+                            name='planner0'),
+             0.5: nodes.start('planner_node.trajectory_planner_node', '-r', '__ns:=/b1', '-p',
+                              'planner.lat_accel_max_mps2:=0.5', name='planner1')}
+    outcomes = {}
+    for i, bound in enumerate((5, 0.5)):
+        ns = f'/b{i}/'
+        pubs = [peer.publisher(PointStamped, ns + 'decision/target'),
+                peer.publisher(Odometry, ns + 'ego/odometry'),
+                peer.publisher(DiagnosticStatus, ns + 'sim/episode')]
+        sub = peer.subscribe(Path, ns + 'planning/trajectory')
+        peer.wait_for(lambda: all(p.get_subscription_count() for p in pubs)
+                      and sub.get_publisher_count(), what='the planner',
+                      procs=[procs[bound]])
+        target, odom, ep = pubs
+        odom.publish(odometry_msg(0, 0.0, 1.75, 30.0, 0.0))
+        ep.publish(episode_msg(0, 'oncoming', {'episode': 0, 'step': 0},
+                               EpisodeStatus.RUNNING))
+        target.publish(target_msg(0, 60.0, 5.25))
+        peer.wait_for(lambda: peer.messages(ns + 'planning/trajectory'), what='a path',
+                      procs=[procs[bound]])
+        msg = peer.messages(ns + 'planning/trajectory')[0]
+        assert ns_of_stamp(msg.header.stamp) == 0
+        _, _, end_y = path_of_msg(msg)
+        outcomes[bound] = end_y
+    assert outcomes[5] == pytest.approx(5.25, abs=1e-9)      # planned
+    assert outcomes[0.5] == 1.75                              # rejected: straight path kept
+
+
+def test_a_bad_parameter_stops_the_node_with_one_line_naming_it(domain_id):
+    result = subprocess.run(
+        [sys.executable, '-m', 'controller_node.longitudinal_controller_node', '--ros-args',
+         '-p', 'controller.alpha_per_s:=-1.0'], capture_output=True, text=True, timeout=120,
+        env={**os.environ, 'ROS_DOMAIN_ID': str(domain_id)})
+    assert result.returncode == 2
+    assert 'controller.alpha_per_s' in result.stderr and 'Traceback' not in result.stderr
