@@ -18,9 +18,10 @@ $(STAMP): requirements.txt requirements-runtime.txt $(PACKAGE_FILES)
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps --config-settings editable_mode=compat $(foreach p,$(PACKAGES),-e ./$(p))
 	touch $(STAMP)
 
-## demo: the main job: a short in-process run of the oncoming scenario, with a frame as PNG
+## demo: the main job: the four-node ROS 2 graph drives 3 oncoming episodes with the shipped
+## policy, prints the summary, writes a filmstrip PNG and records the run to an MCAP bag
 demo: setup
-	$(VENV)/bin/highway-demo --scenario oncoming --episodes 5 --out out/demo
+	$(VENV)/bin/highway-run --scenario oncoming --episodes 3 --out out/demo
 
 ## test: the whole test suite (the command CI runs)
 test: setup
@@ -38,6 +39,7 @@ colcon: setup
 bench: setup
 	$(PY) bench/sim_throughput.py
 	$(PY) bench/train_throughput.py
+	$(PY) bench/graph.py
 
 ## reproduce: train 3 observations x 2 scenarios x 3 seeds, then docs/results.md and policies
 reproduce: setup

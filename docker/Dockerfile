@@ -1,6 +1,8 @@
 # The stack on the official ROS 2 Jazzy image (Ubuntu 24.04, Python 3.12), built with colcon.
 #   docker build -f docker/Dockerfile -t highway-dqn .
-#   docker run --rm -it highway-dqn highway-demo
+#   docker run --rm -it highway-dqn ros2 launch highway_bringup highway.launch.py
+#   docker run --rm -it highway-dqn ros2 run decision_node dqn_policy
+#   docker run --rm -it highway-dqn ros2 run highway_bringup highway-run --episodes 3
 FROM ros:jazzy
 
 ENV DEBIAN_FRONTEND=noninteractive

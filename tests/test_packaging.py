@@ -87,3 +87,19 @@ def test_colcon_built_executables_start_their_nodes(install, peer, domain_id, tm
                 proc.send_signal(signal.SIGINT)
         codes = [proc.wait(timeout=30) for proc in procs]
     assert codes == [0, 0, 0, 0], codes           # a clean exit on SIGINT
+
+
+def test_launch_file_starts_the_four_executables_with_the_params_file():
+    """``launch`` is not on PyPI: check the file's structure instead of running it."""
+    import ast
+    source = (ROOT / 'bringup' / 'launch' / 'highway.launch.py').read_text()
+    tree = ast.parse(source)
+    assert any(isinstance(n, ast.FunctionDef) and n.name == 'generate_launch_description'
+               for n in tree.body)
+    nodes = [n for n in ast.walk(tree) if isinstance(n, ast.Call)
+             and getattr(n.func, 'id', None) == 'Node']
+    started = {(kw.value.value) for n in nodes for kw in n.keywords if kw.arg == 'executable'}
+    assert started == set(EXECUTABLES.values())
+    assert "'highway.yaml'" in source
+    setup = (ROOT / 'bringup' / 'setup.py').read_text()
+    assert "'launch/highway.launch.py'" in setup and "'config/highway.yaml'" in setup

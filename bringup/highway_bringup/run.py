@@ -52,6 +52,10 @@ def graph_environment(domain_id=None):
         env['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env.setdefault('PYTHONUNBUFFERED', '1')
+    # The nodes multiply tiny matrices; a BLAS thread pool only spins (measured: the decision
+    # node used 48 % of a core with OpenBLAS's default threads in a lockstep run).
+    for name in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+        env.setdefault(name, '1')
     return env
 
 
@@ -66,6 +70,7 @@ class Graph:
         self.procs = {}
         self.commands = {}
         self.cpu = {}
+        self.cpu_trace = []          # (unix time, {name: CPU seconds}) while running
 
     def start(self, name, command):
         """Start one process with its output in ``logs/<name>.log``."""
@@ -86,6 +91,15 @@ class Graph:
             value = cpu_seconds(proc.pid)
             if value is not None:
                 self.cpu[name] = value
+        self.cpu_trace.append((time.time(), dict(self.cpu)))
+
+    def cpu_percent(self, start, end):
+        """CPU use [% of one core] of each process between two unix times."""
+        inside = [(t, c) for t, c in self.cpu_trace if start <= t <= end]
+        if len(inside) < 2 or inside[-1][0] - inside[0][0] <= 0:
+            return {}
+        (t0, c0), (t1, c1) = inside[0], inside[-1]
+        return {n: 100.0 * (c1[n] - c0.get(n, 0.0)) / (t1 - t0) for n in c1 if n in c0}
 
     def stop(self, grace_s=5.0):
         """SIGINT every live process, then SIGKILL what is left after ``grace_s``."""
@@ -237,6 +251,8 @@ def main(argv=None):
         return 1
     summary = json.loads(summary_path.read_text())
     summary['cpu_s'] = graph.cpu
+    summary['cpu_pct'] = graph.cpu_percent(summary.get('started_unix_s', 0.0),
+                                           summary.get('ended_unix_s', 0.0))
     if record:
         summary['bag'] = str(bag_dir)
     summary_path.write_text(json.dumps(summary, indent=2) + '\n')
@@ -260,7 +276,11 @@ def print_summary(summary, out):
           f"real-time factor {summary['realtime_factor']:.1f}; tick latency p50 "
           f"{lat['p50'] or 0:.2f} ms, p99 {lat['p99'] or 0:.2f} ms")
     cpu = ', '.join(f'{k} {v:.1f} s' for k, v in summary.get('cpu_s', {}).items())
-    print(f'  CPU time: {cpu}')
+    print(f'  CPU time (start-up included): {cpu}')
+    pct = summary.get('cpu_pct') or {}
+    if pct:
+        print(f"  CPU while running: {sum(pct.values()):.0f} % of one core ("
+              + ', '.join(f'{k} {v:.0f} %' for k, v in pct.items()) + ')')
     print(f'  summary: {out / "summary.json"}, decisions: {out / "decisions.jsonl"}')
     if (out / 'episode0.png').exists():
         print(f'  filmstrip of the first episode: {out / "episode0.png"}')

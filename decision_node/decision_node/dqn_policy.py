@@ -13,6 +13,7 @@ path before it decides, so the graph reproduces the in-process episode. Interfac
 import json
 from dataclasses import replace
 
+import torch
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry, Path
@@ -57,6 +58,7 @@ class DqnPolicyNode(Node):
         self.log = open(log_path, 'a') if log_path else None    # noqa: SIM115 (node-long)
         d_max = declare_value(self, 'd_max', 5, 'D_max of eq. 5: distance factors 1..d_max.')
         policy_name = policy_name or best_shipped(self.scenario.name)
+        torch.set_num_threads(1)          # one small forward pass per tick
         try:
             self.policy, _, kind = load_policy(policy_name)
         except CheckpointError as exc:

@@ -136,6 +136,7 @@ class HighwaySimNode(Node):
             self.get_logger().warn('graph not connected before start_timeout_s; starting anyway')
         self.wait_timer.cancel()
         self.started = time.monotonic()
+        self.started_unix = time.time()
         self.publish_tick()
         if self.clock_mode == 'lockstep':
             self.step_timer = self.create_timer(self.tick_timeout_s, self.on_tick_timeout)
@@ -272,7 +273,8 @@ class HighwaySimNode(Node):
         wall = time.monotonic() - (self.started or time.monotonic())
         summary = summarize(self.results, wall, self.tick * DT_NS / 1e9, self.tick_latency_s)
         summary.update(scenario=self.scenario.name, clock_mode=self.clock_mode,
-                       seed=self.seed)
+                       seed=self.seed, started_unix_s=getattr(self, 'started_unix', 0.0),
+                       ended_unix_s=time.time())
         if self.summary_path:
             path = pathlib.Path(self.summary_path)
             path.parent.mkdir(parents=True, exist_ok=True)
