@@ -279,7 +279,7 @@ def print_summary(summary, out):
     print(f'  CPU time (start-up included): {cpu}')
     pct = summary.get('cpu_pct') or {}
     if pct:
-        print(f"  CPU while running: {sum(pct.values()):.0f} % of one core ("
+        print(f'  CPU while running: {sum(pct.values()):.0f} % of one core ('
               + ', '.join(f'{k} {v:.0f} %' for k, v in pct.items()) + ')')
     print(f'  summary: {out / "summary.json"}, decisions: {out / "decisions.jsonl"}')
     if (out / 'episode0.png').exists():
