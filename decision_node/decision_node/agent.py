@@ -244,9 +244,15 @@ class Policy:
         return self._numpy(x)
 
     def act(self, obs, epsilon=0.0, rng=None, valid=None):
-        """Greedy (or epsilon-greedy) actions for a batch of observations, int64 (B,)."""
+        """Greedy (or epsilon-greedy) actions for a batch of observations, int64 (B,).
+
+        ``valid`` (B, A) bool, optional, restricts the choice to those actions (the safety
+        shield's mask).
+        """
         q = self.q_values(obs)
-        if epsilon == 0.0 and valid is None:
+        if epsilon == 0.0:
+            if valid is not None:
+                q = np.where(valid, q, -np.inf)
             return q.argmax(axis=1)
         if epsilon > 0.0 and rng is None:
             raise ValueError('epsilon > 0 needs a numpy Generator rng')

@@ -13,6 +13,11 @@ One decision step (0.2 s) of the in-process mode does what one tick of the node 
 ones in the same step (Gymnasium's ``SAME_STEP`` autoreset: the last observation of a finished
 episode is in ``info['final_obs']``, masked by ``info['_final_obs']``). :class:`HighwayEnv` is a
 batch of one with the single-environment API.
+
+``action_mask()`` returns the safety shield's mask of the current state
+(:mod:`decision_node.shield`, not in the paper): which actions have a trajectory that stays
+clear of the predicted cars. With ``shield_params`` given, :class:`HighwayVecEnv` also puts the
+mask of each finished episode's last state in ``info['final_action_mask']``.
 """
 
 from dataclasses import replace
@@ -32,6 +37,7 @@ from sim_node.world import (EGO_LENGTH, EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX
 from .actions import ActionCodec
 from .observations import ObservationParams, observe
 from .reward import REWARD_TERMS, RewardParams, reward_env
+from .shield import Shield, ShieldParams
 
 
 @kernel
@@ -109,7 +115,7 @@ class HighwayCore:
     def __init__(self, num_envs=1, scenario='overtake', observation='full',
                  scenario_params=None, planner_params=PlannerParams(),
                  controller_params=ControllerParams(), observation_params=None,
-                 reward_params=RewardParams(), d_max=5):
+                 reward_params=RewardParams(), d_max=5, shield_params=None):
         self.scenario = scenario_params if scenario_params is not None else get_scenario(scenario)
         # ``observation`` names the kind; ``observation_params`` may tune the other fields.
         self.obs_params = replace(observation_params or ObservationParams(), kind=observation)
@@ -124,6 +130,28 @@ class HighwayCore:
         self.ep_speed_sum = np.zeros(num_envs)
         self._args = (planner_params.kernel_args(), controller_params.kernel_args(),
                       self.sim._idm_args, self.sim._scen_args, reward_params.kernel_args())
+        # The shield is built on first use; ``shield_params`` marks it as part of the run.
+        self.shield_params = shield_params
+        self._shield = None
+
+    @property
+    def shield(self):
+        """The safety :class:`~decision_node.shield.Shield` of this batch.
+
+        Its parameters are ``shield_params``, or the defaults when none were given.
+        """
+        if self._shield is None:
+            self._shield = Shield(self.scenario, self.planner_params, self.controller_params,
+                                  self.shield_params or ShieldParams(), self.codec.d_max,
+                                  self.sim.idm_params)
+        return self._shield
+
+    def action_mask(self, indices=None):
+        """Safe actions of the current state, bool (B, n_actions) or (len(indices), ...)."""
+        world, path = self.sim.world(), self.sim.path
+        if indices is not None:
+            world, path = world.take(indices), path.take(indices)
+        return self.shield.mask(world, path)
 
     def observe(self, indices=None):
         """Observations of the current state, float32 (B, *obs_shape) or (len(indices), ...)."""
@@ -247,6 +275,10 @@ class HighwayEnv(gym.Env):
             info['episode'] = {'r': ret[0], 'l': int(length[0]), 'v': speed[0]}
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
 
+    def action_mask(self):
+        """Safe actions of the current state, bool (n_actions,) (see :mod:`.shield`)."""
+        return self.core.action_mask()[0]
+
     def render(self):
         """RGB frame of the road, the cars and the planned path."""
         return self.core.render(0)
@@ -297,8 +329,17 @@ class HighwayVecEnv(gym.vector.VectorEnv):
             ep['r'][idx], ep['l'][idx], ep['v'][idx] = ret, length, speed
             info['episode'] = ep
             info['_episode'] = done
+            if self.core.shield_params is not None:
+                # The mask of the last state, for a target that bootstraps from final_obs.
+                mask = np.ones((self.num_envs, self.core.codec.n_actions), dtype=np.bool_)
+                mask[idx] = self.core.action_mask(idx)
+                info['final_action_mask'] = mask
             self.core.reset(idx)
         return self.core.observe(), reward, terminated, truncated, info
+
+    def action_mask(self):
+        """Safe actions of the current state of every environment, bool (B, n_actions)."""
+        return self.core.action_mask()
 
     def render(self):
         """RGB frame of the first environment."""

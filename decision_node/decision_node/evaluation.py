@@ -64,21 +64,27 @@ def selection_key(result):
             result['mean_return'])
 
 
-def run_episodes(act, scenario, observation, seeds, scenario_overrides=None, **env_kwargs):
+def run_episodes(act, scenario, observation, seeds, scenario_overrides=None,
+                 shield_params=None, **env_kwargs):
     """Run one episode per seed with ``act(obs) -> actions`` (batched); return per-episode arrays.
+
+    With ``shield_params`` (a :class:`~decision_node.shield.ShieldParams`) the safety shield
+    is on: ``act(obs, valid)`` gets the (B, n_actions) mask of safe actions as well and must
+    pick among them (``Policy.act(obs, valid=valid)``).
 
     Returns a dict of (len(seeds),) arrays: ``status`` (EpisodeStatus values), ``return``,
     ``speed_mps`` (mean over the episode), ``length`` (steps). Episodes run as one batch.
     """
     n = len(seeds)
     env = HighwayVecEnv(n, scenario, observation, scenario_overrides=scenario_overrides,
-                        **env_kwargs)
+                        shield_params=shield_params, **env_kwargs)
     obs, _ = env.reset(seed=list(seeds))
     out = {'status': np.full(n, -1), 'return': np.zeros(n), 'speed_mps': np.zeros(n),
            'length': np.zeros(n, dtype=np.int64)}
     done = np.zeros(n, dtype=bool)
     while not done.all():
-        obs, _, terminated, truncated, info = env.step(act(obs))
+        actions = act(obs) if shield_params is None else act(obs, env.action_mask())
+        obs, _, terminated, truncated, info = env.step(actions)
         first = (terminated | truncated) & ~done
         if first.any():
             out['status'][first] = info['status'][first]
@@ -105,8 +111,17 @@ def summarize(episodes):
 
 
 def evaluate_policy(policy, scenario, observation, n_episodes=100, seed_base=EVAL_SEED_BASE,
-                    scenario_overrides=None):
-    """Greedy episodes of ``policy`` (a :class:`~decision_node.agent.Policy`) on fixed seeds."""
+                    scenario_overrides=None, shield_params=None):
+    """Greedy episodes of ``policy`` (a :class:`~decision_node.agent.Policy`) on fixed seeds.
+
+    With ``shield_params`` the greedy choice is restricted to the shield's safe actions.
+    """
     seeds = [seed_base + k for k in range(n_episodes)]
-    episodes = run_episodes(policy.act, scenario, observation, seeds, scenario_overrides)
+    if shield_params is None:
+        act = policy.act
+    else:
+        def act(obs, valid):
+            return policy.act(obs, valid=valid)
+    episodes = run_episodes(act, scenario, observation, seeds, scenario_overrides,
+                            shield_params)
     return summarize(episodes), episodes

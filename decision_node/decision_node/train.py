@@ -35,6 +35,7 @@ import yaml
 from . import ENV_IDS
 from .agent import NetworkSpec, Policy, QNetwork, epsilon_greedy, save_checkpoint
 from .evaluation import EVAL_SEED_BASE, evaluate_policy, selection_key, train_seeds
+from .shield import ShieldParams
 
 
 def _f(default, help_text):
@@ -74,6 +75,8 @@ class TrainConfig:
     out_dir: str = _f('', 'run folder (default runs/<scenario>-<observation>-s<seed>)')
     torch_threads: int = _f(1, 'torch CPU threads (small networks run best on one)')
     progress: bool = _f(True, 'show a progress bar')
+    shield: bool = _f(False, 'safety shield (not in the paper): mask unsafe actions in the '
+                             'epsilon-greedy choice, the double-DQN target and the evaluations')
 
     def __post_init__(self):
         if not self.env_id and self.scenario not in ENV_IDS:
@@ -95,6 +98,8 @@ class TrainConfig:
         if self.learning_rate <= 0 or self.reward_scale <= 0 or self.max_grad_norm <= 0:
             raise ValueError('TrainConfig.learning_rate, reward_scale and max_grad_norm '
                              'must be > 0')
+        if self.shield and self.env_id:
+            raise ValueError('TrainConfig.shield needs a highway scenario, not env_id')
         if not self.out_dir:
             name = self.env_id.replace('/', '_') if self.env_id else self.scenario
             self.out_dir = f'runs/{name}-{self.observation}-s{self.seed}'
@@ -121,10 +126,16 @@ def epsilon_at(step, config):
 
 
 class ReplayBuffer:
-    """A preallocated ring buffer of transitions (numpy), sampled uniformly."""
+    """A preallocated ring buffer of transitions (numpy), sampled uniformly.
 
-    def __init__(self, capacity, obs_shape):
+    With ``n_actions`` it also keeps the shield's mask of each next state (bool), which the
+    masked double-DQN target needs; :meth:`sample` then returns it as a sixth tensor.
+    """
+
+    def __init__(self, capacity, obs_shape, n_actions=None):
         self.capacity = int(capacity)
+        self.next_masks = (None if n_actions is None
+                           else np.ones((self.capacity, int(n_actions)), dtype=np.bool_))
         self.obs = np.zeros((self.capacity, *obs_shape), dtype=np.float32)
         self.next_obs = np.zeros((self.capacity, *obs_shape), dtype=np.float32)
         self.actions = np.zeros(self.capacity, dtype=np.int64)
@@ -133,10 +144,12 @@ class ReplayBuffer:
         self.pos = 0
         self.size = 0
 
-    def add(self, obs, actions, rewards, next_obs, dones):
+    def add(self, obs, actions, rewards, next_obs, dones, next_masks=None):
         """Append a batch of transitions, overwriting the oldest when full."""
         n = len(actions)
         idx = (self.pos + np.arange(n)) % self.capacity
+        if self.next_masks is not None:
+            self.next_masks[idx] = True if next_masks is None else next_masks
         self.obs[idx] = obs
         self.next_obs[idx] = next_obs
         self.actions[idx] = actions
@@ -148,46 +161,58 @@ class ReplayBuffer:
     def sample(self, batch_size, rng):
         """A uniform minibatch as torch tensors (obs, actions, rewards, next_obs, dones)."""
         idx = rng.integers(0, self.size, batch_size)
-        return (torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
-                torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
-                torch.from_numpy(self.dones[idx]))
+        batch = (torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
+                 torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
+                 torch.from_numpy(self.dones[idx]))
+        if self.next_masks is None:
+            return batch
+        return (*batch, torch.from_numpy(self.next_masks[idx]))
 
     def state(self):
         """Arrays to save (only the filled part)."""
         n = self.size
-        return {'obs': self.obs[:n], 'next_obs': self.next_obs[:n],
-                'actions': self.actions[:n], 'rewards': self.rewards[:n],
-                'dones': self.dones[:n], 'pos': np.array(self.pos)}
+        state = {'obs': self.obs[:n], 'next_obs': self.next_obs[:n],
+                 'actions': self.actions[:n], 'rewards': self.rewards[:n],
+                 'dones': self.dones[:n], 'pos': np.array(self.pos)}
+        if self.next_masks is not None:
+            state['next_masks'] = self.next_masks[:n]
+        return state
 
     def load_state(self, state):
         """Restore from :meth:`state` output."""
         n = len(state['actions'])
         for key in ('obs', 'next_obs', 'actions', 'rewards', 'dones'):
             getattr(self, key)[:n] = state[key]
+        if self.next_masks is not None:
+            # A buffer saved without masks (a run without the shield) allows every action.
+            self.next_masks[:n] = state['next_masks'] if 'next_masks' in state else True
         self.size = n
         self.pos = int(state['pos'])
 
 
-def td_target(online, target, rewards, next_obs, dones, gamma, double=True):
+def td_target(online, target, rewards, next_obs, dones, gamma, double=True, next_masks=None):
     """The bootstrapped TD target r + gamma (1 - done) Q_T(s', a*).
 
     Double DQN (van Hasselt et al.): the online network picks a* = argmax_a Q_M(s', a), the
     target network evaluates it, which removes the max operator's overestimation. Without
-    ``double``, a* = argmax_a Q_T(s', a) (the original DQN target).
+    ``double``, a* = argmax_a Q_T(s', a) (the original DQN target). ``next_masks`` (B, A)
+    bool restricts a* to the actions the safety shield allows in s' (what the shielded
+    greedy policy would do there).
     """
     with torch.no_grad():
         next_q = target(next_obs)
-        if double:
-            best = online(next_obs).argmax(dim=1, keepdim=True)
-        else:
-            best = next_q.argmax(dim=1, keepdim=True)
+        pick = online(next_obs) if double else next_q
+        if next_masks is not None:
+            pick = pick.masked_fill(~next_masks, -torch.inf)
+        best = pick.argmax(dim=1, keepdim=True)
         return rewards + gamma * (1.0 - dones) * next_q.gather(1, best).squeeze(1)
 
 
 def td_update(online, target, optimizer, batch, gamma, double, max_grad_norm):
     """One gradient step on a minibatch; returns (TD loss, mean Q)."""
-    obs, actions, rewards, next_obs, dones = batch
-    y = td_target(online, target, rewards, next_obs, dones, gamma, double)
+    obs, actions, rewards, next_obs, dones, *next_masks = batch
+    y = td_target(online, target, rewards, next_obs, dones, gamma, double,
+                  next_masks[0] if next_masks else None)
     q = online(obs).gather(1, actions[:, None]).squeeze(1)
     # Huber loss: less sensitive to the large completion bonus and collision penalty.
     loss = F.smooth_l1_loss(q, y)
@@ -206,7 +231,8 @@ def make_envs(config):
     else:
         envs = gym.make_vec(ENV_IDS[config.scenario], num_envs=config.num_envs,
                             vectorization_mode='vector_entry_point',
-                            observation=config.observation)
+                            observation=config.observation,
+                            shield_params=ShieldParams() if config.shield else None)
     if not isinstance(envs.single_observation_space, gym.spaces.Box):
         raise ValueError(f'{config.env_id}: the observation space must be a Box, got '
                          f'{envs.single_observation_space}')
@@ -294,7 +320,9 @@ def train(config):
     target.load_state_dict(online.state_dict())
     # The fused Adam kernel: one call per step instead of a dozen per parameter tensor.
     optimizer = torch.optim.Adam(online.parameters(), lr=config.learning_rate, fused=True)
-    buffer = ReplayBuffer(config.buffer_size, obs_shape)
+    shielded = config.shield
+    buffer = ReplayBuffer(config.buffer_size, obs_shape,
+                          int(envs.single_action_space.n) if shielded else None)
     seeds = train_seeds(config.seed, config.num_envs)
     obs, _ = envs.reset(seed=seeds)
     step, best_key, best, last_eval, updates, syncs = 0, None, None, {}, 0, 0
@@ -324,11 +352,12 @@ def train(config):
     next_eval = (step // config.eval_every + 1) * config.eval_every
     next_ckpt = (step // config.checkpoint_every + 1) * config.checkpoint_every
     n = config.num_envs
+    valid = envs.unwrapped.action_mask() if shielded else None
     with _StopRequest() as stop:
         while step < config.total_steps and not stop.requested:
             # 1. Act epsilon-greedily on every environment.
             epsilon = epsilon_at(step, config)
-            actions = epsilon_greedy(policy.q_values(obs), epsilon, rng)
+            actions = epsilon_greedy(policy.q_values(obs), epsilon, rng, valid)
             # 2. Step; a finished episode's last observation comes in info (same-step reset).
             next_obs, rewards, terminated, truncated, info = envs.step(actions)
             real_next = next_obs
@@ -336,8 +365,18 @@ def train(config):
                 real_next = next_obs.copy()
                 mask = info['_final_obs']
                 real_next[mask] = np.stack(list(info['final_obs'][mask]))
+            next_masks = None
+            if shielded:
+                # The shield's mask of each next state, for the masked target: the state the
+                # next action is chosen in, or the last state of an episode that ended.
+                valid = envs.unwrapped.action_mask()
+                next_masks = valid.copy()
+                if 'final_action_mask' in info:
+                    done = info['_final_obs']
+                    next_masks[done] = info['final_action_mask'][done]
             # Truncation (the time limit) is not a terminal state: it bootstraps.
-            buffer.add(obs, actions, rewards * config.reward_scale, real_next, terminated)
+            buffer.add(obs, actions, rewards * config.reward_scale, real_next, terminated,
+                       next_masks)
             obs = next_obs
             step += n
             if 'episode' in info:
@@ -432,7 +471,8 @@ def _evaluate(policy, config):
     if config.env_id:
         return evaluate_generic(policy, config.env_id, config.eval_episodes)
     result, _ = evaluate_policy(policy, config.scenario, config.observation,
-                                config.eval_episodes)
+                                config.eval_episodes,
+                                shield_params=ShieldParams() if config.shield else None)
     return result.as_dict()
 
 

@@ -1,0 +1,316 @@
+"""Safety shield: mask the actions whose trajectory would meet another car (issue 6).
+
+The paper has no shield; this module is this project's addition (docs/paper_conformance.md).
+Before an action is executed, the shield does for every action of the
+:class:`~decision_node.actions.ActionCodec` what the environment step would do with it, and
+looks ahead:
+
+1. **Candidate path.** A target action is planned exactly as the decision step plans it: a
+   quintic (:func:`~planner_node.quintic.solve_quintic`) from the ego's lateral state on its
+   current path to the target point. The keep action keeps the current path. A target the
+   planner rejects as infeasible would be executed as keep by the environment; with
+   ``ShieldParams.mask_infeasible`` (the default) it is masked, because the action would not
+   do what it names, otherwise it is judged as the keep action it turns into.
+2. **Ego rollout.** The ego follows the candidate path over ``horizon_s`` in steps of
+   ``time_step_s``; its speed comes from the longitudinal controller (eq. 10 towards the car
+   ahead in its lane or in the path's target lane, :func:`front_vehicle` and
+   :func:`eq10_accel`), integrated as the simulator does. The rollout assumes the policy keeps
+   this path for the whole horizon: the shield is re-run at every decision, so a later
+   decision may still leave it.
+3. **Other cars.** Predicted at constant speed (``'constant_velocity'``, what a node knows from
+   one snapshot) or with the IDM of the simulator (``'idm'``: same-direction cars follow the
+   car ahead of them, the predicted ego included, towards the world's desired speeds;
+   oncoming cars keep their speed).
+4. **Conflict check.** At every step the ego's and each car's rectangles, enlarged by the
+   longitudinal and lateral margins, are tested for overlap, swept over the step (the
+   interval of relative x and the ego's lateral range within the step), so a head-on pass at
+   56 m/s relative speed cannot slip through a step. The first conflict time of each action
+   is kept (+inf: none within the horizon).
+
+An action is **safe** when it has no conflict within the horizon. When no action is safe, the
+fallback is the action, or actions, whose first conflict comes **latest** (the most time for
+the next decisions to resolve it). In lane keeping that is the keep action, which follows the
+car in front with eq. 10 and cannot run into it; during a lane change towards an oncoming
+car, keeping the current path runs into it, and the latest conflict is usually the return to
+the own lane (braking behind the slow car if need be), which is the safe default there. The
+keep action is always feasible, so every row of a mask allows at least one action.
+
+The per-environment work is one numba-compiled loop (:func:`shield_batch`) over the batch,
+the actions and the horizon; :class:`Shield` wraps it for a ``WorldState`` and the current
+``QuinticPath``. This module imports no ROS package.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from controller_node.longitudinal import ControllerParams, eq10_accel, front_vehicle
+from planner_node.jit import kernel
+from planner_node.quintic import PlannerParams, eval_quintic, solve_quintic
+from sim_node.idm import IDMParams, idm_accel
+from sim_node.world import (EGO_LENGTH, EGO_VX, EGO_WIDTH, EGO_X, EGO_Y, VEH_LENGTH,
+                            VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y)
+
+from .actions import ActionCodec
+
+PREDICTIONS = ('constant_velocity', 'idm')
+"""Prediction models of the other cars, by name."""
+
+
+@dataclass(frozen=True)
+class ShieldParams:
+    """Parameters of the safety shield (one source of truth for node, training, evaluation)."""
+
+    enabled: bool = True
+    """Whether the shield masks anything; False allows every action (paper-faithful runs)."""
+
+    horizon_s: float = 6.0
+    """Look-ahead over which a candidate trajectory must stay clear of every car [s]."""
+
+    time_step_s: float = 0.2
+    """Time resolution of the rollout [s]; at the decision period (0.2 s) the ego rollout is
+    the simulator's own integration, with eq. 10 evaluated once per step."""
+
+    longitudinal_margin_m: float = 2.0
+    """Added to the half lengths of the ego and a car in the overlap test [m]."""
+
+    lateral_margin_m: float = 0.3
+    """Added to the half widths of the ego and a car in the overlap test [m]; below 1.5 m,
+    so that two cars centred in adjacent 3.5 m lanes do not conflict."""
+
+    prediction: str = 'constant_velocity'
+    """Motion model of the other cars: 'constant_velocity' or 'idm'."""
+
+    mask_infeasible: bool = True
+    """Mask targets the planner rejects (else they count as the keep action they become)."""
+
+    def __post_init__(self):
+        """Reject values the shield cannot use, naming the field."""
+        for name in ('enabled', 'mask_infeasible'):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f'ShieldParams.{name} must be a bool, '
+                                 f'got {getattr(self, name)!r}')
+        for name in ('horizon_s', 'time_step_s', 'longitudinal_margin_m', 'lateral_margin_m'):
+            value = getattr(self, name)
+            if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float))
+                    or not math.isfinite(value)):
+                raise ValueError(f'ShieldParams.{name} must be a finite number, got {value!r}')
+            if value < 0.0:
+                raise ValueError(f'ShieldParams.{name} must be >= 0, got {value!r}')
+        for name in ('horizon_s', 'time_step_s'):
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f'ShieldParams.{name} must be > 0, got {getattr(self, name)!r}')
+        if self.time_step_s > self.horizon_s:
+            raise ValueError(f'ShieldParams.time_step_s must be <= horizon_s, got '
+                             f'{self.time_step_s} > {self.horizon_s}')
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(f'ShieldParams.prediction must be one of {PREDICTIONS}, '
+                             f'got {self.prediction!r}')
+
+    @property
+    def n_steps(self):
+        """Number of rollout steps, ceil(horizon_s / time_step_s)."""
+        return max(1, math.ceil(self.horizon_s / self.time_step_s - 1e-9))
+
+    def kernel_args(self):
+        """What :func:`shield_batch` needs, as a tuple."""
+        return (int(self.n_steps), float(self.time_step_s), float(self.longitudinal_margin_m),
+                float(self.lateral_margin_m), int(PREDICTIONS.index(self.prediction)),
+                bool(self.mask_infeasible))
+
+
+@kernel
+def _rollout(b, ex0, ey0, ev0, el, ew, px0, plen, py0, c, target_y, veh, present, v_max,
+             road_w, half_corridor, ctrl, idm, n_steps, dt, long_margin, lat_margin, use_idm,
+             x, v, acc):
+    """First conflict time [s] of the ego following one path (+inf: none within the horizon).
+
+    ``x``, ``v`` and ``acc`` are (N,) scratch arrays for the predicted cars.
+    """
+    n = veh.shape[1]
+    for i in range(n):
+        x[i] = veh[b, i, VEH_X]
+        v[i] = veh[b, i, VEH_VX]
+        acc[i] = 0.0
+    ex, ey, ev = ex0, ey0, ev0
+    idm_margin = idm[6]
+    for k in range(n_steps):
+        # 1. The ego's command (eq. 10) from the predicted state at the start of the step.
+        gap, v_front = front_vehicle(ex, ey, target_y, el, half_corridor, x, veh[b, :, VEH_Y],
+                                     v, veh[b, :, VEH_LENGTH], present[b])
+        a_ego = eq10_accel(ev, v_max, gap, v_front, ctrl)
+        # 2. The other cars: IDM behind the nearest same-direction car (the ego included) that
+        #    overlaps laterally, as the simulator does; oncoming cars keep their speed.
+        if use_idm:
+            for i in range(n):
+                acc[i] = 0.0
+                if not present[b, i] or v[i] < 0.0:
+                    continue
+                yi, wi, li = veh[b, i, VEH_Y], veh[b, i, VEH_WIDTH], veh[b, i, VEH_LENGTH]
+                lead_gap = np.inf
+                v_lead = 0.0
+                if ev >= 0.0 and ex > x[i] and abs(ey - yi) < 0.5 * (ew + wi) + idm_margin:
+                    lead_gap = ex - x[i] - 0.5 * (el + li)
+                    v_lead = ev
+                for j in range(n):
+                    if j == i or not present[b, j] or v[j] < 0.0 or x[j] <= x[i]:
+                        continue
+                    if abs(veh[b, j, VEH_Y] - yi) < 0.5 * (veh[b, j, VEH_WIDTH] + wi) + idm_margin:
+                        g = x[j] - x[i] - 0.5 * (veh[b, j, VEH_LENGTH] + li)
+                        if g < lead_gap:
+                            lead_gap = g
+                            v_lead = v[j]
+                acc[i] = idm_accel(v[i], veh[b, i, VEH_VDES], lead_gap, v_lead, idm)
+        # 3. Advance the ego along the path (it stops, it does not reverse) and the cars.
+        ev_new = max(ev + a_ego * dt, 0.0)
+        ex_new = ex + 0.5 * (ev + ev_new) * dt
+        ey_new = eval_quintic(ex_new, px0, plen, py0, c)[0]
+        y_lo = min(ey, ey_new)
+        y_hi = max(ey, ey_new)
+        # Leaving the road is a conflict too (the simulator ends the episode as off road).
+        conflict = y_lo - 0.5 * ew < 0.0 or y_hi + 0.5 * ew > road_w
+        for i in range(n):
+            if not present[b, i]:
+                continue
+            vi_new = max(v[i] + acc[i] * dt, 0.0) if v[i] >= 0.0 else v[i]
+            xi_new = x[i] + 0.5 * (v[i] + vi_new) * dt
+            # 4. Swept overlap test with margins: the relative x interval of the step against
+            #    the half lengths, the ego's lateral range of the step against the half widths.
+            dx0 = x[i] - ex
+            dx1 = xi_new - ex_new
+            half_l = 0.5 * (veh[b, i, VEH_LENGTH] + el) + long_margin
+            half_w = 0.5 * (veh[b, i, VEH_WIDTH] + ew) + lat_margin
+            car_y = veh[b, i, VEH_Y]
+            if (min(dx0, dx1) < half_l and max(dx0, dx1) > -half_l
+                    and y_lo < car_y + half_w and y_hi > car_y - half_w):
+                conflict = True
+            x[i] = xi_new
+            v[i] = vi_new
+        if conflict:
+            return (k + 1) * dt
+        ex, ey, ev = ex_new, ey_new, ev_new
+    return np.inf
+
+
+@kernel
+def shield_batch(keep_action, d_max, lane_w, road_w, v_max, ego, veh, present, px0, plen,
+                 py0, pc, target_y, planner_args, ctrl_args, idm_args, shield_args, out_mask,
+                 out_conflict_s):
+    """Safe-action mask (B, A) and first conflict times [s] (B, A) of a batch.
+
+    ``ego`` (B, 8), ``veh`` (B, N, 6), ``present`` (B, N) are a ``WorldState``'s arrays,
+    ``px0, plen, py0, pc`` the current ``QuinticPath`` and ``target_y`` (B,) its end y [m].
+    Action ``a < keep_action`` targets lane ``a // d_max`` at distance factor
+    ``a % d_max + 1`` (eqs. 6, 7); ``keep_action`` keeps the current path. The parameter
+    tuples are ``PlannerParams``, ``ControllerParams``, ``IDMParams`` and ``ShieldParams``
+    ``kernel_args()``. A masked infeasible target has conflict time -inf. Every row of the
+    mask allows at least one action: the safe ones, else those whose conflict comes latest.
+    """
+    n_steps, dt, long_margin, lat_margin, model, mask_infeasible = shield_args
+    use_idm = model == 1
+    half_corridor = 0.5 * lane_w + ctrl_args[5]
+    n = veh.shape[1]
+    n_actions = keep_action + 1
+    coeffs = np.empty(6)
+    x = np.empty(n)
+    v = np.empty(n)
+    acc = np.empty(n)
+    for b in range(ego.shape[0]):
+        ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
+        el, ew = ego[b, EGO_LENGTH], ego[b, EGO_WIDTH]
+        # The keep action first: an unmasked infeasible target is judged as keep.
+        t_keep = _rollout(b, ex, ey, ev, el, ew, px0[b], plen[b], py0[b], pc[b], target_y[b],
+                          veh, present, v_max, road_w, half_corridor, ctrl_args, idm_args,
+                          n_steps, dt, long_margin, lat_margin, use_idm, x, v, acc)
+        out_conflict_s[b, keep_action] = t_keep
+        _, dy, ddy = eval_quintic(ex, px0[b], plen[b], py0[b], pc[b])
+        for a in range(keep_action):
+            lane = a // d_max
+            d = a % d_max + 1
+            y_target = (lane + 0.5) * lane_w
+            length, ok = solve_quintic(ex, ey, dy, ddy, ex + ev * d, y_target, ev, planner_args,
+                                       coeffs)
+            if not ok:
+                out_conflict_s[b, a] = -np.inf if mask_infeasible else t_keep
+                continue
+            end_y = ey + coeffs.sum()
+            out_conflict_s[b, a] = _rollout(b, ex, ey, ev, el, ew, ex, length, ey, coeffs,
+                                            end_y, veh, present, v_max, road_w, half_corridor,
+                                            ctrl_args, idm_args, n_steps, dt, long_margin,
+                                            lat_margin, use_idm, x, v, acc)
+        latest = -np.inf
+        for a in range(n_actions):
+            latest = max(latest, out_conflict_s[b, a])
+        # latest is +inf when some action is safe: then exactly the safe ones pass.
+        for a in range(n_actions):
+            out_mask[b, a] = out_conflict_s[b, a] >= latest
+    return out_mask
+
+
+class Shield:
+    """Core of the safety shield: one call per decision, from a world snapshot to a mask."""
+
+    def __init__(self, scenario_params, planner_params=PlannerParams(),
+                 controller_params=ControllerParams(), shield_params=ShieldParams(), d_max=5,
+                 idm_params=IDMParams()):
+        """Build the shield of one scenario (its road, speed limit and action codec).
+
+        ``idm_params`` are used by the 'idm' prediction (the simulator's by default).
+        """
+        self.scenario = scenario_params
+        self.params = shield_params
+        self.codec = ActionCodec(scenario_params.n_lanes, d_max)
+        self._args = (planner_params.kernel_args(), controller_params.kernel_args(),
+                      idm_params.kernel_args(), shield_params.kernel_args())
+
+    @property
+    def n_actions(self):
+        """Number of actions of the codec (11 with two lanes and d_max = 5)."""
+        return self.codec.n_actions
+
+    def check(self, world, path):
+        """Return ``(mask, conflict_s)``, both (B, n_actions): allowed actions, conflict times.
+
+        ``world`` is a ``WorldState``, ``path`` the ego's current ``QuinticPath`` (batch B).
+        ``conflict_s`` is the time of the first predicted conflict of each action [s] (+inf:
+        none within the horizon; -inf: a masked infeasible target). With the shield disabled
+        every action is allowed and the conflict times are +inf.
+        """
+        b = world.batch_size
+        if len(path.x0_m) != b:
+            raise ValueError(f'path has {len(path.x0_m)} rows, the world {b}')
+        mask = np.ones((b, self.n_actions), dtype=np.bool_)
+        conflict = np.full((b, self.n_actions), np.inf)
+        if not self.params.enabled:
+            return mask, conflict
+        s = self.scenario
+        shield_batch(self.codec.keep_action, self.codec.d_max, float(s.lane_width_m),
+                     float(s.road_width_m), float(s.v_max_mps), world.ego, world.vehicles,
+                     world.present, path.x0_m, path.length_m, path.y0_m, path.coeffs,
+                     world.target_y_m, *self._args, mask, conflict)
+        return mask, conflict
+
+    def mask(self, world, path):
+        """Safe-action mask (B, n_actions) bool; every row allows at least one action."""
+        return self.check(world, path)[0]
+
+    def filter(self, actions, mask, q_values=None):
+        """Replace each masked action of ``actions`` (B,) by an allowed one.
+
+        The replacement is the allowed action of highest Q-value when ``q_values`` (B, A) are
+        given (the greedy choice restricted to the mask), else the keep action when it is
+        allowed, else the first allowed action. Allowed actions are returned unchanged.
+        """
+        acts = np.asarray(actions, dtype=np.int64).reshape(-1).copy()
+        mask = np.asarray(mask, dtype=np.bool_)
+        rows = np.arange(len(acts))
+        bad = ~mask[rows, acts]
+        if not bad.any():
+            return acts
+        if q_values is not None:
+            q = np.where(mask[bad], np.asarray(q_values, dtype=np.float64)[bad], -np.inf)
+            acts[bad] = q.argmax(axis=1)
+        else:
+            keep = self.codec.keep_action
+            acts[bad] = np.where(mask[bad, keep], keep, mask[bad].argmax(axis=1))
+        return acts
