@@ -17,6 +17,7 @@ highway_sim:
     tick_timeout_s: 2.0
     start_timeout_s: 60.0
     min_subscribers: 3
+    path_grace_s: 0.05
     publish_markers: true
     summary_path: ''
     filmstrip_path: ''
@@ -32,9 +33,9 @@ dqn_policy:
   ros__parameters:
     use_sim_time: true
     policy: ''
-    lockstep: true
     decision_log: ''
     d_max: 5
+    stale_after_ticks: 2
     observation:
       view_range_m: 150.0
       x_scale_m: 150.0
@@ -61,6 +62,8 @@ trajectory_planner:
 longitudinal_controller:
   ros__parameters:
     use_sim_time: true
+    trajectory_wait_s: 0.05
+    stale_after_ticks: 2
     controller:
       alpha_per_s: 1.0
       standstill_gap_m: 5.0

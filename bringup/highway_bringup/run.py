@@ -207,8 +207,7 @@ def main(argv=None):
            'filmstrip_path': str((out / 'episode0.png').resolve()) if args.filmstrip else ''}
     decisions = out / 'decisions.jsonl'
     decisions.unlink(missing_ok=True)
-    policy = {**common, 'policy': args.policy, 'lockstep': args.clock_mode == 'lockstep',
-              'decision_log': str(decisions.resolve())}
+    policy = {**common, 'policy': args.policy, 'decision_log': str(decisions.resolve())}
     print(f"highway-run: {args.episodes} episode(s) of {args.scenario!r}, {args.clock_mode}, "
           f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, logs in {graph.log_dir}")
     interrupted = False

@@ -1,21 +1,33 @@
-"""``longitudinal_controller``: eq. 10 as a node.
+"""``longitudinal_controller``: eq. 10 as a node, with a watchdog on the trajectory.
 
-Per tick (matched by stamp): ``ego/odometry``, ``traffic/objects`` and ``planning/trajectory``
-in, ``control/command`` (geometry_msgs/AccelStamped) out. The target lane is the end of the
-path of the tick. Interfaces: ``docs/interfaces.md``.
+Per tick (matched by stamp): ``ego/odometry`` and ``traffic/objects`` in, with the
+``planning/trajectory`` of the same stamp; ``control/command`` (geometry_msgs/AccelStamped)
+out. The target lane is the end of the tick's path. If that path does not come within
+``trajectory_wait_s`` the controller commands with the latest valid path; once that is older
+than ``stale_after_ticks`` ticks (or there is none) it falls back to following the car in
+front in the lane the ego is in *and* in the lane of the last path, whichever asks for less
+acceleration, and reports the fallback on ``/diagnostics``. It keeps a safe distance whatever
+the other nodes do. Interfaces: ``docs/interfaces.md``.
 """
+
+import math
+
+import numpy as np
 
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path
-from planner_node.ros_common import (EGO_FRAME, QOS, MessageError, TickSync,
+from planner_node.ros_common import (EGO_FRAME, QOS, Health, MessageError, TickSync,
                                      declare_dataclass, declare_value, ego_of_odometry,
                                      main_of, ns_of_stamp, path_of_msg, stamp_of_ns)
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from sim_node.ros_messages import vehicles_of_cloud, world_of
 from sim_node.scenario import ScenarioParams, get_scenario
 
 from .longitudinal import ControllerParams, LongitudinalController
+
+DT_NS = 200_000_000
 
 
 class LongitudinalControllerNode(Node):
@@ -30,51 +42,129 @@ class LongitudinalControllerNode(Node):
                              'parameters override its fields.')
         self.scenario = declare_dataclass(self, ScenarioParams, 'scenario', get_scenario(name),
                                           skip=('name',))
-        # 2. The core.
+        self.wait_s = declare_value(self, 'trajectory_wait_s', 0.05,
+                                    'Wait this long [s, wall] for the path of a tick before '
+                                    'commanding with the latest one.')
+        self.stale_ticks = declare_value(self, 'stale_after_ticks', 2,
+                                         'A path older than this many ticks is stale: '
+                                         'fall back to lane keeping.')
+        if not self.wait_s >= 0 or self.stale_ticks < 0:
+            raise ValueError('trajectory_wait_s and stale_after_ticks must be >= 0')
+        # 2. The core and the watchdog's state.
         self.core = LongitudinalController(self.params)
+        n = self.scenario.n_vehicles                 # compile (load) the kernels before a tick
+        self.command((0.0, 1.75, 30.0, 0.0), np.zeros((n, 6)), np.zeros(n, bool), (1.0, 1.75))
+        self.paths = {}               # stamp -> end point of a valid path
+        self.pending = None           # (stamp, tick) waiting for its path
+        self.timer = None
         self.last_stamp = -1
         self.last_msg = None
+        self.fallbacks = 0
+        self.health = Health(self)
         # 3. Topics.
-        self.sync = TickSync(('odometry', 'objects', 'path'))
+        self.sync = TickSync(('odometry', 'objects'))
         self.pub_cmd = self.create_publisher(AccelStamped, 'control/command', QOS)
-        for topic, kind, name in (('ego/odometry', Odometry, 'odometry'),
-                                  ('traffic/objects', PointCloud2, 'objects'),
-                                  ('planning/trajectory', Path, 'path')):
-            self.create_subscription(kind, topic, self._collector(name), QOS)
+        self.create_subscription(Odometry, 'ego/odometry', self._collector('odometry'), QOS)
+        self.create_subscription(PointCloud2, 'traffic/objects', self._collector('objects'),
+                                 QOS)
+        self.create_subscription(Path, 'planning/trajectory', self.on_path, QOS)
 
     def _collector(self, name):
         def callback(msg):
-            stamp = ns_of_stamp(msg.header.stamp)
+            try:
+                stamp = ns_of_stamp(msg.header.stamp)
+            except (TypeError, ValueError) as exc:
+                self.health.reject(f'{name}: bad stamp ({exc})')
+                return
             tick = self.sync.add(name, stamp, msg)
             if tick is not None:
                 self.on_tick(stamp, tick)
         return callback
 
+    def on_path(self, msg):
+        """Keep the end point of each valid path; complete a tick waiting for it."""
+        try:
+            _, end_x, end_y = path_of_msg(msg)
+        except MessageError as exc:
+            self.health.reject(exc)
+            return
+        stamp = ns_of_stamp(msg.header.stamp)
+        self.paths[stamp] = (end_x, end_y)
+        for old in sorted(self.paths)[:-8]:
+            del self.paths[old]
+        if self.pending is not None and self.pending[0] == stamp:
+            self.complete()
+
     def on_tick(self, stamp, tick):
-        """1. validate, 2. rebuild the world, 3. eq. 10, 4. publish."""
+        """Command now if the tick's path is in, else wait for it (at most trajectory_wait_s)."""
         if stamp == self.last_stamp and self.last_msg is not None:
-            self.pub_cmd.publish(self.last_msg)
+            self.pub_cmd.publish(self.last_msg)          # the tick was sent again
             return
         if stamp < self.last_stamp:
-            self.get_logger().warn('time went backwards; tick ignored', throttle_duration_sec=1.0)
+            self.health.reject('time went backwards; tick ignored')
             return
+        if self.pending is not None:
+            self.complete()                              # a newer tick: do not wait longer
+        self.pending = (stamp, tick)
+        if stamp in self.paths:
+            self.complete()
+        elif self.timer is None:
+            self.timer = self.create_timer(self.wait_s, self.complete,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def complete(self):
+        """1. validate, 2. pick the path (or the fallback), 3. eq. 10, 4. publish."""
+        if self.timer is not None:
+            self.timer.cancel()
+            self.destroy_timer(self.timer)
+            self.timer = None
+        if self.pending is None:
+            return
+        stamp, tick = self.pending
+        self.pending = None
         s = self.scenario
         try:
             ego = ego_of_odometry(tick['odometry'])
             vehicles, present = vehicles_of_cloud(tick['objects'], s.n_vehicles)
-            _, end_x, end_y = path_of_msg(tick['path'])
         except MessageError as exc:
-            self.get_logger().warn(f'rejected tick: {exc}', throttle_duration_sec=1.0)
+            self.health.reject(exc)
             return
-        world = world_of(ego, vehicles, present, (end_x, end_y), s.vehicle_length_m,
-                         s.vehicle_width_m)
-        accel = float(self.core.command(world, s.v_max_mps, s.lane_width_m)[0])
+        recent = [t for t in self.paths if stamp - self.stale_ticks * DT_NS <= t <= stamp]
+        if stamp in self.paths:
+            targets = [self.paths[stamp]]
+            self.health.set(0, 'ok')
+        elif recent:
+            targets = [self.paths[max(recent)]]
+            self.health.set(1, 'trajectory late: using the latest one')
+        else:
+            # Fallback: keep to the lane the ego is in, and to the last path's lane if any.
+            w = s.lane_width_m
+            lane = min(max(math.floor(ego[1] / w), 0), s.n_lanes - 1)
+            targets = [(ego[0], (lane + 0.5) * w)]
+            older = [t for t in self.paths if t <= stamp]
+            if older:
+                targets.append(self.paths[max(older)])
+            self.fallbacks += 1
+            self.health.set(1, f'trajectory stale (> {self.stale_ticks} ticks): lane keeping')
+        accel = min(self.command(ego, vehicles, present, target) for target in targets)
+        if not math.isfinite(accel):           # extreme inputs: never send a non-finite command
+            self.health.reject(f'eq. 10 gave {accel} for this tick; braking instead')
+            accel = -self.params.decel_max_mps2
         msg = AccelStamped()
         msg.header.stamp = stamp_of_ns(stamp)
         msg.header.frame_id = EGO_FRAME
         msg.accel.linear.x = accel
         self.last_stamp, self.last_msg = stamp, msg
+        self.health.ticks += 1
+        self.health.values['fallback_ticks'] = self.fallbacks
         self.pub_cmd.publish(msg)
+
+    def command(self, ego, vehicles, present, target_xy):
+        """Eq. 10 for one target lane (the core, on the world rebuilt from the messages)."""
+        s = self.scenario
+        world = world_of(ego, vehicles, present, target_xy, s.vehicle_length_m,
+                         s.vehicle_width_m)
+        return float(self.core.command(world, s.v_max_mps, s.lane_width_m)[0])
 
 
 def main(args=None):

@@ -3,24 +3,24 @@
 Per tick (matched by stamp): ``ego/odometry``, ``traffic/objects`` and ``sim/episode`` in,
 ``decision/target`` out. The node rebuilds the world of one environment from the messages and
 encodes it with the training code (``observations.observe``), so the policy sees exactly what
-it saw in training. The keep action republishes the current target: the end of the path being
-followed, i.e. the last pose of the ``planning/trajectory`` of the previous tick (at step 0 of
-an episode, the end of the initial straight path). In lockstep mode the node waits for that
-path before it decides, so the graph reproduces the in-process episode. Interfaces:
-``docs/interfaces.md``.
+it saw in training. The current target (in the observation's ego block, and what the keep
+action republishes) is the end of the path the ego follows, which the simulator reports in
+``sim/episode`` (``path_end_x_m``, ``path_end_y_m``), so the decision never waits for the
+planner. Interfaces: ``docs/interfaces.md``.
 """
 
 import json
+import math
 from dataclasses import replace
 
+import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
-from nav_msgs.msg import Odometry, Path
-from planner_node.quintic import QuinticPath
-from planner_node.ros_common import (QOS, MessageError, TickSync, declare_dataclass,
+from nav_msgs.msg import Odometry
+from planner_node.ros_common import (QOS, Health, MessageError, TickSync, declare_dataclass,
                                      declare_value, ego_of_odometry, main_of, ns_of_stamp,
-                                     path_of_msg, target_msg)
+                                     target_msg)
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from sim_node.ros_messages import episode_of_msg, vehicles_of_cloud, world_of
@@ -49,14 +49,14 @@ class DqnPolicyNode(Node):
         policy_name = declare_value(self, 'policy', '',
                                     'Shipped policy name (e.g. oncoming-full) or checkpoint '
                                     'path; empty: the best shipped policy of the scenario.')
-        self.lockstep = declare_value(self, 'lockstep', True,
-                                      "Wait for the previous tick's path before deciding "
-                                      '(exact reproduction); false: use the latest path.')
         log_path = declare_value(self, 'decision_log', '',
                                  'Append one JSON line per decision (stamp, episode, step, '
                                  'action, target) to this file; empty: off.')
         self.log = open(log_path, 'a') if log_path else None    # noqa: SIM115 (node-long)
         d_max = declare_value(self, 'd_max', 5, 'D_max of eq. 5: distance factors 1..d_max.')
+        self.stale_ticks = declare_value(self, 'stale_after_ticks', 2,
+                                         'An observation older than this many ticks of sim '
+                                         'time is stale: no new target from it.')
         policy_name = policy_name or best_shipped(self.scenario.name)
         torch.set_num_threads(1)          # one small forward pass per tick
         try:
@@ -76,13 +76,17 @@ class DqnPolicyNode(Node):
                              f'{tuple(self.policy.spec.obs_shape)}, the scenario gives '
                              f'{tuple(expected)}')
         self.get_logger().info(f'policy {policy_name} ({self.obs_params.kind} observation)')
-        # 2. State: the current target (end of the path being followed).
-        self.current_target = None
-        self.path_ends = {}             # stamp -> end point of the planner's path of that tick
-        self.pending = None
+        s = self.scenario                            # compile (load) the kernels before a tick
+        world = world_of((0.0, 1.75, 30.0, 0.0), np.zeros((s.n_vehicles, 6)),
+                         np.zeros(s.n_vehicles, bool), (1.0, 1.75), s.vehicle_length_m,
+                         s.vehicle_width_m)
+        self.policy.act(observe(world, self.obs_params, s.n_lanes, s.lane_width_m, s.ego_lane))
+        # 2. State (the last answer, for a repeated tick).
         self.last_stamp = -1
         self.last_msg = None
         self.last_action = None
+        self.use_sim_time = self.get_parameter('use_sim_time').value
+        self.health = Health(self)
         # 3. Topics.
         self.sync = TickSync(('odometry', 'objects', 'episode'))
         self.pub_target = self.create_publisher(PointStamped, 'decision/target', QOS)
@@ -91,7 +95,6 @@ class DqnPolicyNode(Node):
         self.create_subscription(PointCloud2, 'traffic/objects',
                                  lambda m: self.on_msg('objects', m, m.header.stamp), QOS)
         self.create_subscription(DiagnosticStatus, 'sim/episode', self.on_episode, QOS)
-        self.create_subscription(Path, 'planning/trajectory', self.on_path, QOS)
 
     # -- inputs -------------------------------------------------------------------------
 
@@ -101,8 +104,7 @@ class DqnPolicyNode(Node):
         try:
             self.on_msg('episode', msg, int(stamp))
         except (TypeError, ValueError):
-            self.get_logger().warn('rejected sim/episode: no integer stamp_ns value',
-                                   throttle_duration_sec=1.0)
+            self.health.reject('sim/episode: no integer stamp_ns value')
 
     def on_msg(self, topic, msg, stamp):
         """Collect a tick's messages; decide when the tick is complete."""
@@ -110,22 +112,6 @@ class DqnPolicyNode(Node):
         tick = self.sync.add(topic, stamp, msg)
         if tick is not None:
             self.on_tick(stamp, tick)
-
-    def on_path(self, msg):
-        """Remember where the planner's path of each tick ends; resume a deferred tick."""
-        try:
-            _, end_x, end_y = path_of_msg(msg)
-        except MessageError as exc:
-            self.get_logger().warn(f'rejected: {exc}', throttle_duration_sec=1.0)
-            return
-        stamp = ns_of_stamp(msg.header.stamp)
-        self.path_ends[stamp] = (end_x, end_y)
-        for old in [s for s in self.path_ends if s < stamp - 4 * DT_NS]:
-            del self.path_ends[old]
-        if self.pending is not None and self.pending[0] - DT_NS == stamp:
-            stamp_k, tick = self.pending
-            self.pending = None
-            self.on_tick(stamp_k, tick)
 
     # -- the tick -----------------------------------------------------------------------
 
@@ -135,7 +121,13 @@ class DqnPolicyNode(Node):
             self.pub_target.publish(self.last_msg)        # the tick was sent again
             return
         if stamp < self.last_stamp:
-            self.get_logger().warn('time went backwards; tick ignored', throttle_duration_sec=1.0)
+            self.health.reject('time went backwards; tick ignored')
+            return
+        # Sim time (use_sim_time): the latest /clock; without it there is no common clock.
+        now = self.get_clock().now().nanoseconds if self.use_sim_time else 0
+        if now and now - stamp > self.stale_ticks * DT_NS:
+            self.health.set(1, f'observation stale (> {self.stale_ticks} ticks): no target')
+            self.health.values['stale_ticks'] = self.health.values.get('stale_ticks', 0) + 1
             return
         s = self.scenario
         try:
@@ -144,28 +136,24 @@ class DqnPolicyNode(Node):
                 return
             ego = ego_of_odometry(tick['odometry'])
             vehicles, present = vehicles_of_cloud(tick['objects'], s.n_vehicles)
-        except MessageError as exc:
-            self.get_logger().warn(f'rejected tick: {exc}', throttle_duration_sec=1.0)
+            current = (float(episode['path_end_x_m']), float(episode['path_end_y_m']))
+            if not all(math.isfinite(v) for v in current):
+                raise MessageError('sim/episode: path_end_x_m/path_end_y_m are not finite')
+        except KeyError as exc:
+            self.health.reject(f'sim/episode: value {exc.args[0]!r} is missing')
             return
-        if episode['step'] == 0:
-            start = QuinticPath.straight(ego[0], ego[1])
-            self.current_target = (start.end_x_m[0], start.end_y_m[0])
-        elif self.lockstep:
-            previous = self.path_ends.get(stamp - DT_NS)
-            if previous is None:
-                self.pending = (stamp, tick)              # decided when that path arrives
-                return
-            self.current_target = previous
-        elif self.path_ends:
-            self.current_target = self.path_ends[max(self.path_ends)]
-        if self.current_target is None:
-            return                                        # joined mid-episode, no path yet
-        world = world_of(ego, vehicles, present, self.current_target, s.vehicle_length_m,
+        except (MessageError, TypeError, ValueError) as exc:
+            self.health.reject(exc)
+            return
+        world = world_of(ego, vehicles, present, current, s.vehicle_length_m,
                          s.vehicle_width_m, episode['step'])
         obs = observe(world, self.obs_params, s.n_lanes, s.lane_width_m, s.ego_lane)
         action = int(self.policy.act(obs)[0])
+        self.health.set(0, 'ok')
+        self.health.ticks += 1
+        self.health.values['last_action'] = action
         if action == self.codec.keep_action:
-            target = self.current_target
+            target = current
         else:
             x_t, y_t, _ = self.codec.target(action, ego[0], ego[2], s.lane_width_m)
             target = (float(x_t), float(y_t))

@@ -22,6 +22,15 @@ CORE_PACKAGES = ('planner_node', 'sim_node', 'controller_node', 'decision_node')
 """Packages whose kernels are compiled into each other."""
 
 
+ROS_MODULE_SUFFIXES = ('_node.py', 'dqn_policy.py')
+"""Node modules (and modules named ros_*) import rclpy and hold no compiled code."""
+
+
+def is_ros_module(filename):
+    """Whether a module file of a package is a node or ROS helper module, not a core."""
+    return filename.endswith(ROS_MODULE_SUFFIXES) or filename.startswith('ros_')
+
+
 def _source_digest():
     digest = hashlib.sha256()
     for name in CORE_PACKAGES:
@@ -30,6 +39,8 @@ def _source_digest():
             continue
         for root in spec.submodule_search_locations:
             for path in sorted(pathlib.Path(root).rglob('*.py')):
+                if is_ros_module(path.name):
+                    continue              # node modules hold no kernels
                 digest.update(str(path.relative_to(root)).encode())
                 digest.update(path.read_bytes())
     digest.update(numba.__version__.encode())

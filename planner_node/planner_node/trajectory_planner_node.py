@@ -14,7 +14,7 @@ from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 
 from .quintic import OsqpQuinticPlanner, PlannerParams, QuinticPath, eval_quintic, solve_quintic
-from .ros_common import (QOS, MessageError, TickSync, declare_dataclass, declare_value,
+from .ros_common import (QOS, Health, MessageError, TickSync, declare_dataclass, declare_value,
                          ego_of_odometry, main_of, ns_of_stamp, path_msg, target_of_msg)
 
 RUNNING = 'running'
@@ -39,10 +39,13 @@ class TrajectoryPlannerNode(Node):
         # 2. The core.
         self.osqp = OsqpQuinticPlanner(self.params) if self.solver == 'osqp' else None
         self.args = self.params.kernel_args()
+        self.infeasible = 0
+        self.warm_up()
+        self.infeasible = 0
         self.path = None
         self.last_stamp = -1
         self.last_msg = None
-        self.rejected = 0
+        self.health = Health(self)
         # 3. Topics.
         self.sync = TickSync(('target', 'odometry', 'episode'))
         self.pub_path = self.create_publisher(Path, 'planning/trajectory', QOS)
@@ -52,14 +55,20 @@ class TrajectoryPlannerNode(Node):
                                  lambda m: self.on_msg('odometry', m, m.header.stamp), QOS)
         self.create_subscription(DiagnosticStatus, 'sim/episode', self.on_episode, QOS)
 
+    def warm_up(self):
+        """Run every compiled function once, so that no tick waits for numba to load it."""
+        for target_x in (60.0, 1.0):                   # a feasible and a too-short target
+            self.path = QuinticPath.straight(0.0, 1.75)
+            self.plan(0.0, 1.75, 30.0, target_x, 5.25)
+        path_msg(0, self.path, self.n_samples)
+
     def on_episode(self, msg):
         """sim/episode has no header: its stamp is a value."""
         stamp = next((kv.value for kv in msg.values if kv.key == 'stamp_ns'), None)
         try:
             self.on_msg('episode', msg, int(stamp))
         except (TypeError, ValueError):
-            self.get_logger().warn('rejected sim/episode: no integer stamp_ns value',
-                                   throttle_duration_sec=1.0)
+            self.health.reject('sim/episode: no integer stamp_ns value')
 
     def on_msg(self, topic, msg, stamp):
         """Collect a tick's messages; plan when the tick is complete."""
@@ -74,31 +83,44 @@ class TrajectoryPlannerNode(Node):
             self.pub_path.publish(self.last_msg)          # the tick was sent again
             return
         if stamp < self.last_stamp:
-            self.get_logger().warn('time went backwards; tick ignored', throttle_duration_sec=1.0)
+            self.health.reject('time went backwards; tick ignored')
             return
         values = {kv.key: kv.value for kv in tick['episode'].values}
         if values.get('status') != RUNNING:
             return
         try:
-            x, y, vx, _ = ego_of_odometry(tick['odometry'])
+            x, y, vx, vy = ego_of_odometry(tick['odometry'])
             tx, ty = target_of_msg(tick['target'])
             step = int(values['step'])
         except (MessageError, KeyError, ValueError) as exc:
-            self.get_logger().warn(f'rejected tick: {exc}', throttle_duration_sec=1.0)
+            self.health.reject(exc)
             return
+        rejoined = False
         if step == 0 or self.path is None:
             self.path = QuinticPath.straight(x, y)
+            # Started (or restarted) in the middle of an episode: the ego may be moving
+            # sideways; plan from its odometry rather than from a straight path.
+            rejoined = step > 0
         end_x, end_y = self.path.end_x_m[0], self.path.end_y_m[0]
         if tx != end_x or ty != end_y:
-            self.plan(x, y, vx, tx, ty)
+            slope = (vy / vx, 0.0) if rejoined and vx > 0 else None
+            self.plan(x, y, vx, tx, ty, slope)
         self.last_stamp = stamp
+        self.health.ticks += 1
+        self.health.values['infeasible'] = self.infeasible
         self.last_msg = path_msg(stamp, self.path, self.n_samples, self.last_msg)
         self.pub_path.publish(self.last_msg)
 
-    def plan(self, x, y, vx, tx, ty):
-        """Replace the path by a plan to (tx, ty) from the ego's state, if feasible."""
+    def plan(self, x, y, vx, tx, ty, slope=None):
+        """Replace the path by a plan to (tx, ty) from the ego's state, if feasible.
+
+        The lateral state (dy/dx, d2y/dx2) is the current path's at x, or ``slope``.
+        """
         p = self.path
-        _, dy, ddy = eval_quintic(x, p.x0_m[0], p.length_m[0], p.y0_m[0], p.coeffs[0])
+        if slope is None:
+            _, dy, ddy = eval_quintic(x, p.x0_m[0], p.length_m[0], p.y0_m[0], p.coeffs[0])
+        else:
+            dy, ddy = slope
         if self.osqp is not None:
             result = self.osqp.plan(x, y, dy, ddy, tx, ty, vx)
             feasible, new_path = result.feasible, result.path
@@ -106,10 +128,10 @@ class TrajectoryPlannerNode(Node):
             coeffs = np.empty(6)
             length, feasible = solve_quintic(x, y, dy, ddy, tx, ty, vx, self.args, coeffs)
             new_path = QuinticPath([x], [length], [y], [coeffs]) if feasible else None
-        if feasible:
+        if feasible and np.all(np.isfinite(new_path.coeffs)):
             self.path = new_path
         else:
-            self.rejected += 1
+            self.infeasible += 1
             self.get_logger().debug(f'target ({tx:.1f}, {ty:.2f}) infeasible; path kept')
 
 

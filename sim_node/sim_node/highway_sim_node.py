@@ -15,8 +15,11 @@ import time
 import numpy as np
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path
-from planner_node.ros_common import (QOS, MessageError, declare_dataclass, declare_value,
-                                     main_of, ns_of_stamp, odometry_msg, path_of_msg)
+from planner_node.ros_common import (QOS, Health, MessageError, declare_dataclass,
+                                     declare_value, main_of, ns_of_stamp, odometry_msg,
+                                     path_of_msg)
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2
@@ -68,6 +71,10 @@ class HighwaySimNode(Node):
         self.min_subscribers = declare_value(self, 'min_subscribers', 3,
                                              'Start once ego/odometry has this many matched '
                                              'subscribers (decision, planner, controller).')
+        self.path_grace_s = declare_value(self, 'path_grace_s', 0.05,
+                                          'Lockstep: after the command of a tick, wait this '
+                                          'long [s, wall] for its path, then keep the current '
+                                          'path (the planner is down).')
         self.publish_markers = declare_value(self, 'publish_markers', True,
                                              'Publish viz/markers every tick.')
         self.summary_path = declare_value(self, 'summary_path', '',
@@ -87,7 +94,7 @@ class HighwaySimNode(Node):
         self.markers = MarkerWriter(self.scenario.n_vehicles, self.scenario.lane_width_m,
                                     self.scenario.n_lanes)
         self.episode = 0
-        self.sim.reset([0], [self.seed])
+        self.reset_episode()
         self.tick = 0
         self.speed_sum = 0.0
         self.results = []
@@ -100,6 +107,10 @@ class HighwaySimNode(Node):
         self.tick_latency_s = []
         self.done = False
         self.exit_code = 0
+        self.grace_timer = None
+        self.ending = False
+        self.paths_missed = 0
+        self.health = Health(self)
 
         # 3. Topics.
         self.frames = []
@@ -114,6 +125,12 @@ class HighwaySimNode(Node):
         self.created = time.monotonic()
         self.wait_timer = self.create_timer(0.01, self.wait_for_graph)
         self.step_timer = None
+
+    def reset_episode(self):
+        """Start episode ``self.episode`` (episode 0 of seed ``seed + episode``)."""
+        self.sim.reset([0], [self.seed + self.episode])
+        st = self.sim.state
+        self.path_end = (float(st.target_x_m[0]), float(st.target_y_m[0]))
 
     # -- start --------------------------------------------------------------------------
 
@@ -148,11 +165,12 @@ class HighwaySimNode(Node):
     def on_path(self, msg):
         """Keep the path of a tick (lockstep) or the latest path (real time)."""
         try:
-            path, _, _ = path_of_msg(msg)
+            path, end_x, end_y = path_of_msg(msg)
         except MessageError as exc:
-            self.get_logger().warn(f'rejected: {exc}', throttle_duration_sec=1.0)
+            self.health.reject(exc)
             return
         stamp = ns_of_stamp(msg.header.stamp)
+        path = (path, (end_x, end_y))
         self.latest_path = path
         if self.clock_mode == 'lockstep' and stamp == self.stamp_ns:
             self.paths[stamp] = path
@@ -162,8 +180,8 @@ class HighwaySimNode(Node):
         """Keep the command of a tick (lockstep) or the latest command (real time)."""
         accel = msg.accel.linear.x
         if msg.header.frame_id != 'base_link' or not np.isfinite(accel):
-            self.get_logger().warn('rejected control/command: frame_id must be base_link and '
-                                   'accel.linear.x finite', throttle_duration_sec=1.0)
+            self.health.reject('control/command: frame_id must be base_link and '
+                               'accel.linear.x finite')
             return
         stamp = ns_of_stamp(msg.header.stamp)
         self.latest_accel = float(accel)
@@ -178,34 +196,63 @@ class HighwaySimNode(Node):
         """Stamp of the current tick."""
         return self.tick * DT_NS
 
-    def try_advance(self):
-        """Lockstep: advance once both the path and the command of this tick are in."""
+    def try_advance(self, give_up_on_path=False):
+        """Lockstep: advance once both the path and the command of this tick are in.
+
+        Without a path within ``path_grace_s`` of the command, advance on the current path.
+        """
         stamp = self.stamp_ns
-        if stamp in self.paths and stamp in self.commands and not self.done:
-            self.tick_latency_s.append(time.perf_counter() - self.last_publish)
-            self.advance(self.paths.pop(stamp), self.commands.pop(stamp))
-            self.paths.clear()
-            self.commands.clear()
-            if self.step_timer is not None:
-                self.step_timer.reset()
+        if self.done or self.ending or stamp not in self.commands:
+            return
+        if stamp not in self.paths and not give_up_on_path:
+            if self.grace_timer is None:
+                self.grace_timer = self.create_timer(
+                    self.path_grace_s, lambda: self.try_advance(give_up_on_path=True),
+                    clock=RosClock(clock_type=ClockType.STEADY_TIME))
+            return
+        self.cancel_grace()
+        self.tick_latency_s.append(time.perf_counter() - self.last_publish)
+        if stamp not in self.paths:
+            self.paths_missed += 1
+            self.health.set(1, 'no path for a tick: the current path is kept')
+        else:
+            self.health.set(0, 'ok')
+        self.advance(self.paths.pop(stamp, None), self.commands.pop(stamp))
+        self.paths.clear()
+        self.commands.clear()
+        if self.step_timer is not None:
+            self.step_timer.reset()
+
+    def cancel_grace(self):
+        """Stop waiting for a path."""
+        if self.grace_timer is not None:
+            self.grace_timer.cancel()
+            self.destroy_timer(self.grace_timer)
+            self.grace_timer = None
 
     def on_tick_timeout(self):
         """Lockstep: nothing came for the current tick; send it again."""
-        if not self.done:
+        if not (self.done or self.ending):
             self.get_logger().warn(f'tick {self.tick} not answered in {self.tick_timeout_s} s; '
                                    'repeating it', throttle_duration_sec=5.0)
             self.publish_tick()
 
     def on_realtime_timer(self):
         """Real time: advance with the latest path and command."""
-        if not self.done:
+        if not (self.done or self.ending):
             self.advance(self.latest_path, self.latest_accel)
 
     def advance(self, path, accel):
-        """Apply the path and the command, step 0.2 s, publish the next tick."""
+        """Apply the path and the command, step 0.2 s, publish the next tick.
+
+        ``path`` is (QuinticPath, end point as received) or None to keep the current path.
+        """
         if path is not None:
-            self.sim.set_paths([0], path)
+            self.sim.set_paths([0], path[0])
+            self.path_end = path[1]
         status = int(self.sim.step(accel)[0])
+        self.health.ticks += 1
+        self.health.values.update(episode=self.episode, paths_missed=self.paths_missed)
         self.speed_sum += float(self.sim.state.ego[0, EGO_VX])
         self.tick += 1
         if status == EpisodeStatus.RUNNING:
@@ -238,7 +285,7 @@ class HighwaySimNode(Node):
         if self.episodes and self.episode >= self.episodes:
             self.end_run()
             return
-        self.sim.reset([0], [self.seed + self.episode])
+        self.reset_episode()
         self.tick += 1
         self.publish_tick()
 
@@ -256,6 +303,7 @@ class HighwaySimNode(Node):
         steps = int(world.step[0])
         values = {'episode': self.episode, 'seed': self.seed + self.episode,
                   'seed_episode': 0, 'step': steps, 'speed_mps': float(ego[EGO_VX]),
+                  'path_end_x_m': self.path_end[0], 'path_end_y_m': self.path_end[1],
                   'mean_speed_mps': self.speed_sum / max(steps, 1), 'x_m': float(ego[EGO_X])}
         self.pub_episode.publish(episode_msg(stamp, self.scenario.name, values, status))
         if self.publish_markers:
@@ -270,6 +318,8 @@ class HighwaySimNode(Node):
 
     def end_run(self):
         """Write the summary and let main() return."""
+        self.ending = True
+        self.cancel_grace()
         wall = time.monotonic() - (self.started or time.monotonic())
         summary = summarize(self.results, wall, self.tick * DT_NS / 1e9, self.tick_latency_s)
         summary.update(scenario=self.scenario.name, clock_mode=self.clock_mode,

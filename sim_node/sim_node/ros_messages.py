@@ -150,7 +150,7 @@ def episode_msg(stamp_ns, scenario, values, status):
 
 def _fmt(value):
     if isinstance(value, float):
-        return repr(value)                    # round-trips exactly
+        return repr(float(value))             # round-trips exactly (also for numpy floats)
     return str(value)
 
 

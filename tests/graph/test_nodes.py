@@ -24,9 +24,10 @@ DT = 200_000_000
 SCENARIO = get_scenario('oncoming')
 
 
-def episode(stamp, step, status=EpisodeStatus.RUNNING):
+def episode(stamp, step, status=EpisodeStatus.RUNNING, path_end=(0.0, 0.0)):
     return episode_msg(stamp, 'oncoming', {'episode': 0, 'seed': 1, 'seed_episode': 0,
-                                           'step': step}, status)
+                                           'step': step, 'path_end_x_m': path_end[0],
+                                           'path_end_y_m': path_end[1]}, status)
 
 
 def connect(peer, pubs, subs, procs):
@@ -116,11 +117,10 @@ def test_policy_answers_an_observation_with_the_in_process_agents_action(peer, n
     proc = nodes.start('decision_node.dqn_policy', '-p', 'policy:=oncoming-full')
     pubs = [peer.publisher(Odometry, 'ego/odometry'),
             peer.publisher(PointCloud2, 'traffic/objects'),
-            peer.publisher(DiagnosticStatus, 'sim/episode'),
-            peer.publisher(Path, 'planning/trajectory')]
+            peer.publisher(DiagnosticStatus, 'sim/episode')]
     subs = [peer.subscribe(PointStamped, 'decision/target')]
     connect(peer, pubs, subs, [proc])
-    odom, objects, ep, path_pub = pubs
+    odom, objects, ep = pubs
     policy, _, kind = load_policy('oncoming-full')
     codec = ActionCodec(SCENARIO.n_lanes, 5)
     obs_params = ObservationParams(kind=kind)
@@ -131,16 +131,13 @@ def test_policy_answers_an_observation_with_the_in_process_agents_action(peer, n
         st = sim.state
         st.ego[0, EGO_X] += 3.0 * k
         x, y, v = st.ego[0, EGO_X], st.ego[0, EGO_Y], st.ego[0, EGO_VX]
-        # Tick 2k: step 0 (the target is the end of the initial straight path);
-        # tick 2k + 1: step 4, with the path of tick 2k ending at (x + 80, 5.25).
+        # The current target (reported by the simulator): the end of the initial straight
+        # path, then the end of a lane change.
         for stamp, step, current in ((2 * k * DT, 0, (x + 1.0, y)),
                                      ((2 * k + 1) * DT, 4, (x + 80.0, 5.25))):
-            if step:
-                path = QuinticPath([x], [80.0], [y], [[0, 0, 0, 35.0, -52.5, 21.0]])
-                path_pub.publish(path_msg(stamp - DT, path))
             odom.publish(odometry_msg(stamp, x, y, v, 0.0))
             objects.publish(cloud_msg(stamp, st.vehicles[0], st.present[0]))
-            ep.publish(episode(stamp, step))
+            ep.publish(episode(stamp, step, path_end=current))
             answered += 1
             peer.wait_for(lambda: len(peer.messages('decision/target')) >= answered,
                           what=f'the target of stamp {stamp}', procs=[proc])
