@@ -18,6 +18,7 @@ import yaml
 
 from .agent import CheckpointError, Policy
 from .evaluation import TEST_SEED_BASE, evaluate_policy, selection_key
+from .shield import ShieldParams
 
 POLICY_DIR = pathlib.Path(__file__).resolve().parent / 'policies'
 """Where the shipped policies live: ``<scenario>-<observation>.safetensors`` + ``.json``."""
@@ -72,6 +73,9 @@ def main(argv=None):
     parser.add_argument('--scenario-config', type=pathlib.Path,
                         help='YAML mapping of ScenarioParams fields to override')
     parser.add_argument('--json', type=pathlib.Path, help='also write the figures as JSON')
+    parser.add_argument('--shield', action='store_true',
+                        help='drive with the safety shield (decision_node.shield, default '
+                             'ShieldParams): the greedy choice among the safe actions')
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error('--episodes must be >= 1')
@@ -97,12 +101,13 @@ def main(argv=None):
             return 2
         try:
             result, _ = evaluate_policy(policy, scenario, observation, args.episodes,
-                                        TEST_SEED_BASE, overrides)
+                                        TEST_SEED_BASE, overrides,
+                                        ShieldParams() if args.shield else None)
         except ValueError as exc:
             print(f'highway-evaluate: {exc}', file=sys.stderr)
             return 2
         rows.append({'policy': str(name), 'scenario': scenario, 'observation': observation,
-                     **result.as_dict()})
+                     'shield': args.shield, **result.as_dict()})
     print(f"{'policy':40s} {'scenario':9s} {'obs':8s} {'done %':>7s} {'crash %':>8s} "
           f"{'reward':>9s} {'v m/s':>6s}")
     for r in rows:

@@ -11,12 +11,10 @@ looks ahead:
    planner rejects as infeasible would be executed as keep by the environment; with
    ``ShieldParams.mask_infeasible`` (the default) it is masked, because the action would not
    do what it names, otherwise it is judged as the keep action it turns into.
-2. **Ego rollout.** The ego follows the candidate path over ``horizon_s`` in steps of
-   ``time_step_s``; its speed comes from the longitudinal controller (eq. 10 towards the car
-   ahead in its lane or in the path's target lane, :func:`front_vehicle` and
-   :func:`eq10_accel`), integrated as the simulator does. The rollout assumes the policy keeps
-   this path for the whole horizon: the shield is re-run at every decision, so a later
-   decision may still leave it.
+2. **Ego rollout.** The ego follows the candidate path in steps of ``time_step_s``; its
+   speed comes from the longitudinal controller (eq. 10 towards the car ahead in its lane or
+   in the path's target lane, :func:`front_vehicle` and :func:`eq10_accel`), integrated as
+   the simulator does. The shield is re-run at every decision.
 3. **Other cars.** Predicted at constant speed (``'constant_velocity'``, what a node knows from
    one snapshot) or with the IDM of the simulator (``'idm'``: same-direction cars follow the
    car ahead of them, the predicted ego included, towards the world's desired speeds;
@@ -24,15 +22,25 @@ looks ahead:
 4. **Conflict check.** At every step the ego's and each car's rectangles, enlarged by the
    longitudinal and lateral margins, are tested for overlap, swept over the step (the
    interval of relative x and the ego's lateral range within the step), so a head-on pass at
-   56 m/s relative speed cannot slip through a step. The first conflict time of each action
-   is kept (+inf: none within the horizon).
+   56 m/s relative speed cannot slip through a step. Leaving the road is a conflict too.
+5. **Commitment and escape.** The candidate path itself must stay clear for ``commit_s``
+   (2 s); from the state reached then, it is enough that *one* continuation stays clear up to
+   ``horizon_s`` (8 s): the path itself, or an escape, any target action planned from there
+   as the decision step would plan it (usually the return to the own lane behind the slow
+   car). A pull-out is thus allowed while it can still be abandoned, and is masked once
+   following it would leave no way out; judging every path over the full horizon
+   (``commit_s = horizon_s``) masks far more pull-outs, and time-outs grow (see
+   docs/results.md). The latest first conflict over the continuations is kept (+inf: one
+   stays clear).
 
 An action is **safe** when it has no conflict within the horizon. When no action is safe, the
 fallback is the action, or actions, whose first conflict comes **latest** (the most time for
 the next decisions to resolve it). In lane keeping that is the keep action, which follows the
 car in front with eq. 10 and cannot run into it; during a lane change towards an oncoming
 car, keeping the current path runs into it, and the latest conflict is usually the return to
-the own lane (braking behind the slow car if need be), which is the safe default there. The
+the own lane (braking behind the slow car if need be), which is the safe default there. Late
+in a lane change the planner cannot reverse it any more (its corridor and lateral
+acceleration bound reject every return), and keep is the only feasible action left. The
 keep action is always feasible, so every row of a mask allows at least one action.
 
 The per-environment work is one numba-compiled loop (:func:`shield_batch`) over the batch,
@@ -64,8 +72,13 @@ class ShieldParams:
     enabled: bool = True
     """Whether the shield masks anything; False allows every action (paper-faithful runs)."""
 
-    horizon_s: float = 6.0
-    """Look-ahead over which a candidate trajectory must stay clear of every car [s]."""
+    horizon_s: float = 8.0
+    """Look-ahead over which a candidate trajectory (with its escape) must stay clear [s]."""
+
+    commit_s: float = 2.0
+    """Time the candidate path itself must stay clear [s]. Up to horizon_s, the action also
+    counts as safe when, after commit_s on its path, some action planned from there (an
+    escape: any lane, any d) stays clear; commit_s = horizon_s judges the path alone."""
 
     time_step_s: float = 0.2
     """Time resolution of the rollout [s]; at the decision period (0.2 s) the ego rollout is
@@ -90,19 +103,23 @@ class ShieldParams:
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f'ShieldParams.{name} must be a bool, '
                                  f'got {getattr(self, name)!r}')
-        for name in ('horizon_s', 'time_step_s', 'longitudinal_margin_m', 'lateral_margin_m'):
+        for name in ('horizon_s', 'commit_s', 'time_step_s', 'longitudinal_margin_m',
+                     'lateral_margin_m'):
             value = getattr(self, name)
             if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float))
                     or not math.isfinite(value)):
                 raise ValueError(f'ShieldParams.{name} must be a finite number, got {value!r}')
             if value < 0.0:
                 raise ValueError(f'ShieldParams.{name} must be >= 0, got {value!r}')
-        for name in ('horizon_s', 'time_step_s'):
+        for name in ('horizon_s', 'commit_s', 'time_step_s'):
             if getattr(self, name) <= 0.0:
                 raise ValueError(f'ShieldParams.{name} must be > 0, got {getattr(self, name)!r}')
         if self.time_step_s > self.horizon_s:
             raise ValueError(f'ShieldParams.time_step_s must be <= horizon_s, got '
                              f'{self.time_step_s} > {self.horizon_s}')
+        if self.commit_s > self.horizon_s:
+            raise ValueError(f'ShieldParams.commit_s must be <= horizon_s, got '
+                             f'{self.commit_s} > {self.horizon_s}')
         if self.prediction not in PREDICTIONS:
             raise ValueError(f'ShieldParams.prediction must be one of {PREDICTIONS}, '
                              f'got {self.prediction!r}')
@@ -112,28 +129,32 @@ class ShieldParams:
         """Number of rollout steps, ceil(horizon_s / time_step_s)."""
         return max(1, math.ceil(self.horizon_s / self.time_step_s - 1e-9))
 
+    @property
+    def n_commit(self):
+        """Rollout steps on the candidate path before an escape may take over (>= 1)."""
+        return min(self.n_steps, max(1, math.ceil(self.commit_s / self.time_step_s - 1e-9)))
+
     def kernel_args(self):
         """What :func:`shield_batch` needs, as a tuple."""
-        return (int(self.n_steps), float(self.time_step_s), float(self.longitudinal_margin_m),
-                float(self.lateral_margin_m), int(PREDICTIONS.index(self.prediction)),
-                bool(self.mask_infeasible))
+        return (int(self.n_steps), int(self.n_commit), float(self.time_step_s),
+                float(self.longitudinal_margin_m), float(self.lateral_margin_m),
+                int(PREDICTIONS.index(self.prediction)), bool(self.mask_infeasible))
 
 
 @kernel
-def _rollout(b, ex0, ey0, ev0, el, ew, px0, plen, py0, c, target_y, veh, present, v_max,
+def _advance(b, t0, ex, ey, ev, el, ew, px0, plen, py0, c, target_y, veh, present, v_max,
              road_w, half_corridor, ctrl, idm, n_steps, dt, long_margin, lat_margin, use_idm,
              x, v, acc):
-    """First conflict time [s] of the ego following one path (+inf: none within the horizon).
+    """Roll the ego along one path for ``n_steps`` from (ex, ey, ev) at time ``t0`` [s].
 
-    ``x``, ``v`` and ``acc`` are (N,) scratch arrays for the predicted cars.
+    ``x`` and ``v`` (N,) hold the predicted cars' x [m] and speed [m/s] and are advanced in
+    place; ``acc`` is scratch. Returns ``(conflict_s, ex, ey, ev)``: the time of the first
+    conflict (+inf: none) and the ego's state at the end (or at the conflict).
     """
     n = veh.shape[1]
-    for i in range(n):
-        x[i] = veh[b, i, VEH_X]
-        v[i] = veh[b, i, VEH_VX]
-        acc[i] = 0.0
-    ex, ey, ev = ex0, ey0, ev0
     idm_margin = idm[6]
+    for i in range(n):
+        acc[i] = 0.0
     for k in range(n_steps):
         # 1. The ego's command (eq. 10) from the predicted state at the start of the step.
         gap, v_front = front_vehicle(ex, ey, target_y, el, half_corridor, x, veh[b, :, VEH_Y],
@@ -187,9 +208,57 @@ def _rollout(b, ex0, ey0, ev0, el, ew, px0, plen, py0, c, target_y, veh, present
             x[i] = xi_new
             v[i] = vi_new
         if conflict:
-            return (k + 1) * dt
+            return t0 + (k + 1) * dt, ex, ey, ev
         ex, ey, ev = ex_new, ey_new, ev_new
-    return np.inf
+    return np.inf, ex, ey, ev
+
+
+@kernel
+def _first_conflict(b, ex0, ey0, ev0, el, ew, px0, plen, py0, c, target_y, veh, present,
+                    keep_action, d_max, lane_w, v_max, road_w, half_corridor, planner, ctrl,
+                    idm, n_steps, n_commit, dt, long_margin, lat_margin, use_idm, x, v, acc,
+                    x_commit, v_commit, escape):
+    """Conflict time [s] of one candidate path: committed to, then with the best escape.
+
+    The ego follows the path for ``n_commit`` steps; a conflict there is the answer. From the
+    state reached, the path itself and every target action planned from there (the escapes)
+    are rolled out to the horizon; the latest first conflict among them is returned (+inf:
+    some continuation stays clear). With ``n_commit == n_steps`` the path alone is judged.
+    """
+    for i in range(veh.shape[1]):
+        x[i] = veh[b, i, VEH_X]
+        v[i] = veh[b, i, VEH_VX]
+    t, ex, ey, ev = _advance(b, 0.0, ex0, ey0, ev0, el, ew, px0, plen, py0, c, target_y, veh,
+                             present, v_max, road_w, half_corridor, ctrl, idm, n_commit, dt,
+                             long_margin, lat_margin, use_idm, x, v, acc)
+    if t < np.inf or n_commit >= n_steps:
+        return t
+    x_commit[:] = x
+    v_commit[:] = v
+    t0 = n_commit * dt
+    rest = n_steps - n_commit
+    best = _advance(b, t0, ex, ey, ev, el, ew, px0, plen, py0, c, target_y, veh, present,
+                    v_max, road_w, half_corridor, ctrl, idm, rest, dt, long_margin, lat_margin,
+                    use_idm, x, v, acc)[0]
+    if best == np.inf:
+        return best
+    _, dy, ddy = eval_quintic(ex, px0, plen, py0, c)
+    for e in range(keep_action):
+        y_target = (e // d_max + 0.5) * lane_w
+        length, ok = solve_quintic(ex, ey, dy, ddy, ex + ev * (e % d_max + 1), y_target, ev,
+                                   planner, escape)
+        if not ok:
+            continue
+        x[:] = x_commit
+        v[:] = v_commit
+        t = _advance(b, t0, ex, ey, ev, el, ew, ex, length, ey, escape, ey + escape.sum(), veh,
+                     present, v_max, road_w, half_corridor, ctrl, idm, rest, dt, long_margin,
+                     lat_margin, use_idm, x, v, acc)[0]
+        if t > best:
+            best = t
+            if best == np.inf:
+                break
+    return best
 
 
 @kernel
@@ -206,38 +275,41 @@ def shield_batch(keep_action, d_max, lane_w, road_w, v_max, ego, veh, present, p
     ``kernel_args()``. A masked infeasible target has conflict time -inf. Every row of the
     mask allows at least one action: the safe ones, else those whose conflict comes latest.
     """
-    n_steps, dt, long_margin, lat_margin, model, mask_infeasible = shield_args
+    n_steps, n_commit, dt, long_margin, lat_margin, model, mask_infeasible = shield_args
     use_idm = model == 1
     half_corridor = 0.5 * lane_w + ctrl_args[5]
     n = veh.shape[1]
     n_actions = keep_action + 1
     coeffs = np.empty(6)
+    escape = np.empty(6)
     x = np.empty(n)
     v = np.empty(n)
     acc = np.empty(n)
+    x_commit = np.empty(n)
+    v_commit = np.empty(n)
     for b in range(ego.shape[0]):
         ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
         el, ew = ego[b, EGO_LENGTH], ego[b, EGO_WIDTH]
         # The keep action first: an unmasked infeasible target is judged as keep.
-        t_keep = _rollout(b, ex, ey, ev, el, ew, px0[b], plen[b], py0[b], pc[b], target_y[b],
-                          veh, present, v_max, road_w, half_corridor, ctrl_args, idm_args,
-                          n_steps, dt, long_margin, lat_margin, use_idm, x, v, acc)
+        t_keep = _first_conflict(b, ex, ey, ev, el, ew, px0[b], plen[b], py0[b], pc[b],
+                                 target_y[b], veh, present, keep_action, d_max, lane_w, v_max,
+                                 road_w, half_corridor, planner_args, ctrl_args, idm_args,
+                                 n_steps, n_commit, dt, long_margin, lat_margin, use_idm, x, v,
+                                 acc, x_commit, v_commit, escape)
         out_conflict_s[b, keep_action] = t_keep
         _, dy, ddy = eval_quintic(ex, px0[b], plen[b], py0[b], pc[b])
         for a in range(keep_action):
-            lane = a // d_max
-            d = a % d_max + 1
-            y_target = (lane + 0.5) * lane_w
-            length, ok = solve_quintic(ex, ey, dy, ddy, ex + ev * d, y_target, ev, planner_args,
-                                       coeffs)
+            y_target = (a // d_max + 0.5) * lane_w
+            length, ok = solve_quintic(ex, ey, dy, ddy, ex + ev * (a % d_max + 1), y_target, ev,
+                                       planner_args, coeffs)
             if not ok:
                 out_conflict_s[b, a] = -np.inf if mask_infeasible else t_keep
                 continue
-            end_y = ey + coeffs.sum()
-            out_conflict_s[b, a] = _rollout(b, ex, ey, ev, el, ew, ex, length, ey, coeffs,
-                                            end_y, veh, present, v_max, road_w, half_corridor,
-                                            ctrl_args, idm_args, n_steps, dt, long_margin,
-                                            lat_margin, use_idm, x, v, acc)
+            out_conflict_s[b, a] = _first_conflict(
+                b, ex, ey, ev, el, ew, ex, length, ey, coeffs, ey + coeffs.sum(), veh, present,
+                keep_action, d_max, lane_w, v_max, road_w, half_corridor, planner_args,
+                ctrl_args, idm_args, n_steps, n_commit, dt, long_margin, lat_margin, use_idm,
+                x, v, acc, x_commit, v_commit, escape)
         latest = -np.inf
         for a in range(n_actions):
             latest = max(latest, out_conflict_s[b, a])
