@@ -80,6 +80,16 @@ class Graph:
                                             env=self.env, start_new_session=True)
         log.close()
 
+    def restart(self, name):
+        """Start a process again with the command it was started with."""
+        self.start(name, self.commands[name])
+        self.write_pids()
+
+    def write_pids(self):
+        """Write ``pids.json`` (node -> pid), for tools that watch or signal the nodes."""
+        pids = {n: p.pid for n, p in self.procs.items()}
+        (self.out_dir / 'pids.json').write_text(json.dumps(pids, indent=2) + '\n')
+
     def dead(self, exclude=()):
         """Names of processes that have exited, with their codes."""
         return {n: p.returncode for n, p in self.procs.items()
@@ -169,6 +179,9 @@ def parse_args(argv):
                         help='give up after this many seconds of wall time')
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one of its own)')
+    parser.add_argument('--respawn', type=int, default=0, metavar='N',
+                        help='restart a node other than the simulator that dies, at most N '
+                             'times per node (it rejoins the running episode)')
     parser.add_argument('--json', action='store_true', help='print the summary as JSON')
     args = parser.parse_args(argv)
     if args.episodes < 1:
@@ -212,6 +225,7 @@ def main(argv=None):
           f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, logs in {graph.log_dir}")
     interrupted = False
     failed = {}
+    respawns = {}
     try:
         if record:
             if bag_dir.exists():
@@ -224,9 +238,17 @@ def main(argv=None):
         graph.start('longitudinal_controller',
                     node_command('longitudinal_controller', params, common))
         graph.start('highway_sim', node_command('highway_sim', params, sim))
+        graph.write_pids()
         deadline = time.monotonic() + args.timeout
         while graph.procs['highway_sim'].poll() is None:
             failed = graph.dead(exclude=('highway_sim',))
+            for name in list(failed):
+                if respawns.get(name, 0) < args.respawn:
+                    respawns[name] = respawns.get(name, 0) + 1
+                    print(f'highway-run: node {name} exited with status {failed.pop(name)}; '
+                          f'restarting it ({respawns[name]} of {args.respawn})',
+                          file=sys.stderr)
+                    graph.restart(name)
             if failed or time.monotonic() > deadline:
                 break
             graph.sample_cpu()
@@ -250,6 +272,7 @@ def main(argv=None):
         return 1
     summary = json.loads(summary_path.read_text())
     summary['cpu_s'] = graph.cpu
+    summary['respawns'] = respawns
     summary['cpu_pct'] = graph.cpu_percent(summary.get('started_unix_s', 0.0),
                                            summary.get('ended_unix_s', 0.0))
     if record:

@@ -6,8 +6,9 @@ out. The target lane is the end of the tick's path. If that path does not come w
 ``trajectory_wait_s`` the controller commands with the latest valid path; once that is older
 than ``stale_after_ticks`` ticks (or there is none) it falls back to following the car in
 front in the lane the ego is in *and* in the lane of the last path, whichever asks for less
-acceleration, and reports the fallback on ``/diagnostics``. It keeps a safe distance whatever
-the other nodes do. Interfaces: ``docs/interfaces.md``.
+acceleration, never above zero (it holds its speed or slows, as it cannot know where the
+ego will be steered), and reports the fallback on ``/diagnostics``. It keeps a safe distance
+whatever the other nodes do. Interfaces: ``docs/interfaces.md``.
 """
 
 import math
@@ -46,8 +47,8 @@ class LongitudinalControllerNode(Node):
                                     'Wait this long [s, wall] for the path of a tick before '
                                     'commanding with the latest one.')
         self.stale_ticks = declare_value(self, 'stale_after_ticks', 2,
-                                         'A path older than this many ticks is stale: '
-                                         'fall back to lane keeping.')
+                                         'A path this many ticks old is stale: fall back to '
+                                         'lane keeping without acceleration.')
         if not self.wait_s >= 0 or self.stale_ticks < 0:
             raise ValueError('trajectory_wait_s and stale_after_ticks must be >= 0')
         # 2. The core and the watchdog's state.
@@ -129,7 +130,8 @@ class LongitudinalControllerNode(Node):
         except MessageError as exc:
             self.health.reject(exc)
             return
-        recent = [t for t in self.paths if stamp - self.stale_ticks * DT_NS <= t <= stamp]
+        recent = [t for t in self.paths if stamp - self.stale_ticks * DT_NS < t <= stamp]
+        fallback = False
         if stamp in self.paths:
             targets = [self.paths[stamp]]
             self.health.set(0, 'ok')
@@ -145,8 +147,11 @@ class LongitudinalControllerNode(Node):
             if older:
                 targets.append(self.paths[max(older)])
             self.fallbacks += 1
-            self.health.set(1, f'trajectory stale (> {self.stale_ticks} ticks): lane keeping')
+            fallback = True
+            self.health.set(1, f'trajectory stale ({self.stale_ticks} ticks): lane keeping')
         accel = min(self.command(ego, vehicles, present, target) for target in targets)
+        if fallback:
+            accel = min(accel, 0.0)         # fallback: follow, but never speed up blind
         if not math.isfinite(accel):           # extreme inputs: never send a non-finite command
             self.health.reject(f'eq. 10 gave {accel} for this tick; braking instead')
             accel = -self.params.decel_max_mps2

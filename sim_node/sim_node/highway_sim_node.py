@@ -110,6 +110,7 @@ class HighwaySimNode(Node):
         self.grace_timer = None
         self.ending = False
         self.paths_missed = 0
+        self.missed_steps = []        # steps of this episode that had no path from the planner
         self.health = Health(self)
 
         # 3. Topics.
@@ -214,6 +215,7 @@ class HighwaySimNode(Node):
         self.tick_latency_s.append(time.perf_counter() - self.last_publish)
         if stamp not in self.paths:
             self.paths_missed += 1
+            self.missed_steps.append(int(self.sim.state.step[0]))
             self.health.set(1, 'no path for a tick: the current path is kept')
         else:
             self.health.set(0, 'ok')
@@ -269,6 +271,7 @@ class HighwaySimNode(Node):
                              'status': STATUS_NAMES[status], 'steps': steps,
                              'mean_speed_mps': self.speed_sum / max(steps, 1),
                              'x_m': float(st.ego[0, EGO_X]),
+                             'missed_path_steps': self.missed_steps,
                              'final_ego': st.ego[0].tolist(),
                              'final_vehicles': st.vehicles[0].tolist()})
         self.get_logger().info(f'episode {self.episode}: {STATUS_NAMES[status]} after {steps} '
@@ -279,6 +282,7 @@ class HighwaySimNode(Node):
             save_png(filmstrip(self.frames), path)
             self.frames = []
         self.episode += 1
+        self.missed_steps = []
         self.speed_sum = 0.0
         self.latest_path = None
         self.latest_accel = 0.0
