@@ -44,11 +44,13 @@ def main(argv=None):
     parser.add_argument('--horizon-s', type=float, default=ShieldParams.horizon_s)
     parser.add_argument('--commit-s', type=float, default=ShieldParams.commit_s)
     parser.add_argument('--prediction', default=ShieldParams.prediction)
+    parser.add_argument('--seed-base', type=int, default=TEST_SEED_BASE,
+                        help='episode k uses seed SEED_BASE + k (default: the test seeds)')
     parser.add_argument('--json', type=pathlib.Path)
     args = parser.parse_args(argv)
     params = ShieldParams(horizon_s=args.horizon_s, commit_s=args.commit_s,
                           prediction=args.prediction)
-    print(f'shield: {params}')
+    print(f'shield: {params}; {args.episodes} episodes from seed {args.seed_base}')
     print(f"{'policy':28s} {'obs':8s} {'shield':6s} {'done %':>7s} {'crash %':>8s} "
           f"{'timeout %':>9s} {'v m/s':>6s} {'wall s':>7s}")
     rows = []
@@ -56,7 +58,7 @@ def main(argv=None):
         policy = Policy.load(path)
         for shielded in (False, True):
             start = time.perf_counter()
-            result, _ = evaluate_policy(policy, 'oncoming', obs, args.episodes, TEST_SEED_BASE,
+            result, _ = evaluate_policy(policy, 'oncoming', obs, args.episodes, args.seed_base,
                                         shield_params=params if shielded else None)
             wall = time.perf_counter() - start
             row = {'policy': label, 'path': str(path), 'observation': obs,

@@ -49,11 +49,20 @@ def test_params_errors_name_the_field():
 
 @pytest.mark.parametrize('prediction', ['constant_velocity', 'idm'])
 def test_an_oncoming_car_in_the_passing_lane_masks_the_lane_change(prediction):
-    # A slow car 40 m ahead, an oncoming car 200 m ahead: they meet in about 3.8 s.
+    # A slow car 40 m ahead, an oncoming car 100 m ahead: they meet in about 1.9 s. The 2 and
+    # 3 s lane changes would put the ego in its way; the 4 and 5 s ones are still mostly in
+    # the own lane when it has passed, and stay allowed.
+    world, path = scene([(40.0, Y0, 20.0), (100.0, Y1, -20.0)])
+    mask, conflict = shield(prediction=prediction).check(world, path)
+    assert not mask[0, LANE1[:3]].any() and (conflict[0, LANE1[1:3]] < 3.0).all()
+    assert mask[0, LANE1[3:]].all()
+    assert mask[0, KEEP]                    # following the slow car stays safe
+    # 200 m ahead, a lane change can still be abandoned within the 2 s commitment; judged
+    # over the whole horizon without an escape, every lane change meets the car.
     world, path = scene([(40.0, Y0, 20.0), (200.0, Y1, -20.0)])
-    mask = shield(prediction=prediction).mask(world, path)[0]
-    assert not mask[LANE1].any()
-    assert mask[KEEP]                       # following the slow car stays safe
+    assert shield(prediction=prediction).mask(world, path)[0, LANE1[1:]].all()
+    mask = shield(prediction=prediction, commit_s=8.0).mask(world, path)[0]
+    assert not mask[LANE1].any() and mask[KEEP]
 
 
 def test_an_empty_passing_lane_allows_the_lane_change():
@@ -70,7 +79,8 @@ def test_a_fast_car_from_behind_in_the_passing_lane_masks_the_lane_change():
     # A slow car close ahead and a faster car (30 m/s) 20 m behind in the passing lane: it
     # would still be beside the ego when the ego arrives in its lane.
     world, path = scene([(30.0, Y0, 20.0), (-20.0, Y1, 30.0)], ego_v=22.0)
-    assert not shield().mask(world, path)[0, LANE1].any()
+    assert not shield().mask(world, path)[0, LANE1[:4]].any()
+    assert not shield(commit_s=8.0).mask(world, path)[0, LANE1].any()
     # Far behind, it stays out of reach over the horizon.
     world, path = scene([(30.0, Y0, 20.0), (-400.0, Y1, 30.0)], ego_v=22.0)
     assert shield().mask(world, path)[0, LANE1[1:]].all()
