@@ -86,7 +86,8 @@ def test_colcon_built_executables_start_their_nodes(install, peer, domain_id, tm
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
         codes = [proc.wait(timeout=30) for proc in procs]
-    assert codes == [0, 0, 0, 0], codes           # a clean exit on SIGINT
+    logs = {p.log_path.name: p.log_path.read_text()[-1500:] for p in procs}
+    assert codes == [0, 0, 0, 0], (codes, logs)     # a clean exit on SIGINT
 
 
 def test_launch_file_starts_the_four_executables_with_the_params_file():

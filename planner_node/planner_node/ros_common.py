@@ -234,7 +234,10 @@ def path_of_msg(msg):
     s = (xy[:, 0] - x0) / length if length > 0 else None
     if s is None or np.any(np.diff(s) <= 0):
         raise MessageError('planning/trajectory: poses[].pose.position.x must increase')
-    coeffs = _fit_matrix(n, s) @ (xy[:, 1] - y0)
+    with np.errstate(all='ignore'):
+        coeffs = _fit_matrix(n, s) @ (xy[:, 1] - y0)
+    if not np.all(np.isfinite(coeffs)):
+        raise MessageError('planning/trajectory: poses[].pose.position gives no finite path')
     return QuinticPath([x0], [length], [y0], [coeffs]), float(xy[-1, 0]), float(xy[-1, 1])
 
 

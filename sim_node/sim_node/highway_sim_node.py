@@ -36,6 +36,12 @@ from .world import EGO_VX, EGO_VY, EGO_X, EGO_Y
 DT_NS = 200_000_000
 """Length of one tick in nanoseconds (0.2 s, the decision period)."""
 
+MAX_ACCEL_MPS2 = 30.0
+"""Commands beyond this magnitude are not physical and are rejected [m/s^2]."""
+
+MAX_PATH_OFFSET_M = 0.5
+"""A path must pass this close to the ego's lateral position at its x [m]."""
+
 TEST_SEED_BASE = 2_000_000_000
 """Default seed: the first test seed of ``highway-evaluate``, so runs compare with it."""
 
@@ -167,6 +173,7 @@ class HighwaySimNode(Node):
         """Keep the path of a tick (lockstep) or the latest path (real time)."""
         try:
             path, end_x, end_y = path_of_msg(msg)
+            self.check_path(path)
         except MessageError as exc:
             self.health.reject(exc)
             return
@@ -177,12 +184,29 @@ class HighwaySimNode(Node):
             self.paths[stamp] = path
             self.try_advance()
 
+    def check_path(self, path):
+        """Raise MessageError for a path the ego cannot follow from where it is.
+
+        The ego follows its path exactly, so a path must stay on the road (within half a lane
+        of its edges) and pass within ``MAX_PATH_OFFSET_M`` of the ego laterally.
+        """
+        s = self.scenario
+        x, y = path.sample(32)
+        ego = self.sim.state.ego[0]
+        low, high = -0.5 * s.lane_width_m, (s.n_lanes + 0.5) * s.lane_width_m
+        if not np.all(np.isfinite(path.coeffs)) or np.any(y < low) or np.any(y > high):
+            raise MessageError('planning/trajectory: poses[].pose.position.y leave the road')
+        y_ego, _, _ = path.evaluate(np.array([ego[EGO_X]]))
+        if abs(float(np.ravel(y_ego)[0]) - ego[EGO_Y]) > MAX_PATH_OFFSET_M:
+            raise MessageError('planning/trajectory: the path does not pass through the ego '
+                               f'(more than {MAX_PATH_OFFSET_M} m away laterally)')
+
     def on_command(self, msg):
         """Keep the command of a tick (lockstep) or the latest command (real time)."""
         accel = msg.accel.linear.x
-        if msg.header.frame_id != 'base_link' or not np.isfinite(accel):
+        if msg.header.frame_id != 'base_link' or not abs(accel) <= MAX_ACCEL_MPS2:
             self.health.reject('control/command: frame_id must be base_link and '
-                               'accel.linear.x finite')
+                               f'|accel.linear.x| <= {MAX_ACCEL_MPS2} m/s^2')
             return
         stamp = ns_of_stamp(msg.header.stamp)
         self.latest_accel = float(accel)
@@ -203,8 +227,8 @@ class HighwaySimNode(Node):
         Without a path within ``path_grace_s`` of the command, advance on the current path.
         """
         stamp = self.stamp_ns
-        if self.done or self.ending or stamp not in self.commands:
-            return
+        if self.started is None or self.done or self.ending or stamp not in self.commands:
+            return                     # (before the first tick nothing is answered)
         if stamp not in self.paths and not give_up_on_path:
             if self.grace_timer is None:
                 self.grace_timer = self.create_timer(
