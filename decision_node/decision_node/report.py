@@ -12,6 +12,9 @@ from .evaluation import TEST_SEED_BASE, evaluate_policy, selection_key
 OBS_LABEL = {'full': 'Fully observable', 'limited': 'Limited view', 'grid': 'Grid'}
 OBS_COLOR = {'full': 'tab:blue', 'limited': 'tab:green', 'grid': 'tab:red'}
 
+KEPT_SECTION = '## Safety shield'
+"""The part of docs/results.md from this heading on is not written by the report."""
+
 
 def read_progress(path):
     """The evaluation rows of a run's progress.csv as a dict of float arrays."""
@@ -194,8 +197,13 @@ def write_report(args, paper_iii, paper_iv, run_dir, shutil):
                          TEST_SEED_BASE, figures / 'overtake_oncoming_limited.png')
     if args.ship:
         _ship(best, shutil)
-    (docs / 'results.md').write_text(_markdown(args, results, best, curves, paper_iii,
-                                               paper_iv))
+    text = _markdown(args, results, best, curves, paper_iii, paper_iv)
+    # Sections measured by other tools (bench/shield_eval.py) are kept from the old file.
+    old = docs / 'results.md'
+    kept = old.read_text().partition(KEPT_SECTION)[1:] if old.exists() else ('', '')
+    if kept[0]:
+        text = text.rstrip('\n') + '\n\n' + ''.join(kept)
+    (docs / 'results.md').write_text(text)
     print(f'highway-reproduce: wrote {docs / "results.md"} and {figures}/')
     return 0
 
