@@ -4,7 +4,7 @@ Runs ``highway-run`` (four node processes over Fast DDS) and prints what its sum
 - lockstep: real-time factor over the episodes (target >= 20: a 70 s episode in < 3.5 s),
   wall time per 70 s of simulated driving, tick latency from the simulator's publish of a tick
   to the arrival of its path and command (target p99 < 10 ms); with rclpy's EventsExecutor
-  (the default) and with the SingleThreadedExecutor;
+  (the default), with the run recorded to an MCAP bag, and with the SingleThreadedExecutor;
 - real time (5 Hz): CPU use of each node while the episode runs.
 Figures go to docs/benchmarks.md by hand; run on an otherwise idle machine.
 """
@@ -17,12 +17,13 @@ import sys
 import tempfile
 
 
-def run(args, env_extra=None):
+def run(args, env_extra=None, record=False):
     """Run highway-run with ``args``; return its summary dict."""
     with tempfile.TemporaryDirectory() as out:
         env = {**os.environ, **(env_extra or {})}
+        flags = [] if record else ['--no-record']
         result = subprocess.run([sys.executable, '-m', 'highway_bringup.run', '--out', out,
-                                 '--no-record', '--no-filmstrip', '--json', *args],
+                                 *flags, '--no-filmstrip', '--json', *args],
                                 capture_output=True, text=True, env=env, timeout=1200)
         if result.returncode != 0:
             raise SystemExit(f'highway-run failed:\n{result.stderr[-3000:]}')
@@ -51,6 +52,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     common = ['--episodes', str(args.episodes), '--seed', str(args.seed)]
     report_lockstep('EventsExecutor', run(common))
+    report_lockstep('EventsExecutor, recorded to MCAP', run(common, record=True))
     report_lockstep('SingleThreadedExecutor', run(common, {'HIGHWAY_EXECUTOR': 'single'}))
     rt = run(['--episodes', '1', '--seed', str(args.realtime_seed), '--clock-mode',
               'realtime'])

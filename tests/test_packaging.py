@@ -77,8 +77,12 @@ def test_colcon_built_executables_start_their_nodes(install, peer, domain_id, tm
         proc.log_path = tmp_path / f'{exe}.log'
         procs.append(proc)
     try:
-        peer.wait_for(lambda: set(EXECUTABLES.values()) <= set(peer.node.get_node_names()),
-                      timeout_s=120, what='the four nodes in the graph', procs=procs)
+        # Each node creates its publishers after its core is built (and compiled): wait for
+        # them, not just for the node names, before interrupting.
+        outputs = ('ego/odometry', 'decision/target', 'planning/trajectory', 'control/command')
+        peer.wait_for(lambda: set(EXECUTABLES.values()) <= set(peer.node.get_node_names())
+                      and all(peer.node.count_publishers('/' + t) for t in outputs),
+                      timeout_s=180, what='the four nodes in the graph', procs=procs)
         # The decision node found a shipped policy in the installed package.
         assert 'policy oncoming-' in (tmp_path / 'dqn_policy.log').read_text()
     finally:
