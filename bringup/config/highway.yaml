@@ -36,6 +36,16 @@ dqn_policy:
     decision_log: ''
     d_max: 5
     stale_after_ticks: 2
+    path_wait_s: 0.02
+    shield:
+      enabled: true
+      horizon_s: 8.0
+      commit_s: 2.0
+      time_step_s: 0.2
+      longitudinal_margin_m: 2.0
+      lateral_margin_m: 0.3
+      prediction: constant_velocity
+      mask_infeasible: true
     observation:
       view_range_m: 150.0
       x_scale_m: 150.0

@@ -171,6 +171,9 @@ def parse_args(argv):
                         help='ROS params YAML (default: the shipped highway.yaml)')
     parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('out/run'),
                         help='folder for the summary, the logs, the filmstrip and the bag')
+    parser.add_argument('--no-shield', dest='shield', action='store_false',
+                        help="turn the safety shield of the decision node off (the paper's "
+                             'agent alone)')
     parser.add_argument('--no-record', dest='record', action='store_false',
                         help='do not record the run to an MCAP bag')
     parser.add_argument('--no-filmstrip', dest='filmstrip', action='store_false',
@@ -220,8 +223,10 @@ def main(argv=None):
            'filmstrip_path': str((out / 'episode0.png').resolve()) if args.filmstrip else ''}
     decisions = out / 'decisions.jsonl'
     decisions.unlink(missing_ok=True)
-    policy = {**common, 'policy': args.policy, 'decision_log': str(decisions.resolve())}
+    policy = {**common, 'policy': args.policy, 'decision_log': str(decisions.resolve()),
+              'shield.enabled': args.shield}
     print(f"highway-run: {args.episodes} episode(s) of {args.scenario!r}, {args.clock_mode}, "
+          f"shield {'on' if args.shield else 'off'}, "
           f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, logs in {graph.log_dir}")
     interrupted = False
     failed = {}
@@ -273,6 +278,7 @@ def main(argv=None):
     summary = json.loads(summary_path.read_text())
     summary['cpu_s'] = graph.cpu
     summary['respawns'] = respawns
+    summary['shield'] = args.shield
     summary['cpu_pct'] = graph.cpu_percent(summary.get('started_unix_s', 0.0),
                                            summary.get('ended_unix_s', 0.0))
     if record:

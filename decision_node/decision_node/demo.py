@@ -17,6 +17,7 @@ from sim_node.simulator import EpisodeStatus
 from .baselines import RuleBasedPolicy
 from .envs import HighwayEnv
 from .evaluate import best_shipped, load_policy
+from .shield import ShieldParams
 
 
 class _Driver:
@@ -34,13 +35,14 @@ class _Driver:
         if self.label.startswith('rule'):
             self.rule = RuleBasedPolicy(env.core.scenario, env.core.codec)
 
-    def act(self, env, obs):
+    def act(self, env, obs, shield=False):
         if self.rule is not None:
             return int(self.rule.act(env.core.sim.world())[0])
-        return int(self.policy.act(obs)[0])
+        valid = env.action_mask()[None] if shield else None
+        return int(self.policy.act(obs, valid=valid)[0])
 
 
-def run_episode(env, driver, seed, frame_every_steps=0):
+def run_episode(env, driver, seed, frame_every_steps=0, shield=False):
     """Run one episode; return (summary dict, list of frames)."""
     obs, _ = env.reset(seed=seed)
     frames = []
@@ -51,7 +53,7 @@ def run_episode(env, driver, seed, frame_every_steps=0):
         step = int(env.core.sim.world().step[0])
         if frame_every_steps and step % frame_every_steps == 0:
             frames.append(label(env.render(), f't = {step * env.core.scenario.dt_s:.1f} s'))
-        obs, _, terminated, truncated, info = env.step(driver.act(env, obs))
+        obs, _, terminated, truncated, info = env.step(driver.act(env, obs, shield))
         infeasible += info['infeasible']
         new_lane = np.floor(env.core.sim.world().ego_y_m[0] / env.core.scenario.lane_width_m)
         lane_changes += int(new_lane != lane)
@@ -79,6 +81,9 @@ def main(argv=None):
                         help='folder for the PNG')
     parser.add_argument('--frame-every', type=float, default=4.0,
                         help='seconds between the filmstrip frames')
+    parser.add_argument('--no-shield', dest='shield', action='store_false',
+                        help="drive the DQN policy without the safety shield (the paper's "
+                             'agent alone)')
     parser.add_argument('--policy', default=None,
                         help="shipped policy name, checkpoint path, or 'rule' (default: the "
                              "scenario's shipped policy with the best test figures)")
@@ -92,14 +97,17 @@ def main(argv=None):
         driver = _Driver(name, args.scenario)
     except ValueError as exc:
         parser.error(str(exc))
-    env = HighwayEnv(args.scenario, driver.observation, render_mode='rgb_array')
+    shield = args.shield and driver.rule is None and not driver.label.startswith('rule')
+    env = HighwayEnv(args.scenario, driver.observation, render_mode='rgb_array',
+                     shield_params=ShieldParams() if shield else None)
     driver.bind(env)
     every = max(1, int(round(args.frame_every / env.core.scenario.dt_s)))
     print(f'highway-demo: {args.episodes} episodes of {args.scenario!r}, {driver.label}, '
+          f"safety shield {'on' if shield else 'off'}, "
           f'{env.core.scenario.max_duration_s:.0f} s limit')
     results = []
     for k in range(args.episodes):
-        res, frames = run_episode(env, driver, args.seed + k, every if k == 0 else 0)
+        res, frames = run_episode(env, driver, args.seed + k, every if k == 0 else 0, shield)
         results.append(res)
         print(f"  episode {k + 1} (seed {res['seed']}): {res['status']:9s} after "
               f"{res['steps'] * env.core.scenario.dt_s:5.1f} s, return {res['return']:8.1f}, "

@@ -6,7 +6,11 @@ encodes it with the training code (``observations.observe``), so the policy sees
 it saw in training. The current target (in the observation's ego block, and what the keep
 action republishes) is the end of the path the ego follows, which the simulator reports in
 ``sim/episode`` (``path_end_x_m``, ``path_end_y_m``), so the decision never waits for the
-planner. Interfaces: ``docs/interfaces.md``.
+planner. With the safety shield on (``shield.enabled``, the default) the greedy choice is
+restricted to the actions whose trajectory stays clear of the predicted traffic
+(``decision_node.shield``); the shield needs the path being followed, which the node takes from
+``planning/trajectory`` (the path of the previous tick, waiting at most ``path_wait_s`` for
+it). Interfaces: ``docs/interfaces.md``.
 """
 
 import json
@@ -17,10 +21,12 @@ import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import Odometry, Path
+from planner_node.quintic import QuinticPath
 from planner_node.ros_common import (QOS, Health, MessageError, TickSync, declare_dataclass,
                                      declare_value, ego_of_odometry, main_of, ns_of_stamp,
-                                     target_msg)
+                                     path_of_msg, target_msg)
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from sim_node.ros_messages import episode_of_msg, vehicles_of_cloud, world_of
@@ -31,6 +37,7 @@ from .actions import ActionCodec
 from .agent import CheckpointError
 from .evaluate import best_shipped, load_policy
 from .observations import ObservationParams, observe
+from .shield import Shield, ShieldParams
 
 DT_NS = 200_000_000
 
@@ -54,6 +61,10 @@ class DqnPolicyNode(Node):
                                  'action, target) to this file; empty: off.')
         self.log = open(log_path, 'a') if log_path else None    # noqa: SIM115 (node-long)
         d_max = declare_value(self, 'd_max', 5, 'D_max of eq. 5: distance factors 1..d_max.')
+        self.shield_params = declare_dataclass(self, ShieldParams, 'shield')
+        self.path_wait_s = declare_value(self, 'path_wait_s', 0.02,
+                                         'With the shield: wait this long [s, wall] for the '
+                                         "previous tick's path, then use the latest one.")
         self.stale_ticks = declare_value(self, 'stale_after_ticks', 2,
                                          'An observation older than this many ticks of sim '
                                          'time is stale: no new target from it.')
@@ -67,6 +78,8 @@ class DqnPolicyNode(Node):
         self.obs_params = declare_dataclass(self, ObservationParams, 'observation', base_obs,
                                             skip=('kind',))
         self.codec = ActionCodec(self.scenario.n_lanes, d_max)
+        self.shield = (Shield(self.scenario, shield_params=self.shield_params, d_max=d_max)
+                       if self.shield_params.enabled else None)
         if self.policy.spec.n_actions != self.codec.n_actions:
             raise ValueError(f'policy {policy_name!r} has {self.policy.spec.n_actions} actions, '
                              f'the codec {self.codec.n_actions}')
@@ -81,11 +94,18 @@ class DqnPolicyNode(Node):
                          np.zeros(s.n_vehicles, bool), (1.0, 1.75), s.vehicle_length_m,
                          s.vehicle_width_m)
         self.policy.act(observe(world, self.obs_params, s.n_lanes, s.lane_width_m, s.ego_lane))
+        if self.shield is not None:
+            self.shield.mask(world, QuinticPath.straight(0.0, 1.75))
+        self.get_logger().info('safety shield ' + ('on' if self.shield else 'off'))
         # 2. State (the last answer, for a repeated tick).
         self.last_stamp = -1
         self.last_msg = None
         self.last_action = None
         self.use_sim_time = self.get_parameter('use_sim_time').value
+        self.paths = {}                # stamp -> (path, end point) of planning/trajectory
+        self.pending = None            # (stamp, tick) waiting for the previous tick's path
+        self.wait_timer = None
+        self.masked = 0
         self.health = Health(self)
         # 3. Topics.
         self.sync = TickSync(('odometry', 'objects', 'episode'))
@@ -95,6 +115,8 @@ class DqnPolicyNode(Node):
         self.create_subscription(PointCloud2, 'traffic/objects',
                                  lambda m: self.on_msg('objects', m, m.header.stamp), QOS)
         self.create_subscription(DiagnosticStatus, 'sim/episode', self.on_episode, QOS)
+        if self.shield is not None:
+            self.create_subscription(Path, 'planning/trajectory', self.on_path, QOS)
 
     # -- inputs -------------------------------------------------------------------------
 
@@ -113,16 +135,52 @@ class DqnPolicyNode(Node):
         if tick is not None:
             self.on_tick(stamp, tick)
 
+    def on_path(self, msg):
+        """Keep the recent paths (the shield rolls the actions out from the current one)."""
+        try:
+            path, end_x, end_y = path_of_msg(msg)
+        except MessageError as exc:
+            self.health.reject(exc)
+            return
+        stamp = ns_of_stamp(msg.header.stamp)
+        self.paths[stamp] = (path, (end_x, end_y))
+        for old in sorted(self.paths)[:-8]:
+            del self.paths[old]
+        if self.pending is not None and self.pending[0] - DT_NS == stamp:
+            self.resume()
+
+    def resume(self):
+        """Decide the tick that waited for its path (the path came, or the wait is over)."""
+        if self.wait_timer is not None:
+            self.wait_timer.cancel()
+            self.destroy_timer(self.wait_timer)
+            self.wait_timer = None
+        if self.pending is not None:
+            stamp, tick = self.pending
+            self.pending = None
+            self.on_tick(stamp, tick, waited=True)
+
+    def current_path(self, stamp, step, ego, end):
+        """The path the ego follows at this tick, for the shield, or None to wait for it."""
+        if step == 0:
+            return QuinticPath.straight(ego[0], ego[1])   # as the simulator's reset
+        previous = self.paths.get(stamp - DT_NS)
+        if previous is not None and previous[1] == end:
+            return previous[0]
+        return None
+
     # -- the tick -----------------------------------------------------------------------
 
-    def on_tick(self, stamp, tick):
-        """1. validate, 2. current target, 3. observe and act, 4. publish the target."""
+    def on_tick(self, stamp, tick, waited=False):
+        """1. validate, 2. current target, 3. observe, shield and act, 4. publish."""
         if stamp == self.last_stamp and self.last_msg is not None:
             self.pub_target.publish(self.last_msg)        # the tick was sent again
             return
         if stamp < self.last_stamp:
             self.health.reject('time went backwards; tick ignored')
             return
+        if self.pending is not None and self.pending[0] < stamp:
+            self.resume()                                 # a newer tick: stop waiting
         # Sim time (use_sim_time): the latest /clock; without it there is no common clock.
         now = self.get_clock().now().nanoseconds if self.use_sim_time else 0
         if now and now - stamp > self.stale_ticks * DT_NS:
@@ -145,11 +203,29 @@ class DqnPolicyNode(Node):
         except (MessageError, TypeError, ValueError) as exc:
             self.health.reject(exc)
             return
+        valid = None
         world = world_of(ego, vehicles, present, current, s.vehicle_length_m,
                          s.vehicle_width_m, episode['step'])
+        if self.shield is not None:
+            path = self.current_path(stamp, episode['step'], ego, current)
+            if path is None and not waited:
+                self.pending = (stamp, tick)              # decided when the path comes
+                self.wait_timer = self.create_timer(
+                    self.path_wait_s, self.resume, clock=Clock(clock_type=ClockType.STEADY_TIME))
+                return
+            if path is None:
+                ends = [v for k, v in sorted(self.paths.items()) if v[1] == current]
+                path = ends[-1][0] if ends else QuinticPath.straight(ego[0], ego[1])
+                self.health.set(1, 'the path of the previous tick is missing; shield on the '
+                                   'latest matching one')
+            valid = self.shield.mask(world, path)
         obs = observe(world, self.obs_params, s.n_lanes, s.lane_width_m, s.ego_lane)
-        action = int(self.policy.act(obs)[0])
-        self.health.set(0, 'ok')
+        greedy = int(self.policy.act(obs)[0])
+        action = greedy if valid is None else int(self.policy.act(obs, valid=valid)[0])
+        self.masked += action != greedy
+        self.health.values['shield_overrides'] = self.masked
+        if not waited:
+            self.health.set(0, 'ok')
         self.health.ticks += 1
         self.health.values['last_action'] = action
         if action == self.codec.keep_action:
@@ -163,7 +239,7 @@ class DqnPolicyNode(Node):
         if self.log is not None:
             self.log.write(json.dumps({'stamp_ns': stamp, 'episode': episode['episode'],
                                        'step': episode['step'], 'action': action,
-                                       'target': target}) + '\n')
+                                       'greedy': greedy, 'target': target}) + '\n')
             self.log.flush()
 
     def destroy_node(self):

@@ -264,6 +264,7 @@ def test_decision_survives_any_messages(nodes_in_process, msgs):
             node.on_episode(msg)
         else:
             node.on_msg(kind, msg, msg.header.stamp)
+    node.resume()                   # as if the wait for the path had timed out (shield)
     assert_finite(sent)
 
 

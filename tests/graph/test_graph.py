@@ -5,24 +5,27 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from decision_node.envs import HighwayEnv
 from decision_node.evaluate import load_policy
+from decision_node.shield import ShieldParams
 from sim_node.simulator import EpisodeStatus
 
 SEED = 2_000_000_003        # a collision (the shipped full-view agent's), then a completion
 
 
-def in_process(policy_name, scenario, seeds):
+def in_process(policy_name, scenario, seeds, shield=False):
     """Actions and final states of the in-process episodes of ``seeds``."""
     policy, _, kind = load_policy(policy_name)
-    env = HighwayEnv(scenario, kind)
+    env = HighwayEnv(scenario, kind, shield_params=ShieldParams() if shield else None)
     episodes = []
     for seed in seeds:
         obs, _ = env.reset(seed=seed)
         actions = []
         while True:
-            actions.append(int(policy.act(obs)[0]))
+            valid = env.action_mask()[None] if shield else None
+            actions.append(int(policy.act(obs, valid=valid)[0]))
             obs, _, terminated, truncated, info = env.step(actions[-1])
             if terminated or truncated:
                 break
@@ -40,15 +43,20 @@ def run_graph(tmp_path, domain_id, *args):
     return result, out
 
 
-def test_lockstep_graph_reproduces_the_in_process_episodes(tmp_path, domain_id):
+@pytest.mark.parametrize('shield', [False, True], ids=['paper_agent', 'shielded'])
+def test_lockstep_graph_reproduces_the_in_process_episodes(tmp_path, domain_id, shield):
+    flags = [] if shield else ['--no-shield']
     result, out = run_graph(tmp_path, domain_id, '--episodes', '2', '--seed', str(SEED),
-                            '--policy', 'oncoming-full', '--json')
+                            '--policy', 'oncoming-full', '--json', *flags)
     assert result.returncode == 0, result.stderr
     summary = json.loads((out / 'summary.json').read_text())
     decisions = [json.loads(line) for line in (out / 'decisions.jsonl').read_text().splitlines()]
-    expected = in_process('oncoming-full', 'oncoming', [SEED, SEED + 1])
+    expected = in_process('oncoming-full', 'oncoming', [SEED, SEED + 1], shield)
     assert [r['status'] for r in summary['results']] == [e['status'].lower() for e in expected]
-    assert expected[0]['status'] == 'COLLISION'
+    # Without the shield the first episode is a collision; the shield avoids it.
+    assert (expected[0]['status'] == 'COLLISION') != shield
+    if shield:
+        assert any(d['action'] != d['greedy'] for d in decisions)   # the shield acted
     for k, (graph, local) in enumerate(zip(summary['results'], expected)):
         actions = [d['action'] for d in decisions if d['episode'] == k]
         assert actions == local['actions'], f'episode {k}: actions differ'

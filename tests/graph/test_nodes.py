@@ -114,7 +114,8 @@ def test_controller_brakes_behind_a_slow_car_and_matches_the_core(peer, nodes):
 
 
 def test_policy_answers_an_observation_with_the_in_process_agents_action(peer, nodes):
-    proc = nodes.start('decision_node.dqn_policy', '-p', 'policy:=oncoming-full')
+    proc = nodes.start('decision_node.dqn_policy', '-p', 'policy:=oncoming-full', '-p',
+                       'shield.enabled:=false')
     pubs = [peer.publisher(Odometry, 'ego/odometry'),
             peer.publisher(PointCloud2, 'traffic/objects'),
             peer.publisher(DiagnosticStatus, 'sim/episode')]

@@ -13,6 +13,7 @@ from nav_msgs.msg import Odometry, Path
 
 from controller_node.longitudinal import ControllerParams
 from decision_node.observations import ObservationParams
+from decision_node.shield import ShieldParams
 from highway_bringup import params_file
 from planner_node.params import build, field_docs, group, read_params_file
 from planner_node.quintic import PlannerParams
@@ -25,7 +26,8 @@ from sim_node.simulator import EpisodeStatus
 SECTIONS = {('highway_sim', 'idm'): IDMParams,
             ('trajectory_planner', 'planner'): PlannerParams,
             ('longitudinal_controller', 'controller'): ControllerParams,
-            ('dqn_policy', 'observation'): ObservationParams}
+            ('dqn_policy', 'observation'): ObservationParams,
+            ('dqn_policy', 'shield'): ShieldParams}
 
 
 def test_params_yaml_mirrors_the_dataclass_defaults():
