@@ -9,6 +9,7 @@ from a YAML file, to try policies on variants of the scenarios.
 """
 
 import argparse
+from dataclasses import replace
 import json
 import pathlib
 import sys
@@ -18,6 +19,7 @@ import yaml
 
 from .agent import CheckpointError, Policy
 from .evaluation import TEST_SEED_BASE, evaluate_policy, selection_key
+from .params_file import load_params_file
 from .shield import ShieldParams
 
 POLICY_DIR = pathlib.Path(__file__).resolve().parent / 'policies'
@@ -72,6 +74,11 @@ def main(argv=None):
     parser.add_argument('--episodes', type=int, default=100, help='test episodes per policy')
     parser.add_argument('--scenario-config', type=pathlib.Path,
                         help='YAML mapping of ScenarioParams fields to override')
+    parser.add_argument('--params-file', type=pathlib.Path,
+                        help="the node graph's ROS params YAML (e.g. bringup/config/"
+                             'highway.yaml): scenario, planner, controller, observation and '
+                             'shield parameters as the nodes use them (--shield follows its '
+                             'shield.enabled)')
     parser.add_argument('--json', type=pathlib.Path, help='also write the figures as JSON')
     parser.add_argument('--shield', action='store_true',
                         help='drive with the safety shield (decision_node.shield, default '
@@ -100,14 +107,25 @@ def main(argv=None):
                   'pass --scenario', file=sys.stderr)
             return 2
         try:
+            shield = ShieldParams() if args.shield else None
+            env_kwargs = {}
+            if args.params_file is not None:
+                params = load_params_file(args.params_file, args.scenario, observation)
+                if overrides:
+                    params['scenario'] = replace(params['scenario'], **overrides)
+                    overrides = None
+                shield = params['shield'] if params['shield'].enabled else None
+                env_kwargs = {'scenario_params': params['scenario'],
+                              'planner_params': params['planner'],
+                              'controller_params': params['controller'],
+                              'observation_params': params['observation']}
             result, _ = evaluate_policy(policy, scenario, observation, args.episodes,
-                                        TEST_SEED_BASE, overrides,
-                                        ShieldParams() if args.shield else None)
-        except ValueError as exc:
+                                        TEST_SEED_BASE, overrides, shield, **env_kwargs)
+        except (TypeError, ValueError) as exc:
             print(f'highway-evaluate: {exc}', file=sys.stderr)
             return 2
         rows.append({'policy': str(name), 'scenario': scenario, 'observation': observation,
-                     'shield': args.shield, **result.as_dict()})
+                     'shield': shield is not None, **result.as_dict()})
     print(f"{'policy':40s} {'scenario':9s} {'obs':8s} {'done %':>7s} {'crash %':>8s} "
           f"{'reward':>9s} {'v m/s':>6s}")
     for r in rows:

@@ -111,10 +111,11 @@ def summarize(episodes):
 
 
 def evaluate_policy(policy, scenario, observation, n_episodes=100, seed_base=EVAL_SEED_BASE,
-                    scenario_overrides=None, shield_params=None):
+                    scenario_overrides=None, shield_params=None, **env_kwargs):
     """Greedy episodes of ``policy`` (a :class:`~decision_node.agent.Policy`) on fixed seeds.
 
-    With ``shield_params`` the greedy choice is restricted to the shield's safe actions.
+    With ``shield_params`` the greedy choice is restricted to the shield's safe actions;
+    ``env_kwargs`` go to the environments (e.g. ``scenario_params``, ``planner_params``).
     """
     seeds = [seed_base + k for k in range(n_episodes)]
     if shield_params is None:
@@ -123,5 +124,5 @@ def evaluate_policy(policy, scenario, observation, n_episodes=100, seed_base=EVA
         def act(obs, valid):
             return policy.act(obs, valid=valid)
     episodes = run_episodes(act, scenario, observation, seeds, scenario_overrides,
-                            shield_params)
+                            shield_params, **env_kwargs)
     return summarize(episodes), episodes

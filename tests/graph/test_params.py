@@ -1,6 +1,7 @@
 """The params YAML mirrors the core dataclasses; overrides reach the nodes; bad ones are named."""
 
 import dataclasses
+import json
 import os
 import subprocess
 import sys
@@ -102,3 +103,21 @@ def test_a_bad_parameter_stops_the_node_with_one_line_naming_it(domain_id):
         env={**os.environ, 'ROS_DOMAIN_ID': str(domain_id)})
     assert result.returncode == 2
     assert 'controller.alpha_per_s' in result.stderr and 'Traceback' not in result.stderr
+
+
+def test_the_in_process_evaluator_reads_the_same_params_file(tmp_path, capsys):
+    """highway-evaluate --params-file runs with the nodes' parameters (here: the shield on)."""
+    from decision_node.evaluate import main as evaluate
+    runs = {}
+    for name, flags in (('file', ['--params-file', str(params_file())]),
+                        ('shield', ['--shield']), ('plain', [])):
+        out = tmp_path / f'{name}.json'
+        assert evaluate(['oncoming-full', '--episodes', '30', '--json', str(out), *flags]) == 0
+        runs[name] = json.loads(out.read_text())[0]
+    assert runs['file'] == {**runs['shield'], 'policy': runs['file']['policy']}
+    assert runs['file']['shield'] and not runs['plain']['shield']
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(params_file().read_text().replace('lat_accel_max_mps2: 5.0',
+                                                     'lat_accel_max_mps2: fast'))
+    assert evaluate(['oncoming-full', '--episodes', '2', '--params-file', str(bad)]) == 2
+    assert 'planner.lat_accel_max_mps2 must be float' in capsys.readouterr().err
