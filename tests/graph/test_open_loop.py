@@ -1,0 +1,45 @@
+"""Open-loop regression, as docs/bags.md describes it: a recorded run's inputs replayed into a
+dqn_policy, its decisions recorded and compared with the recorded ones."""
+
+import json
+import signal
+import subprocess
+import sys
+
+
+def test_replayed_inputs_give_the_recorded_decisions(tmp_path, nodes, peer, domain_id):
+    env = nodes.env
+    out = tmp_path / 'run'
+    run = subprocess.run([sys.executable, '-m', 'highway_bringup.run', '--out', str(out),
+                          '--domain-id', str(domain_id + 100), '--episodes', '1', '--seed',
+                          '2000000001', '--policy', 'oncoming-full', '--no-filmstrip'],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    recorded = [json.loads(line) for line in (out / 'decisions.jsonl').read_text().splitlines()]
+    # The same policy, alone, on sim time, fed by the player; a recorder for its decisions.
+    policy = nodes.start('decision_node.dqn_policy', '-p', 'use_sim_time:=true', '-p',
+                         'policy:=oncoming-full')
+    new_bag = tmp_path / 'new'
+    recorder = subprocess.Popen([sys.executable, '-m', 'highway_bringup.record', '-o',
+                                 str(new_bag), '--topics', 'decision/target'], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    peer.wait_for(lambda: peer.node.count_subscribers('/decision/target') >= 1
+                  and peer.node.count_publishers('/decision/target') >= 1
+                  and peer.node.count_subscribers('/sim/episode') >= 1,
+                  timeout_s=120, what='the policy and the recorder', procs=[policy])
+    replay = subprocess.run([sys.executable, '-m', 'highway_bringup.replay', str(out / 'bag'),
+                             '--topics', '/clock', 'ego/odometry', 'traffic/objects',
+                             'sim/episode', 'planning/trajectory', '--wait-for-subscribers'],
+                            env=env, capture_output=True, text=True, timeout=300)
+    assert replay.returncode == 0, replay.stdout + replay.stderr
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=60) == 0
+    compare = subprocess.run([sys.executable, '-m', 'highway_bringup.bag_tools', 'compare',
+                              str(out / 'bag'), str(new_bag), '--topic', 'decision/target',
+                              '--json'], capture_output=True, text=True, timeout=120)
+    assert compare.returncode in (0, 1), compare.stderr
+    figures = json.loads(compare.stdout)
+    # Every decision the replay reproduced equals the recorded one (the same policy on the
+    # same inputs), and it reproduced them all but possibly the first while matching.
+    assert figures['differing'] == 0, figures
+    assert figures['common_stamps'] >= len(recorded) - 2, figures
