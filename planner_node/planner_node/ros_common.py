@@ -338,13 +338,18 @@ def main_of(node_class, args=None):
     rclpy.init(args=args if args is not None else sys.argv)
     try:
         node = node_class()
-    except ValueError as exc:
-        print(f'{node_class.__name__}: {exc}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         rclpy.try_shutdown()
         return 0
+    except Exception as exc:
+        if not rclpy.ok():              # SIGINT while the node was being built
+            rclpy.try_shutdown()
+            return 0
+        if not isinstance(exc, ValueError):
+            raise
+        print(f'{node_class.__name__}: {exc}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
     executor = make_executor()
     status = 0
     try:
