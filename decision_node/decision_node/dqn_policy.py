@@ -23,9 +23,9 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry, Path
 from planner_node.quintic import QuinticPath
-from planner_node.ros_common import (QOS, Health, MessageError, TickSync, declare_dataclass,
-                                     declare_value, ego_of_odometry, main_of, ns_of_stamp,
-                                     path_of_msg, target_msg)
+from planner_node.ros_common import (QOS, Health, MessageError, TickInputs, TickSync,
+                                     declare_dataclass, declare_value, ego_of_odometry,
+                                     main_of, ns_of_stamp, path_of_msg, target_msg)
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
@@ -42,7 +42,7 @@ from .shield import Shield, ShieldParams
 DT_NS = 200_000_000
 
 
-class DqnPolicyNode(Node):
+class DqnPolicyNode(TickInputs, Node):
     """The decision maker as a node; see the module docstring."""
 
     def __init__(self):
@@ -119,21 +119,6 @@ class DqnPolicyNode(Node):
             self.create_subscription(Path, 'planning/trajectory', self.on_path, QOS)
 
     # -- inputs -------------------------------------------------------------------------
-
-    def on_episode(self, msg):
-        """sim/episode has no header: its stamp is a value."""
-        stamp = next((kv.value for kv in msg.values if kv.key == 'stamp_ns'), None)
-        try:
-            self.on_msg('episode', msg, int(stamp))
-        except (TypeError, ValueError):
-            self.health.reject('sim/episode: no integer stamp_ns value')
-
-    def on_msg(self, topic, msg, stamp):
-        """Collect a tick's messages; decide when the tick is complete."""
-        stamp = stamp if isinstance(stamp, int) else ns_of_stamp(stamp)
-        tick = self.sync.add(topic, stamp, msg)
-        if tick is not None:
-            self.on_tick(stamp, tick)
 
     def on_path(self, msg):
         """Keep the recent paths (the shield rolls the actions out from the current one)."""

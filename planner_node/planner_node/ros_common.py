@@ -84,6 +84,29 @@ class TickSync:
             pending.clear()
 
 
+class TickInputs:
+    """Mixin of the nodes that act once a tick's messages are all in (matched by stamp).
+
+    The node provides ``self.sync`` (a :class:`TickSync`), ``self.health`` (a
+    :class:`Health`) and ``on_tick(stamp_ns, {topic: message})``.
+    """
+
+    def on_episode(self, msg):
+        """sim/episode has no header: its stamp is a value."""
+        stamp = next((kv.value for kv in msg.values if kv.key == 'stamp_ns'), None)
+        try:
+            self.on_msg('episode', msg, int(stamp))
+        except (TypeError, ValueError):
+            self.health.reject('sim/episode: no integer stamp_ns value')
+
+    def on_msg(self, topic, msg, stamp):
+        """Collect a tick's message; call ``on_tick`` when the tick is complete."""
+        stamp = stamp if isinstance(stamp, int) else ns_of_stamp(stamp)
+        tick = self.sync.add(topic, stamp, msg)
+        if tick is not None:
+            self.on_tick(stamp, tick)
+
+
 # -- parameters -----------------------------------------------------------------------------
 
 def declare_dataclass(node, cls, prefix, base=None, skip=()):

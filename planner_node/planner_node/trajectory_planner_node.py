@@ -14,13 +14,13 @@ from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 
 from .quintic import OsqpQuinticPlanner, PlannerParams, QuinticPath, eval_quintic, solve_quintic
-from .ros_common import (QOS, Health, MessageError, TickSync, declare_dataclass, declare_value,
-                         ego_of_odometry, main_of, ns_of_stamp, path_msg, target_of_msg)
+from .ros_common import (QOS, Health, MessageError, TickInputs, TickSync, declare_dataclass,
+                         declare_value, ego_of_odometry, main_of, path_msg, target_of_msg)
 
 RUNNING = 'running'
 
 
-class TrajectoryPlannerNode(Node):
+class TrajectoryPlannerNode(TickInputs, Node):
     """The planner as a node; see the module docstring."""
 
     def __init__(self):
@@ -61,21 +61,6 @@ class TrajectoryPlannerNode(Node):
             self.path = QuinticPath.straight(0.0, 1.75)
             self.plan(0.0, 1.75, 30.0, target_x, 5.25)
         path_msg(0, self.path, self.n_samples)
-
-    def on_episode(self, msg):
-        """sim/episode has no header: its stamp is a value."""
-        stamp = next((kv.value for kv in msg.values if kv.key == 'stamp_ns'), None)
-        try:
-            self.on_msg('episode', msg, int(stamp))
-        except (TypeError, ValueError):
-            self.health.reject('sim/episode: no integer stamp_ns value')
-
-    def on_msg(self, topic, msg, stamp):
-        """Collect a tick's messages; plan when the tick is complete."""
-        stamp = stamp if isinstance(stamp, int) else ns_of_stamp(stamp)
-        tick = self.sync.add(topic, stamp, msg)
-        if tick is not None:
-            self.on_tick(stamp, tick)
 
     def on_tick(self, stamp, tick):
         """1. validate, 2. reset on a new episode, 3. keep or plan, 4. publish."""
