@@ -193,6 +193,20 @@ def fresh(node):
         node.paths.clear()
 
 
+def feed(node, msgs):
+    """Hand ``(kind, message)`` pairs to a fresh node's callbacks, as its subscriptions do."""
+    fresh(node)
+    for kind, msg in msgs:
+        if kind == 'episode':
+            node.on_episode(msg)
+        elif kind == 'path' and hasattr(node, 'on_path'):
+            node.on_path(msg)
+        elif hasattr(node, '_collector'):
+            node._collector(kind)(msg)
+        else:
+            node.on_msg(kind, msg, msg.header.stamp)
+
+
 COUNTS = {}
 """Messages published per type over the whole module: the fuzzing must reach the cores."""
 
@@ -222,13 +236,7 @@ def assert_finite(sent):
                   ('target', 'odometry', 'episode')))
 def test_planner_survives_any_messages(nodes_in_process, msgs):
     made, sent = nodes_in_process
-    node = made['planner']
-    fresh(node)
-    for kind, msg in msgs:
-        if kind == 'episode':
-            node.on_episode(msg)
-        else:
-            node.on_msg(kind, msg, msg.header.stamp)
+    feed(made['planner'], msgs)
     assert_finite(sent)
 
 
@@ -240,12 +248,7 @@ def test_planner_survives_any_messages(nodes_in_process, msgs):
 def test_controller_survives_any_messages(nodes_in_process, msgs):
     made, sent = nodes_in_process
     node = made['controller']
-    fresh(node)
-    for kind, msg in msgs:
-        if kind == 'path':
-            node.on_path(msg)
-        else:
-            node._collector(kind)(msg)
+    feed(node, msgs)
     node.complete()                 # as if the wait for the path had timed out
     assert_finite(sent)
 
@@ -258,12 +261,7 @@ def test_controller_survives_any_messages(nodes_in_process, msgs):
 def test_decision_survives_any_messages(nodes_in_process, msgs):
     made, sent = nodes_in_process
     node = made['decision']
-    fresh(node)
-    for kind, msg in msgs:
-        if kind == 'episode':
-            node.on_episode(msg)
-        else:
-            node.on_msg(kind, msg, msg.header.stamp)
+    feed(node, msgs)
     node.resume()                   # as if the wait for the path had timed out (shield)
     assert_finite(sent)
 
