@@ -23,7 +23,10 @@ DT = 200_000_000
 SCENARIO = get_scenario('oncoming')
 
 
-def test_planner_killed_mid_episode_no_collision_and_the_episode_goes_on(tmp_path, domain_id):
+@pytest.mark.parametrize('victim', ['trajectory_planner', 'dqn_policy'])
+def test_node_killed_mid_episode_no_collision_and_the_episode_goes_on(tmp_path, domain_id,
+                                                                      victim):
+    """The planner or the decision node is killed (SIGKILL) and respawned by highway-run."""
     out = tmp_path / 'run'
     runner = subprocess.Popen(
         [sys.executable, '-m', 'highway_bringup.run', '--out', str(out), '--domain-id',
@@ -35,19 +38,19 @@ def test_planner_killed_mid_episode_no_collision_and_the_episode_goes_on(tmp_pat
     while not (decisions.exists() and len(decisions.read_text().splitlines()) > 40):
         assert runner.poll() is None and time.monotonic() < deadline, 'the run did not start'
         time.sleep(0.02)
-    pid = json.loads((out / 'pids.json').read_text())['trajectory_planner']
+    pid = json.loads((out / 'pids.json').read_text())[victim]
     os.kill(pid, signal.SIGKILL)
     stdout, stderr = runner.communicate(timeout=300)
     assert runner.returncode == 0, stderr
-    assert 'node trajectory_planner exited with status -9; restarting it' in stderr
+    assert f'node {victim} exited with status -9; restarting it' in stderr
     summary = json.loads((out / 'summary.json').read_text())
-    assert summary['respawns'] == {'trajectory_planner': 1}
+    assert summary['respawns'] == {victim: 1}
     episode = summary['results'][0]
     missed = episode['missed_path_steps']
     assert len(missed) >= 2, 'the outage did not reach the simulator'
     assert episode['status'] in ('completed', 'timeout')          # no collision
     assert episode['steps'] > max(missed) + 10                     # it went on after the outage
-    # After the respawn the planner's paths reach the simulator again.
+    # After the respawn the paths reach the simulator again.
     assert len(missed) < episode['steps'] - 41
 
 
