@@ -32,11 +32,16 @@ def shipped_policies():
 
 
 def best_shipped(scenario):
-    """Name of the shipped policy of ``scenario`` with the best documented test figures."""
+    """Name of the shipped policy of ``scenario`` with the best documented test figures.
+
+    Only the policies trained and tested without the shield compete (the paper's agents):
+    a shield-trained policy (``"shield": true`` in its sidecar, ``<name>-shielded``) is
+    documented with shielded test figures, which are not comparable with theirs.
+    """
     best, best_key = None, None
     for name in shipped_policies():
         sidecar = json.loads((POLICY_DIR / f'{name}.json').read_text())
-        if sidecar.get('scenario') != scenario:
+        if sidecar.get('scenario') != scenario or sidecar.get('shield'):
             continue
         key = selection_key(sidecar['test'])
         if best_key is None or key > best_key:

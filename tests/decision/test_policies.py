@@ -4,25 +4,47 @@ import json
 import math
 
 import pytest
-from decision_node.evaluate import POLICY_DIR, load_policy, shipped_policies
+from decision_node.evaluate import POLICY_DIR, best_shipped, load_policy, shipped_policies
 from decision_node.evaluation import TEST_SEED_BASE, evaluate_policy
+from decision_node.shield import ShieldParams
 
 EXPECTED = [f'{s}-{o}' for s in ('overtake', 'oncoming') for o in ('full', 'limited', 'grid')]
 FRESH_SEED_BASE = TEST_SEED_BASE + 500_000     # not the report's test seeds either
+SHIELDED = [n for n in shipped_policies() if n.endswith('-shielded')]
+"""Shield-trained policies (``"shield": true`` in the sidecar): tested with the shield."""
+
+
+def _sidecar(name):
+    return json.loads((POLICY_DIR / f'{name}.json').read_text())
 
 
 def test_every_configuration_is_shipped():
-    assert sorted(shipped_policies()) == sorted(EXPECTED)
+    assert sorted(n for n in shipped_policies() if n not in SHIELDED) == sorted(EXPECTED)
+    for name in SHIELDED:
+        assert name.removesuffix('-shielded') in EXPECTED, name
+        assert _sidecar(name)['shield'] is True, name
 
 
-@pytest.mark.parametrize('name', EXPECTED)
+def test_the_default_policy_is_one_trained_without_the_shield():
+    # The node graph takes best_shipped(scenario); the shielded figures do not compete.
+    for scenario in ('overtake', 'oncoming'):
+        name = best_shipped(scenario)
+        assert name in EXPECTED and name.startswith(scenario), name
+        assert not _sidecar(name).get('shield')
+
+
+@pytest.mark.parametrize('name', EXPECTED + SHIELDED)
 def test_shipped_policy_matches_its_documented_figures(name):
-    sidecar = json.loads((POLICY_DIR / f'{name}.json').read_text())
+    sidecar = _sidecar(name)
     policy, scenario, observation = load_policy(name)
     assert (scenario, observation) == (sidecar['scenario'], sidecar['observation'])
     assert policy.metadata['config'] == sidecar['config']
+    shielded = bool(sidecar.get('shield'))
+    assert shielded == bool(sidecar['config'].get('shield')), name
     n = 200
-    result, _ = evaluate_policy(policy, scenario, observation, n, FRESH_SEED_BASE)
+    # A shield-trained policy's documented figures are with the shield: test it so.
+    result, _ = evaluate_policy(policy, scenario, observation, n, FRESH_SEED_BASE,
+                                shield_params=ShieldParams() if shielded else None)
     documented = sidecar['test']
     # Both figures are samples (the documented one of 100 episodes, this one of 200): allow
     # three standard deviations of their difference, and at least 3 points.
