@@ -40,7 +40,7 @@ dqn_policy:
     shield:
       enabled: true
       horizon_s: 8.0
-      commit_s: 2.0
+      commit_s: 4.0
       time_step_s: 0.2
       longitudinal_margin_m: 2.0
       lateral_margin_m: 0.3

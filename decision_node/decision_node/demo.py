@@ -92,7 +92,7 @@ def main(argv=None):
         parser.error('--episodes must be >= 1')
     name = args.policy
     if name is None:
-        name = best_shipped(args.scenario) or 'rule'
+        name = best_shipped(args.scenario, shield=args.shield) or 'rule'
     try:
         driver = _Driver(name, args.scenario)
     except ValueError as exc:

@@ -55,7 +55,8 @@ class DqnPolicyNode(TickInputs, Node):
                                           skip=('name',))
         policy_name = declare_value(self, 'policy', '',
                                     'Shipped policy name (e.g. oncoming-full) or checkpoint '
-                                    'path; empty: the best shipped policy of the scenario.')
+                                    'path; empty: the best shipped policy of the scenario '
+                                    '(trained with the shield when the shield is on).')
         log_path = declare_value(self, 'decision_log', '',
                                  'Append one JSON line per decision (stamp, episode, step, '
                                  'action, target) to this file; empty: off.')
@@ -68,7 +69,8 @@ class DqnPolicyNode(TickInputs, Node):
         self.stale_ticks = declare_value(self, 'stale_after_ticks', 2,
                                          'An observation older than this many ticks of sim '
                                          'time is stale: no new target from it.')
-        policy_name = policy_name or best_shipped(self.scenario.name)
+        policy_name = policy_name or best_shipped(self.scenario.name,
+                                                  shield=self.shield_params.enabled)
         torch.set_num_threads(1)          # one small forward pass per tick
         try:
             self.policy, _, kind = load_policy(policy_name)

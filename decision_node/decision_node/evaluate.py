@@ -31,21 +31,24 @@ def shipped_policies():
     return sorted(p.stem for p in POLICY_DIR.glob('*.safetensors'))
 
 
-def best_shipped(scenario):
+def best_shipped(scenario, shield=False):
     """Name of the shipped policy of ``scenario`` with the best documented test figures.
 
-    Only the policies trained and tested without the shield compete (the paper's agents):
-    a shield-trained policy (``"shield": true`` in its sidecar, ``<name>-shielded``) is
-    documented with shielded test figures, which are not comparable with theirs.
+    ``shield=False``: among the policies trained and tested without the shield (the paper's
+    agents). ``shield=True``: among the shield-trained ones (``"shield": true`` in the
+    sidecar, ``<name>-shielded``), documented with shielded test figures, for driving with
+    the shield on; where there is none, as ``shield=False``.
     """
     best, best_key = None, None
     for name in shipped_policies():
         sidecar = json.loads((POLICY_DIR / f'{name}.json').read_text())
-        if sidecar.get('scenario') != scenario or sidecar.get('shield'):
+        if sidecar.get('scenario') != scenario or bool(sidecar.get('shield')) != shield:
             continue
         key = selection_key(sidecar['test'])
         if best_key is None or key > best_key:
             best, best_key = name, key
+    if best is None and shield:
+        return best_shipped(scenario)
     return best
 
 

@@ -24,7 +24,7 @@ looks ahead:
    interval of relative x and the ego's lateral range within the step), so a head-on pass at
    56 m/s relative speed cannot slip through a step. Leaving the road is a conflict too.
 5. **Commitment and escape.** The candidate path itself must stay clear for ``commit_s``
-   (2 s); from the state reached then, it is enough that *one* continuation stays clear up to
+   (4 s); from the state reached then, it is enough that *one* continuation stays clear up to
    ``horizon_s`` (8 s): the path itself, or an escape, any target action planned from there
    as the decision step would plan it (usually the return to the own lane behind the slow
    car). A pull-out is thus allowed while it can still be abandoned, and is masked once
@@ -75,10 +75,13 @@ class ShieldParams:
     horizon_s: float = 8.0
     """Look-ahead over which a candidate trajectory (with its escape) must stay clear [s]."""
 
-    commit_s: float = 2.0
+    commit_s: float = 4.0
     """Time the candidate path itself must stay clear [s]. Up to horizon_s, the action also
     counts as safe when, after commit_s on its path, some action planned from there (an
-    escape: any lane, any d) stays clear; commit_s = horizon_s judges the path alone."""
+    escape: any lane, any d) stays clear; commit_s = horizon_s judges the path alone. 4 s:
+    with 2 s an escape that exists 2 s ahead need not be taken by the next decisions, and
+    agents trained with the shield drove into such dead ends (20 collisions in 9,000 test
+    episodes; 0 with 4 s, docs/results.md)."""
 
     time_step_s: float = 0.2
     """Time resolution of the rollout [s]; at the decision period (0.2 s) the ego rollout is

@@ -53,14 +53,14 @@ def test_an_oncoming_car_in_the_passing_lane_masks_the_lane_change(prediction):
     # 3 s lane changes would put the ego in its way; the 4 and 5 s ones are still mostly in
     # the own lane when it has passed, and stay allowed.
     world, path = scene([(40.0, Y0, 20.0), (100.0, Y1, -20.0)])
-    mask, conflict = shield(prediction=prediction).check(world, path)
+    mask, conflict = shield(prediction=prediction, commit_s=2.0).check(world, path)
     assert not mask[0, LANE1[:3]].any() and (conflict[0, LANE1[1:3]] < 3.0).all()
     assert mask[0, LANE1[3:]].all()
     assert mask[0, KEEP]                    # following the slow car stays safe
     # 200 m ahead, a lane change can still be abandoned within the 2 s commitment; judged
     # over the whole horizon without an escape, every lane change meets the car.
     world, path = scene([(40.0, Y0, 20.0), (200.0, Y1, -20.0)])
-    assert shield(prediction=prediction).mask(world, path)[0, LANE1[1:]].all()
+    assert shield(prediction=prediction, commit_s=2.0).mask(world, path)[0, LANE1[1:]].all()
     mask = shield(prediction=prediction, commit_s=8.0).mask(world, path)[0]
     assert not mask[LANE1].any() and mask[KEEP]
 
