@@ -114,6 +114,7 @@ class HighwaySimNode(Node):
         self.done = False
         self.exit_code = 0
         self.grace_timer = None
+        self.first_path_seen = False
         self.ending = False
         self.paths_missed = 0
         self.missed_steps = []        # steps of this episode that had no path from the planner
@@ -178,6 +179,7 @@ class HighwaySimNode(Node):
             self.health.reject(exc)
             return
         stamp = ns_of_stamp(msg.header.stamp)
+        self.first_path_seen = True
         path = (path, (end_x, end_y))
         self.latest_path = path
         if self.clock_mode == 'lockstep' and stamp == self.stamp_ns:
@@ -224,11 +226,17 @@ class HighwaySimNode(Node):
     def try_advance(self, give_up_on_path=False):
         """Lockstep: advance once both the path and the command of this tick are in.
 
-        Without a path within ``path_grace_s`` of the command, advance on the current path.
+        Without a path within ``path_grace_s`` of the command, advance on the current path;
+        but until the planner's first path of the run has come, send the tick again instead
+        (at start-up an endpoint may not be matched yet, which is not an outage).
         """
         stamp = self.stamp_ns
         if self.started is None or self.done or self.ending or stamp not in self.commands:
             return                     # (before the first tick nothing is answered)
+        if give_up_on_path and stamp not in self.paths and not self.first_path_seen:
+            self.cancel_grace()
+            self.publish_tick()        # repeat: the nodes answer again, the planner joins
+            return
         if stamp not in self.paths and not give_up_on_path:
             if self.grace_timer is None:
                 self.grace_timer = self.create_timer(
