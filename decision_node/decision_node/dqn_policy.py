@@ -40,6 +40,8 @@ from .observations import ObservationParams, observe
 from .shield import Shield, ShieldParams
 
 DT_NS = 200_000_000
+MAX_OBSERVATION = 1e6
+"""Observations are normalised (O(1)); beyond this the world messages are not plausible."""
 
 
 class DqnPolicyNode(TickInputs, Node):
@@ -207,6 +209,11 @@ class DqnPolicyNode(TickInputs, Node):
                                    'latest matching one')
             valid = self.shield.mask(world, path)
         obs = observe(world, self.obs_params, s.n_lanes, s.lane_width_m, s.ego_lane)
+        if not np.all(np.abs(obs) < MAX_OBSERVATION):
+            # Finite but absurd inputs (positions of 1e300 m) would make the Q-values NaN.
+            self.health.reject(f'observation out of range (|value| >= {MAX_OBSERVATION:g}); '
+                               'no target')
+            return
         greedy = int(self.policy.act(obs)[0])
         action = greedy if valid is None else int(self.policy.act(obs, valid=valid)[0])
         self.masked += action != greedy
