@@ -104,7 +104,6 @@ class DqnPolicyNode(TickInputs, Node):
         # 2. State (the last answer, for a repeated tick).
         self.last_stamp = -1
         self.last_msg = None
-        self.last_action = None
         self.use_sim_time = self.get_parameter('use_sim_time').value
         self.paths = {}                # stamp -> (path, end point) of planning/trajectory
         self.pending = None            # (stamp, tick) waiting for the previous tick's path
@@ -227,7 +226,7 @@ class DqnPolicyNode(TickInputs, Node):
         else:
             x_t, y_t, _ = self.codec.target(action, ego[0], ego[2], s.lane_width_m)
             target = (float(x_t), float(y_t))
-        self.last_stamp, self.last_action = stamp, action
+        self.last_stamp = stamp
         self.last_msg = target_msg(stamp, *target)
         self.pub_target.publish(self.last_msg)
         if self.log is not None:
