@@ -19,6 +19,7 @@ highway_sim:
     min_subscribers: 3
     path_grace_s: 0.05
     publish_markers: true
+    start_file: ''
     summary_path: ''
     filmstrip_path: ''
     idm:

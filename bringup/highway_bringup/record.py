@@ -22,6 +22,7 @@ the functions so that importing this module stays free of ROS.
 import argparse
 import importlib
 import os
+import pathlib
 import sys
 import time
 
@@ -266,6 +267,9 @@ def build_parser():
                    help='stop after S seconds of wall time')
     p.add_argument('--qos-depth', type=int, default=DEFAULT_QOS_DEPTH,
                    help=f'keep-last depth of the subscriptions (default {DEFAULT_QOS_DEPTH})')
+    p.add_argument('--ready-file', metavar='PATH',
+                   help='create PATH once every recorded topic has a matched publisher (a '
+                        'launcher can hold the first tick back until then)')
     p.add_argument('--flush-interval', type=float, default=FLUSH_INTERVAL_S, metavar='S',
                    help='close the open chunk every S seconds (default 1): the most a killed '
                         'recorder loses')
@@ -308,8 +312,13 @@ def run(args, ros_args=None):
                             message_info=not is_events_executor(executor))
         executor.add_node(node)
         print(f'highway-record: recording to {writer.path}', file=sys.stderr, flush=True)
+        ready = args.ready_file is None
         while rclpy.ok() and not recorder.done and not stop:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.02 if not ready else 0.1)
+            if not ready and recorder.subscriptions and all(
+                    sub.get_publisher_count() > 0 for sub in recorder.subscriptions.values()):
+                pathlib.Path(args.ready_file).write_text('ready\n')
+                ready = True
         recorder.drain(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -216,7 +216,10 @@ def main(argv=None):
     record = args.record and recorder_available()
     bag_dir = out / 'bag'
     common = {'scenario.name': args.scenario}
+    ready_file = (out / 'recorder.ready').resolve()
+    ready_file.unlink(missing_ok=True)
     sim = {**common, 'episodes': args.episodes, 'seed': args.seed,
+           'start_file': str(ready_file) if record else '',
            'clock_mode': args.clock_mode, 'realtime_factor': args.realtime_factor,
            'summary_path': str(summary_path.resolve()),
            'min_subscribers': 4 if record else 3,
@@ -236,7 +239,8 @@ def main(argv=None):
             if bag_dir.exists():
                 import shutil
                 shutil.rmtree(bag_dir)
-            graph.start('recorder', [sys.executable, '-m', RECORDER_MODULE, '-o', str(bag_dir)])
+            graph.start('recorder', [sys.executable, '-m', RECORDER_MODULE, '-o', str(bag_dir),
+                                     '--ready-file', str(ready_file)])
         graph.start('dqn_policy', node_command('dqn_policy', params, policy))
         graph.start('trajectory_planner', node_command('trajectory_planner', params,
                                                        {'solver': args.solver}))

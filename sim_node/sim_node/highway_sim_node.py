@@ -9,6 +9,7 @@ latest ones. After ``episodes`` episodes it writes a JSON summary and exits. Int
 """
 
 import json
+import os
 import pathlib
 import time
 
@@ -83,6 +84,9 @@ class HighwaySimNode(Node):
                                           'path (the planner is down).')
         self.publish_markers = declare_value(self, 'publish_markers', True,
                                              'Publish viz/markers every tick.')
+        self.start_file = declare_value(self, 'start_file', '',
+                                        'Also wait for this file before the first tick (a '
+                                        'recorder creates it once it is matched); empty: no.')
         self.summary_path = declare_value(self, 'summary_path', '',
                                           'Write the run summary (JSON) here at the end.')
         self.filmstrip_path = declare_value(self, 'filmstrip_path', '',
@@ -153,7 +157,8 @@ class HighwaySimNode(Node):
                  and self.sub_path.get_publisher_count() >= 1
                  and (self.min_subscribers < 3
                       or (self.count_publishers('decision/target') >= 1
-                          and self.count_subscribers('decision/target') >= 1)))
+                          and self.count_subscribers('decision/target') >= 1))
+                 and (not self.start_file or os.path.exists(self.start_file)))
         late = time.monotonic() - self.created > self.start_timeout_s
         if not (ready or late):
             return

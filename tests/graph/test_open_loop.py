@@ -20,13 +20,14 @@ def test_replayed_inputs_give_the_recorded_decisions(tmp_path, nodes, peer, doma
     policy = nodes.start('decision_node.dqn_policy', '-p', 'use_sim_time:=true', '-p',
                          'policy:=oncoming-full')
     new_bag = tmp_path / 'new'
+    ready = tmp_path / 'recorder.ready'
     recorder = subprocess.Popen([sys.executable, '-m', 'highway_bringup.record', '-o',
-                                 str(new_bag), '--topics', 'decision/target'], env=env,
+                                 str(new_bag), '--topics', 'decision/target', '--ready-file',
+                                 str(ready)], env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    peer.wait_for(lambda: peer.node.count_subscribers('/decision/target') >= 1
-                  and peer.node.count_publishers('/decision/target') >= 1
-                  and peer.node.count_subscribers('/sim/episode') >= 1,
-                  timeout_s=120, what='the policy and the recorder', procs=[policy])
+    # The recorder is matched with the policy's publisher; the player waits for the policy.
+    peer.wait_for(ready.exists, timeout_s=120, what='the recorder matched with the policy',
+                  procs=[policy])
     replay = subprocess.run([sys.executable, '-m', 'highway_bringup.replay', str(out / 'bag'),
                              '--topics', '/clock', 'ego/odometry', 'traffic/objects',
                              'sim/episode', 'planning/trajectory', '--wait-for-subscribers'],
