@@ -6,6 +6,7 @@ EXPECTED messages arrived (or 30 s passed), writes [topic, hex, source_timestamp
 
 import importlib
 import json
+import os
 import sys
 import time
 
@@ -32,8 +33,9 @@ def main():
     deadline = time.monotonic() + 30.0
     while len(got) < expected and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.05)
-    with open(out, 'w') as f:
+    with open(out + '.part', 'w') as f:
         json.dump(got, f)
+    os.replace(out + '.part', out)          # appears complete: the test may read it at once
     print(f'received {len(got)}', flush=True)
     node.destroy_node()
     rclpy.try_shutdown()
