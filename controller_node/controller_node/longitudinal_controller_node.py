@@ -18,13 +18,13 @@ import numpy as np
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path
 from planner_node.ros_common import (EGO_FRAME, QOS, Health, MessageError, TickSync,
-                                     declare_dataclass, declare_value, ego_of_odometry,
-                                     main_of, ns_of_stamp, path_of_msg, stamp_of_ns)
+                                     answered_before, declare_dataclass, declare_value,
+                                     ego_of_odometry, main_of, ns_of_stamp, path_of_msg,
+                                     stamp_of_ns)
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
-from sim_node.ros_messages import vehicles_of_cloud, world_of
-from sim_node.scenario import ScenarioParams, get_scenario
+from sim_node.ros_messages import declare_scenario, vehicles_of_cloud, world_of
 
 from .longitudinal import ControllerParams, LongitudinalController
 
@@ -38,11 +38,7 @@ class LongitudinalControllerNode(Node):
         super().__init__('longitudinal_controller')
         # 1. Parameters.
         self.params = declare_dataclass(self, ControllerParams, 'controller')
-        name = declare_value(self, 'scenario.name', 'oncoming',
-                             'Base scenario, overtake or oncoming; the other scenario.* '
-                             'parameters override its fields.')
-        self.scenario = declare_dataclass(self, ScenarioParams, 'scenario', get_scenario(name),
-                                          skip=('name',))
+        self.scenario = declare_scenario(self)
         self.wait_s = declare_value(self, 'trajectory_wait_s', 0.05,
                                     'Wait this long [s, wall] for the path of a tick before '
                                     'commanding with the latest one.')
@@ -98,11 +94,7 @@ class LongitudinalControllerNode(Node):
 
     def on_tick(self, stamp, tick):
         """Command now if the tick's path is in, else wait for it (at most trajectory_wait_s)."""
-        if stamp == self.last_stamp and self.last_msg is not None:
-            self.pub_cmd.publish(self.last_msg)          # the tick was sent again
-            return
-        if stamp < self.last_stamp:
-            self.health.reject('time went backwards; tick ignored')
+        if answered_before(self, stamp, self.pub_cmd):
             return
         if self.pending is not None:
             self.complete()                              # a newer tick: do not wait longer

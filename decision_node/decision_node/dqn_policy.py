@@ -24,13 +24,13 @@ from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry, Path
 from planner_node.quintic import QuinticPath
 from planner_node.ros_common import (QOS, Health, MessageError, TickInputs, TickSync,
-                                     declare_dataclass, declare_value, ego_of_odometry,
-                                     main_of, ns_of_stamp, path_of_msg, target_msg)
+                                     answered_before, declare_dataclass, declare_value,
+                                     ego_of_odometry, main_of, ns_of_stamp, path_of_msg,
+                                     target_msg)
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
-from sim_node.ros_messages import episode_of_msg, vehicles_of_cloud, world_of
-from sim_node.scenario import ScenarioParams, get_scenario
+from sim_node.ros_messages import declare_scenario, episode_of_msg, vehicles_of_cloud, world_of
 from sim_node.simulator import EpisodeStatus
 
 from .actions import ActionCodec
@@ -50,11 +50,7 @@ class DqnPolicyNode(TickInputs, Node):
     def __init__(self):
         super().__init__('dqn_policy')
         # 1. Parameters.
-        name = declare_value(self, 'scenario.name', 'oncoming',
-                             'Base scenario, overtake or oncoming; the other scenario.* '
-                             'parameters override its fields.')
-        self.scenario = declare_dataclass(self, ScenarioParams, 'scenario', get_scenario(name),
-                                          skip=('name',))
+        self.scenario = declare_scenario(self)
         policy_name = declare_value(self, 'policy', '',
                                     'Shipped policy name (e.g. oncoming-full) or checkpoint '
                                     'path; empty: the best shipped policy of the scenario '
@@ -161,11 +157,7 @@ class DqnPolicyNode(TickInputs, Node):
 
     def on_tick(self, stamp, tick, waited=False):
         """1. validate, 2. current target, 3. observe, shield and act, 4. publish."""
-        if stamp == self.last_stamp and self.last_msg is not None:
-            self.pub_target.publish(self.last_msg)        # the tick was sent again
-            return
-        if stamp < self.last_stamp:
-            self.health.reject('time went backwards; tick ignored')
+        if answered_before(self, stamp, self.pub_target):
             return
         if self.pending is not None and self.pending[0] < stamp:
             self.resume()                                 # a newer tick: stop waiting

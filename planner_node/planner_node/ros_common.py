@@ -84,6 +84,21 @@ class TickSync:
             pending.clear()
 
 
+def answered_before(node, stamp, publisher):
+    """Handle a tick the node has seen: repeat its cached answer, or reject an older one.
+
+    Returns True when the tick needs no more work. ``node`` keeps ``last_stamp``,
+    ``last_msg`` (its answer to that tick) and ``health``.
+    """
+    if stamp == node.last_stamp and node.last_msg is not None:
+        publisher.publish(node.last_msg)             # the tick was sent again
+        return True
+    if stamp < node.last_stamp:
+        node.health.reject('time went backwards; tick ignored')
+        return True
+    return False
+
+
 class TickInputs:
     """Mixin of the nodes that act once a tick's messages are all in (matched by stamp).
 

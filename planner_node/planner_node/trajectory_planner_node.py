@@ -14,8 +14,9 @@ from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 
 from .quintic import OsqpQuinticPlanner, PlannerParams, QuinticPath, eval_quintic, solve_quintic
-from .ros_common import (QOS, Health, MessageError, TickInputs, TickSync, declare_dataclass,
-                         declare_value, ego_of_odometry, main_of, path_msg, target_of_msg)
+from .ros_common import (QOS, Health, MessageError, TickInputs, TickSync, answered_before,
+                         declare_dataclass, declare_value, ego_of_odometry, main_of, path_msg,
+                         target_of_msg)
 
 RUNNING = 'running'
 
@@ -64,11 +65,7 @@ class TrajectoryPlannerNode(TickInputs, Node):
 
     def on_tick(self, stamp, tick):
         """1. validate, 2. reset on a new episode, 3. keep or plan, 4. publish."""
-        if stamp == self.last_stamp and self.last_msg is not None:
-            self.pub_path.publish(self.last_msg)          # the tick was sent again
-            return
-        if stamp < self.last_stamp:
-            self.health.reject('time went backwards; tick ignored')
+        if answered_before(self, stamp, self.pub_path):
             return
         values = {kv.key: kv.value for kv in tick['episode'].values}
         if values.get('status') != RUNNING:

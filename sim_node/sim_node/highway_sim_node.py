@@ -29,8 +29,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 
 from .idm import IDMParams
 from .render import filmstrip, label, render_frame, save_png
-from .ros_messages import STATUS_NAMES, MarkerWriter, cloud_msg, episode_msg
-from .scenario import ScenarioParams, get_scenario
+from .ros_messages import STATUS_NAMES, MarkerWriter, cloud_msg, declare_scenario, episode_msg
 from .simulator import EpisodeStatus, HighwaySim
 from .world import EGO_VX, EGO_VY, EGO_X, EGO_Y
 
@@ -53,11 +52,7 @@ class HighwaySimNode(Node):
     def __init__(self):
         super().__init__('highway_sim')
         # 1. Parameters (docs/interfaces.md; defaults from the core dataclasses).
-        name = declare_value(self, 'scenario.name', 'oncoming',
-                             'Base scenario, overtake or oncoming; the other scenario.* '
-                             'parameters override its fields.')
-        base = get_scenario(name)
-        self.scenario = declare_dataclass(self, ScenarioParams, 'scenario', base, skip=('name',))
+        self.scenario = declare_scenario(self)
         self.idm = declare_dataclass(self, IDMParams, 'idm')
         self.episodes = declare_value(self, 'episodes', 1,
                                       'Episodes to run, then exit (0: run until stopped).')

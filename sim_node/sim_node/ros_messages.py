@@ -8,10 +8,12 @@ The formats are fixed in ``docs/interfaces.md``. The decision and controller nod
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
-from planner_node.ros_common import MAP_FRAME, MessageError, check_frame, stamp_of_ns
+from planner_node.ros_common import (MAP_FRAME, MessageError, check_frame, declare_dataclass,
+                                     declare_value, stamp_of_ns)
 from sensor_msgs.msg import PointCloud2, PointField
 from visualization_msgs.msg import Marker, MarkerArray
 
+from .scenario import ScenarioParams, get_scenario
 from .simulator import EpisodeStatus
 from .world import (EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X, EGO_Y, VEH_LENGTH, VEH_VDES,
                     VEH_VX, VEH_WIDTH, VEH_X, VEH_Y, WorldState)
@@ -28,6 +30,19 @@ STATUS_NAMES = {EpisodeStatus.RUNNING: 'running', EpisodeStatus.COMPLETED: 'comp
 STATUS_OF_NAME = {v: k for k, v in STATUS_NAMES.items()}
 EPISODE_NAME = 'highway_sim/episode'
 _CLOUD_DTYPE = np.dtype([(name, '<f8') for name in CLOUD_FIELDS])
+
+
+def declare_scenario(node):
+    """Declare ``scenario.name`` and every other ScenarioParams field; return the params.
+
+    ``scenario.name`` (overtake or oncoming) picks the base scenario; the other
+    ``scenario.*`` parameters override its fields.
+    """
+    name = declare_value(node, 'scenario.name', 'oncoming',
+                         'Base scenario, overtake or oncoming; the other scenario.* '
+                         'parameters override its fields.')
+    return declare_dataclass(node, ScenarioParams, 'scenario', get_scenario(name),
+                             skip=('name',))
 
 
 def cloud_msg(stamp_ns, vehicles, present):
