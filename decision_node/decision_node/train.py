@@ -25,6 +25,7 @@ import signal
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -55,6 +56,8 @@ class TrainConfig:
     num_envs: int = _f(16, 'environments stepped together')
     learning_rate: float = _f(1e-3, 'Adam learning rate (Table II)')
     gamma: float = _f(0.99, 'discount factor (Table II)')
+    n_step: int = _f(1, 'steps summed in the TD target before bootstrapping (1: the '
+                        "paper's one-step target)")
     epsilon_start: float = _f(1.0, 'initial exploration rate (Table II: 1)')
     epsilon_end: float = _f(0.1, 'final exploration rate (Table II: 0.1)')
     epsilon_steps: int = _f(150_000, 'env steps of the linear epsilon decay (Table II)')
@@ -85,9 +88,9 @@ class TrainConfig:
         if self.observation not in ('full', 'limited', 'grid'):
             raise ValueError(f"TrainConfig.observation must be 'full', 'limited' or 'grid', "
                              f'got {self.observation!r}')
-        for name in ('total_steps', 'num_envs', 'epsilon_steps', 'target_update_steps',
-                     'batch_size', 'buffer_size', 'train_every', 'eval_every',
-                     'eval_episodes', 'checkpoint_every', 'torch_threads'):
+        for name in ('total_steps', 'num_envs', 'n_step', 'epsilon_steps',
+                     'target_update_steps', 'batch_size', 'buffer_size', 'train_every',
+                     'eval_every', 'eval_episodes', 'checkpoint_every', 'torch_threads'):
             if getattr(self, name) < 1:
                 raise ValueError(f'TrainConfig.{name} must be >= 1, got {getattr(self, name)}')
         for name in ('epsilon_start', 'epsilon_end'):
@@ -125,17 +128,36 @@ def epsilon_at(step, config):
     return config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
 
 
+class Batch(NamedTuple):
+    """A minibatch of transitions as torch tensors."""
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    """The reward, or with n-step returns the discounted sum of up to n rewards."""
+    next_obs: torch.Tensor
+    """The state the target bootstraps from (n steps later, or where the episode ended)."""
+    dones: torch.Tensor
+    """1.0 where the episode terminated (no bootstrap), 0.0 otherwise (truncation included)."""
+    next_masks: torch.Tensor | None = None
+    """The shield's mask of the next state (bool, B x A), in shielded training."""
+    horizons: torch.Tensor | None = None
+    """Steps between obs and next_obs (n-step returns); None means 1."""
+
+
 class ReplayBuffer:
     """A preallocated ring buffer of transitions (numpy), sampled uniformly.
 
     With ``n_actions`` it also keeps the shield's mask of each next state (bool), which the
-    masked double-DQN target needs; :meth:`sample` then returns it as a sixth tensor.
+    masked double-DQN target needs. With ``multi_step`` it keeps each transition's horizon
+    (the steps its reward sums, see :class:`NStepAccumulator`).
     """
 
-    def __init__(self, capacity, obs_shape, n_actions=None):
+    def __init__(self, capacity, obs_shape, n_actions=None, multi_step=False):
         self.capacity = int(capacity)
         self.next_masks = (None if n_actions is None
                            else np.ones((self.capacity, int(n_actions)), dtype=np.bool_))
+        self.horizons = np.ones(self.capacity, dtype=np.int16) if multi_step else None
         self.obs = np.zeros((self.capacity, *obs_shape), dtype=np.float32)
         self.next_obs = np.zeros((self.capacity, *obs_shape), dtype=np.float32)
         self.actions = np.zeros(self.capacity, dtype=np.int64)
@@ -144,12 +166,16 @@ class ReplayBuffer:
         self.pos = 0
         self.size = 0
 
-    def add(self, obs, actions, rewards, next_obs, dones, next_masks=None):
+    def add(self, obs, actions, rewards, next_obs, dones, next_masks=None, horizons=None):
         """Append a batch of transitions, overwriting the oldest when full."""
         n = len(actions)
+        if n == 0:
+            return
         idx = (self.pos + np.arange(n)) % self.capacity
         if self.next_masks is not None:
             self.next_masks[idx] = True if next_masks is None else next_masks
+        if self.horizons is not None:
+            self.horizons[idx] = 1 if horizons is None else horizons
         self.obs[idx] = obs
         self.next_obs[idx] = next_obs
         self.actions[idx] = actions
@@ -159,14 +185,14 @@ class ReplayBuffer:
         self.size = int(min(self.size + n, self.capacity))
 
     def sample(self, batch_size, rng):
-        """A uniform minibatch as torch tensors (obs, actions, rewards, next_obs, dones)."""
+        """A uniform minibatch (:class:`Batch`)."""
         idx = rng.integers(0, self.size, batch_size)
-        batch = (torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
-                 torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
-                 torch.from_numpy(self.dones[idx]))
-        if self.next_masks is None:
-            return batch
-        return (*batch, torch.from_numpy(self.next_masks[idx]))
+        return Batch(torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
+                     torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
+                     torch.from_numpy(self.dones[idx]),
+                     None if self.next_masks is None else torch.from_numpy(self.next_masks[idx]),
+                     None if self.horizons is None
+                     else torch.from_numpy(self.horizons[idx].astype(np.float32)))
 
     def state(self):
         """Arrays to save (only the filled part)."""
@@ -176,6 +202,8 @@ class ReplayBuffer:
                  'dones': self.dones[:n], 'pos': np.array(self.pos)}
         if self.next_masks is not None:
             state['next_masks'] = self.next_masks[:n]
+        if self.horizons is not None:
+            state['horizons'] = self.horizons[:n]
         return state
 
     def load_state(self, state):
@@ -186,18 +214,88 @@ class ReplayBuffer:
         if self.next_masks is not None:
             # A buffer saved without masks (a run without the shield) allows every action.
             self.next_masks[:n] = state['next_masks'] if 'next_masks' in state else True
+        if self.horizons is not None:
+            self.horizons[:n] = state['horizons'] if 'horizons' in state else 1
         self.size = n
         self.pos = int(state['pos'])
 
 
-def td_target(online, target, rewards, next_obs, dones, gamma, double=True, next_masks=None):
-    """The bootstrapped TD target r + gamma (1 - done) Q_T(s', a*).
+class NStepAccumulator:
+    """Turns the one-step transitions of a vector of environments into n-step ones.
+
+    The transition from s_t is emitted once s_(t+n) is known, with the reward
+    r_t + gamma r_(t+1) + ... + gamma^(n-1) r_(t+n-1) and horizon n; when an episode ends
+    (terminated or truncated) earlier, every pending transition of that environment is
+    emitted with the rewards up to the end, the last state as next state and its own,
+    shorter horizon. The target then bootstraps with gamma^horizon (not at all where the
+    episode terminated). All environments step together, so the pending steps live in one
+    ring of ``n`` time slots; ``start`` is the time step each environment's episode began.
+    """
+
+    def __init__(self, n, gamma, num_envs, obs_shape):
+        self.n, self.gamma = int(n), float(gamma)
+        self.obs = np.zeros((self.n, num_envs, *obs_shape), dtype=np.float32)
+        self.actions = np.zeros((self.n, num_envs), dtype=np.int64)
+        self.rewards = np.zeros((self.n, num_envs), dtype=np.float64)
+        self.start = np.zeros(num_envs, dtype=np.int64)
+        self.t = 0
+
+    def push(self, obs, actions, rewards, next_obs, terminated, ended, next_masks=None):
+        """Record one vector step; returns the completed transitions (or None).
+
+        The result is a tuple (obs, actions, rewards, next_obs, dones, next_masks, horizons)
+        for :meth:`ReplayBuffer.add`. ``ended`` is terminated or truncated; ``next_obs``
+        holds the real last state of an episode that ended.
+        """
+        t, n = self.t, self.n
+        slot = t % n
+        self.obs[slot], self.actions[slot], self.rewards[slot] = obs, actions, rewards
+        out = []
+        for j in range(n):                  # the transition that started j steps ago
+            u = t - j
+            if u < 0:
+                break
+            emit = (self.start <= u) & (ended if j < n - 1 else True)
+            if not np.any(emit):
+                continue
+            ret = np.zeros(len(actions))
+            for i in range(j, -1, -1):      # r_u + gamma r_(u+1) + ... + gamma^j r_t
+                ret = self.rewards[(u + i) % n] + self.gamma * ret
+            out.append((self.obs[u % n][emit], self.actions[u % n][emit], ret[emit],
+                        next_obs[emit], terminated[emit],
+                        None if next_masks is None else next_masks[emit],
+                        np.full(int(emit.sum()), j + 1, dtype=np.int16)))
+        self.start[ended] = t + 1
+        self.t = t + 1
+        if not out:
+            return None
+        masks = None if next_masks is None else np.concatenate([o[5] for o in out])
+        return tuple(np.concatenate([o[k] for o in out]) for k in range(5)) + (
+            masks, np.concatenate([o[6] for o in out]))
+
+    def state(self):
+        """Arrays to save with a checkpoint (resume continues the pending transitions)."""
+        return {'nstep_obs': self.obs, 'nstep_actions': self.actions,
+                'nstep_rewards': self.rewards, 'nstep_start': self.start,
+                'nstep_t': np.array(self.t)}
+
+    def load_state(self, state):
+        """Restore from :meth:`state` output."""
+        self.obs[:], self.actions[:] = state['nstep_obs'], state['nstep_actions']
+        self.rewards[:], self.start[:] = state['nstep_rewards'], state['nstep_start']
+        self.t = int(state['nstep_t'])
+
+
+def td_target(online, target, rewards, next_obs, dones, gamma, double=True, next_masks=None,
+              horizons=None):
+    """The bootstrapped TD target r + gamma^h (1 - done) Q_T(s', a*).
 
     Double DQN (van Hasselt et al.): the online network picks a* = argmax_a Q_M(s', a), the
     target network evaluates it, which removes the max operator's overestimation. Without
     ``double``, a* = argmax_a Q_T(s', a) (the original DQN target). ``next_masks`` (B, A)
     bool restricts a* to the actions the safety shield allows in s' (what the shielded
-    greedy policy would do there).
+    greedy policy would do there). ``horizons`` (B,) are the steps of n-step transitions
+    (h = 1 where None).
     """
     with torch.no_grad():
         next_q = target(next_obs)
@@ -205,15 +303,15 @@ def td_target(online, target, rewards, next_obs, dones, gamma, double=True, next
         if next_masks is not None:
             pick = pick.masked_fill(~next_masks, -torch.inf)
         best = pick.argmax(dim=1, keepdim=True)
-        return rewards + gamma * (1.0 - dones) * next_q.gather(1, best).squeeze(1)
+        discount = gamma if horizons is None else torch.pow(gamma, horizons)
+        return rewards + discount * (1.0 - dones) * next_q.gather(1, best).squeeze(1)
 
 
 def td_update(online, target, optimizer, batch, gamma, double, max_grad_norm):
-    """One gradient step on a minibatch; returns (TD loss, mean Q)."""
-    obs, actions, rewards, next_obs, dones, *next_masks = batch
-    y = td_target(online, target, rewards, next_obs, dones, gamma, double,
-                  next_masks[0] if next_masks else None)
-    q = online(obs).gather(1, actions[:, None]).squeeze(1)
+    """One gradient step on a minibatch (:class:`Batch`); returns (TD loss, mean Q)."""
+    y = td_target(online, target, batch.rewards, batch.next_obs, batch.dones, gamma, double,
+                  batch.next_masks, batch.horizons)
+    q = online(batch.obs).gather(1, batch.actions[:, None]).squeeze(1)
     # Huber loss: less sensitive to the large completion bonus and collision penalty.
     loss = F.smooth_l1_loss(q, y)
     optimizer.zero_grad(set_to_none=True)
@@ -279,14 +377,15 @@ class _StopRequest:
             signal.signal(sig, handler)
 
 
-def _save_run(path, step, online, target, optimizer, buffer, envs, obs, rng, extra):
+def _save_run(path, step, online, target, optimizer, buffer, envs, obs, rng, extra,
+              nstep=None):
     """Write a resumable checkpoint folder (atomically: a temp folder renamed at the end)."""
     tmp = path.with_name(path.name + '.tmp')
     tmp.mkdir(parents=True, exist_ok=True)
     torch.save({'online': online.state_dict(), 'target': target.state_dict(),
                 'optimizer': optimizer.state_dict(), 'torch_rng': torch.get_rng_state()},
                tmp / 'learner.pt')
-    np.savez(tmp / 'buffer.npz', **buffer.state())
+    np.savez(tmp / 'buffer.npz', **buffer.state(), **(nstep.state() if nstep else {}))
     arrays = {'obs': obs}
     core = getattr(envs.unwrapped, 'core', None)
     if core is not None:
@@ -322,13 +421,16 @@ def train(config):
     optimizer = torch.optim.Adam(online.parameters(), lr=config.learning_rate, fused=True)
     shielded = config.shield
     buffer = ReplayBuffer(config.buffer_size, obs_shape,
-                          int(envs.single_action_space.n) if shielded else None)
+                          int(envs.single_action_space.n) if shielded else None,
+                          multi_step=config.n_step > 1)
+    nstep = (NStepAccumulator(config.n_step, config.gamma, config.num_envs, obs_shape)
+             if config.n_step > 1 else None)
     seeds = train_seeds(config.seed, config.num_envs)
     obs, _ = envs.reset(seed=seeds)
     step, best_key, best, last_eval, updates, syncs = 0, None, None, {}, 0, 0
     resume_dir = out / 'checkpoint'
     if (resume_dir / 'state.json').exists():
-        state, obs = _load_run(resume_dir, online, target, optimizer, buffer, envs, rng)
+        state, obs = _load_run(resume_dir, online, target, optimizer, buffer, envs, rng, nstep)
         step, updates, syncs = state['step'], state['updates'], state['syncs']
         best_key = tuple(state['best_key']) if state.get('best_key') is not None else None
         best, last_eval = state.get('best'), state.get('last_eval') or {}
@@ -375,8 +477,14 @@ def train(config):
                     done = info['_final_obs']
                     next_masks[done] = info['final_action_mask'][done]
             # Truncation (the time limit) is not a terminal state: it bootstraps.
-            buffer.add(obs, actions, rewards * config.reward_scale, real_next, terminated,
-                       next_masks)
+            if nstep is None:
+                buffer.add(obs, actions, rewards * config.reward_scale, real_next, terminated,
+                           next_masks)
+            else:
+                done = nstep.push(obs, actions, rewards * config.reward_scale, real_next,
+                                  terminated, terminated | truncated, next_masks)
+                if done is not None:
+                    buffer.add(*done)
             obs = next_obs
             step += n
             if 'episode' in info:
@@ -431,12 +539,12 @@ def train(config):
                 next_ckpt += config.checkpoint_every
                 _save_run(resume_dir, step, online, target, optimizer, buffer, envs, obs, rng,
                           {'best_key': best_key, 'best': best, 'last_eval': last_eval,
-                           'updates': updates, 'syncs': syncs})
+                           'updates': updates, 'syncs': syncs}, nstep)
             if bar is not None:
                 bar.update(n)
         _save_run(resume_dir, step, online, target, optimizer, buffer, envs, obs, rng,
                   {'best_key': best_key, 'best': best, 'last_eval': last_eval,
-                   'updates': updates, 'syncs': syncs})
+                   'updates': updates, 'syncs': syncs}, nstep)
     save_checkpoint(out / 'final.safetensors', online,
                     {'config': config.as_dict(), 'eval': dict(last_eval, step=step)})
     if bar is not None:
@@ -449,14 +557,20 @@ def train(config):
     return best
 
 
-def _load_run(path, online, target, optimizer, buffer, envs, rng):
+def _load_run(path, online, target, optimizer, buffer, envs, rng, nstep=None):
     learner = torch.load(path / 'learner.pt', weights_only=True)
     online.load_state_dict(learner['online'])
     target.load_state_dict(learner['target'])
     optimizer.load_state_dict(learner['optimizer'])
     torch.set_rng_state(learner['torch_rng'])
     with np.load(path / 'buffer.npz') as data:
-        buffer.load_state({k: data[k] for k in data.files})
+        arrays = {k: data[k] for k in data.files}
+    buffer.load_state(arrays)
+    if nstep is not None:
+        if 'nstep_t' not in arrays:
+            raise ValueError(f'{path}: checkpoint of a one-step run; resume it with '
+                             'the n_step it was trained with')
+        nstep.load_state(arrays)
     with np.load(path / 'envs.npz') as data:
         obs = data['obs']
         core = getattr(envs.unwrapped, 'core', None)

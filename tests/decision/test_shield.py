@@ -240,7 +240,7 @@ def test_replay_buffer_keeps_next_masks_and_loads_old_states():
     buf = ReplayBuffer(4, (2,), n_actions=3)
     masks = np.array([[True, False, True], [False, True, True]])
     buf.add(np.zeros((2, 2)), [0, 1], [0.0, 1.0], np.zeros((2, 2)), [0, 0], masks)
-    assert len(buf.sample(8, np.random.default_rng(0))) == 6
+    assert buf.sample(8, np.random.default_rng(0)).next_masks.shape == (8, 3)
     np.testing.assert_array_equal(buf.state()['next_masks'], masks)
     old = ReplayBuffer(4, (2,))
     old.add(np.zeros((2, 2)), [0, 1], [0.0, 1.0], np.zeros((2, 2)), [0, 0])

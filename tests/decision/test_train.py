@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import torch
 from decision_node.agent import NetworkSpec, Policy, QNetwork, load_checkpoint
-from decision_node.train import (ReplayBuffer, TrainConfig, config_from_args, epsilon_at,
-                                 td_target, train)
+from decision_node.train import (NStepAccumulator, ReplayBuffer, TrainConfig,
+                                 config_from_args, epsilon_at, td_target, train)
 
 
 class Fixed(torch.nn.Module):
@@ -32,6 +32,40 @@ def test_double_dqn_target_by_hand():
     torch.testing.assert_close(y, torch.tensor([1.0 + 0.9 * 30.0, 2.0]))
 
 
+def test_n_step_target_discounts_by_the_horizon():
+    online = Fixed([[1.0, 5.0], [3.0, 0.0]])
+    target = Fixed([[10.0, 20.0], [40.0, 50.0]])
+    y = td_target(online, target, torch.tensor([1.0, 2.0]), torch.zeros(2, 1),
+                  torch.tensor([0.0, 0.0]), gamma=0.5, horizons=torch.tensor([3.0, 1.0]))
+    torch.testing.assert_close(y, torch.tensor([1.0 + 0.125 * 20.0, 2.0 + 0.5 * 40.0]))
+
+
+def test_n_step_transitions_by_hand():
+    # Two environments, n = 3, gamma = 0.5. Env 0 runs 4 steps and terminates; env 1 is
+    # truncated after 2 steps and starts a new episode. obs = 10 * env + step.
+    acc = NStepAccumulator(3, 0.5, 2, (1,))
+    ends = {1: [False, True], 3: [True, False]}
+    out = []
+    for t in range(4):
+        obs = np.array([[10 * e + t] for e in range(2)], dtype=np.float32)
+        rewards = np.array([1.0 + t, 100.0 + t])
+        ended = np.array(ends.get(t, [False, False]))
+        terminated = ended & np.array([True, False])
+        got = acc.push(obs, np.array([t, t]), rewards, obs + 1, terminated, ended)
+        if got is not None:
+            out += [tuple(float(a[i]) for a in (got[0][:, 0], got[2], got[3][:, 0], got[4],
+                                                 got[6])) for i in range(len(got[1]))]
+    # (obs, n-step reward, next obs, done, horizon)
+    expected = {
+        (0, 1 + 0.5 * 2 + 0.25 * 3, 3, 0, 3),      # a full window at t = 2
+        (1, 2 + 0.5 * 3 + 0.25 * 4, 4, 1, 3),      # ... and at t = 3, which terminates
+        (2, 3 + 0.5 * 4, 4, 1, 2), (3, 4, 4, 1, 1),
+        (10, 100 + 0.5 * 101, 12, 0, 2),           # env 1 truncated at t = 1: bootstraps
+        (11, 101, 12, 0, 1),
+    }
+    assert set(out) == expected
+
+
 def test_epsilon_schedule_is_table_ii():
     config = TrainConfig()
     assert epsilon_at(0, config) == 1.0
@@ -53,7 +87,7 @@ def test_replay_buffer_wraps_around():
     # Transitions 0 and 1 were overwritten by 5 and 6.
     np.testing.assert_array_equal(buf.actions, [5, 6, 2, 3, 4])
     np.testing.assert_array_equal(buf.next_obs[:, 0], [6, 7, 3, 4, 5])
-    obs, actions, rewards, next_obs, dones = buf.sample(64, np.random.default_rng(0))
+    obs, actions, rewards, next_obs, dones, *_ = buf.sample(64, np.random.default_rng(0))
     assert set(actions.tolist()) <= {2, 3, 4, 5, 6}
     torch.testing.assert_close(rewards, actions.float())
 
@@ -95,6 +129,18 @@ def test_resume_continues_from_the_saved_step(tmp_path):
             'charts/epsilon', 'charts/sps'} <= set(log[0].split(','))
     events = list((tmp_path / 'whole' / 'tb').glob('events.out.tfevents.*'))
     assert events and events[0].stat().st_size > 0
+
+
+def test_n_step_run_resumes_bit_identically(tmp_path):
+    train(small(tmp_path, 'whole', n_step=3))
+    train(small(tmp_path, 'split', n_step=3, total_steps=1_200))
+    train(small(tmp_path, 'split', n_step=3))
+    whole, _ = load_checkpoint(tmp_path / 'whole' / 'final.safetensors')
+    split, _ = load_checkpoint(tmp_path / 'split' / 'final.safetensors')
+    for (name, a), (_, b) in zip(whole.state_dict().items(), split.state_dict().items()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
+    with np.load(tmp_path / 'whole' / 'checkpoint' / 'buffer.npz') as data:
+        assert set(data['horizons'].tolist()) == {1, 2, 3}
 
 
 def test_same_seed_same_run(tmp_path):
