@@ -36,6 +36,7 @@ import yaml
 from . import ENV_IDS
 from .agent import NetworkSpec, Policy, QNetwork, epsilon_greedy, save_checkpoint
 from .evaluation import EVAL_SEED_BASE, evaluate_policy, selection_key, train_seeds
+from .reward import RewardParams
 from .shield import ShieldParams
 
 
@@ -55,6 +56,8 @@ class TrainConfig:
     total_steps: int = _f(1_000_000, 'environment steps to train for (summed over envs)')
     num_envs: int = _f(16, 'environments stepped together')
     learning_rate: float = _f(1e-3, 'Adam learning rate (Table II)')
+    learning_rate_end: float = _f(0.0, 'learning rate reached linearly at total_steps '
+                                       '(0: constant learning_rate, as in Table II)')
     gamma: float = _f(0.99, 'discount factor (Table II)')
     n_step: int = _f(1, 'steps summed in the TD target before bootstrapping (1: the '
                         "paper's one-step target)")
@@ -71,6 +74,9 @@ class TrainConfig:
     dueling: bool = _f(True, 'dueling head V + A - mean(A)')
     double: bool = _f(True, 'double DQN target (online net picks, target net evaluates)')
     reward_scale: float = _f(0.01, 'rewards are multiplied by this before learning')
+    collision_penalty: float = _f(5000.0, 'reward subtracted in training on a collision or '
+                                          'leaving the road (RewardParams; evaluations '
+                                          'report the default reward)')
     max_grad_norm: float = _f(10.0, 'gradient norm clip')
     eval_every: int = _f(25_000, 'env steps between greedy evaluations')
     eval_episodes: int = _f(100, 'episodes per evaluation (fixed seeds, as in the paper)')
@@ -98,9 +104,15 @@ class TrainConfig:
                 raise ValueError(f'TrainConfig.{name} must be in [0, 1]')
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f'TrainConfig.gamma must be in (0, 1], got {self.gamma}')
+        if self.learning_rate_end < 0:
+            raise ValueError('TrainConfig.learning_rate_end must be >= 0, got '
+                             f'{self.learning_rate_end}')
         if self.learning_rate <= 0 or self.reward_scale <= 0 or self.max_grad_norm <= 0:
             raise ValueError('TrainConfig.learning_rate, reward_scale and max_grad_norm '
                              'must be > 0')
+        if not 0.0 <= self.collision_penalty < float('inf'):
+            raise ValueError('TrainConfig.collision_penalty must be finite and >= 0, got '
+                             f'{self.collision_penalty}')
         if self.shield and self.env_id:
             raise ValueError('TrainConfig.shield needs a highway scenario, not env_id')
         if not self.out_dir:
@@ -120,6 +132,14 @@ PRESETS = {
 every 2,000 instead of 20,000 env steps: with 16 environments and one update per 16 env steps,
 Table II's interval leaves too few syncs for the completion bonus, ~150 steps away, to reach
 the decision to overtake within a few minutes of training (docs/paper_conformance.md)."""
+
+
+def learning_rate_at(step, config):
+    """Learning rate at env step ``step``: constant, or linear to learning_rate_end."""
+    if config.learning_rate_end <= 0:
+        return config.learning_rate
+    frac = min(step / config.total_steps, 1.0)
+    return config.learning_rate + frac * (config.learning_rate_end - config.learning_rate)
 
 
 def epsilon_at(step, config):
@@ -330,7 +350,9 @@ def make_envs(config):
         envs = gym.make_vec(ENV_IDS[config.scenario], num_envs=config.num_envs,
                             vectorization_mode='vector_entry_point',
                             observation=config.observation,
-                            shield_params=ShieldParams() if config.shield else None)
+                            shield_params=ShieldParams() if config.shield else None,
+                            reward_params=RewardParams(
+                                collision_penalty=config.collision_penalty))
     if not isinstance(envs.single_observation_space, gym.spaces.Box):
         raise ValueError(f'{config.env_id}: the observation space must be a Box, got '
                          f'{envs.single_observation_space}')
@@ -494,6 +516,8 @@ def train(config):
                     recent_speeds += list(np.asarray(info['episode']['v'])[mask])
             # 3. Learn: one TD update per train_every env steps, target sync periodically.
             if step >= config.learning_starts:
+                for group in optimizer.param_groups:
+                    group['lr'] = learning_rate_at(step, config)
                 while updates < (step - config.learning_starts) // config.train_every + 1:
                     batch = buffer.sample(config.batch_size, rng)
                     loss, q_mean = td_update(online, target, optimizer, batch, config.gamma,

@@ -6,7 +6,8 @@ import pytest
 import torch
 from decision_node.agent import NetworkSpec, Policy, QNetwork, load_checkpoint
 from decision_node.train import (NStepAccumulator, ReplayBuffer, TrainConfig,
-                                 config_from_args, epsilon_at, td_target, train)
+                                 config_from_args, epsilon_at, learning_rate_at, make_envs,
+                                 td_target, train)
 
 
 class Fixed(torch.nn.Module):
@@ -90,6 +91,22 @@ def test_replay_buffer_wraps_around():
     obs, actions, rewards, next_obs, dones, *_ = buf.sample(64, np.random.default_rng(0))
     assert set(actions.tolist()) <= {2, 3, 4, 5, 6}
     torch.testing.assert_close(rewards, actions.float())
+
+
+def test_learning_rate_schedule():
+    assert learning_rate_at(500_000, TrainConfig()) == 1e-3          # Table II: constant
+    config = TrainConfig(total_steps=1_000, learning_rate_end=1e-4)
+    assert learning_rate_at(0, config) == 1e-3
+    assert learning_rate_at(500, config) == pytest.approx(5.5e-4)
+    assert learning_rate_at(5_000, config) == pytest.approx(1e-4)
+
+
+def test_training_collision_penalty_reaches_the_environments():
+    config = TrainConfig(scenario='oncoming', observation='full', num_envs=2,
+                         collision_penalty=50_000.0)
+    assert make_envs(config).unwrapped.core.reward_params.collision_penalty == 50_000.0
+    with pytest.raises(ValueError, match='TrainConfig.collision_penalty'):
+        TrainConfig(collision_penalty=float('nan'))
 
 
 def test_config_errors_name_the_field():
