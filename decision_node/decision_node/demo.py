@@ -17,6 +17,7 @@ from sim_node.simulator import EpisodeStatus
 from .baselines import RuleBasedPolicy
 from .envs import HighwayEnv
 from .evaluate import best_shipped, load_policy
+from .evaluation import observation_params_of
 from .shield import ShieldParams
 
 
@@ -27,9 +28,11 @@ class _Driver:
         self.rule = None
         if name == 'rule':
             self.label, self.observation = 'rule-based driver', 'full'
+            self.obs_params = None
             return
         self.policy, trained_on, self.observation = load_policy(name)
         self.label = f'DQN policy {name} (trained on {trained_on}, {self.observation} view)'
+        self.obs_params = observation_params_of(self.policy, self.observation)
 
     def bind(self, env):
         if self.label.startswith('rule'):
@@ -99,7 +102,8 @@ def main(argv=None):
         parser.error(str(exc))
     shield = args.shield and driver.rule is None and not driver.label.startswith('rule')
     env = HighwayEnv(args.scenario, driver.observation, render_mode='rgb_array',
-                     shield_params=ShieldParams() if shield else None)
+                     shield_params=ShieldParams() if shield else None,
+                     observation_params=driver.obs_params)
     driver.bind(env)
     every = max(1, int(round(args.frame_every / env.core.scenario.dt_s)))
     print(f'highway-demo: {args.episodes} episodes of {args.scenario!r}, {driver.label}, '

@@ -15,7 +15,6 @@ it). Interfaces: ``docs/interfaces.md``.
 
 import json
 import math
-from dataclasses import replace
 
 import numpy as np
 import torch
@@ -36,6 +35,7 @@ from sim_node.simulator import EpisodeStatus
 from .actions import ActionCodec
 from .agent import CheckpointError
 from .evaluate import best_shipped, load_policy
+from .evaluation import observation_params_of
 from .observations import ObservationParams, observe
 from .shield import Shield, ShieldParams
 
@@ -74,9 +74,10 @@ class DqnPolicyNode(TickInputs, Node):
             self.policy, _, kind = load_policy(policy_name)
         except CheckpointError as exc:
             raise ValueError(f'policy: {exc}') from None
-        base_obs = replace(ObservationParams(), kind=kind or 'full')
+        # The kind and the list order are the policy's (what its network learned).
+        base_obs = observation_params_of(self.policy, kind or 'full')
         self.obs_params = declare_dataclass(self, ObservationParams, 'observation', base_obs,
-                                            skip=('kind',))
+                                            skip=('kind', 'oncoming_last'))
         self.codec = ActionCodec(self.scenario.n_lanes, d_max)
         self.shield = (Shield(self.scenario, shield_params=self.shield_params, d_max=d_max)
                        if self.shield_params.enabled else None)

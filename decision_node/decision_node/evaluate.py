@@ -18,7 +18,7 @@ import numpy as np
 import yaml
 
 from .agent import CheckpointError, Policy
-from .evaluation import TEST_SEED_BASE, evaluate_policy, selection_key
+from .evaluation import TEST_SEED_BASE, evaluate_policy, observation_params_of, selection_key
 from .params_file import load_params_file
 from .shield import ShieldParams
 
@@ -123,10 +123,13 @@ def main(argv=None):
                     params['scenario'] = replace(params['scenario'], **overrides)
                     overrides = None
                 shield = params['shield'] if params['shield'].enabled else None
+                # The list order is the policy's, like the kind (not a deployment setting).
+                own = observation_params_of(policy, observation)
                 env_kwargs = {'scenario_params': params['scenario'],
                               'planner_params': params['planner'],
                               'controller_params': params['controller'],
-                              'observation_params': params['observation']}
+                              'observation_params': replace(
+                                  params['observation'], oncoming_last=own.oncoming_last)}
             result, _ = evaluate_policy(policy, scenario, observation, args.episodes,
                                         TEST_SEED_BASE, overrides, shield, **env_kwargs)
         except (TypeError, ValueError) as exc:

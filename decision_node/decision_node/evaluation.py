@@ -12,6 +12,7 @@ import numpy as np
 from sim_node.simulator import EpisodeStatus
 
 from .envs import HighwayVecEnv
+from .observations import ObservationParams
 
 TRAIN_SEED_BASE = 0
 """Training environment i of a run with seed s starts from seed s * 10_000 + i."""
@@ -110,13 +111,25 @@ def summarize(episodes):
         mean_length_steps=float(np.mean(episodes['length'])))
 
 
+def observation_params_of(policy, kind):
+    """The :class:`ObservationParams` ``policy`` was trained with, for observation ``kind``.
+
+    The list order (``oncoming_last``) is part of what a network learned; checkpoints carry
+    it in their training config, and older ones, without the field, used the default.
+    """
+    config = (getattr(policy, 'metadata', None) or {}).get('config') or {}
+    return ObservationParams(kind=kind, oncoming_last=bool(config.get('oncoming_last', False)))
+
+
 def evaluate_policy(policy, scenario, observation, n_episodes=100, seed_base=EVAL_SEED_BASE,
                     scenario_overrides=None, shield_params=None, **env_kwargs):
     """Greedy episodes of ``policy`` (a :class:`~decision_node.agent.Policy`) on fixed seeds.
 
     With ``shield_params`` the greedy choice is restricted to the shield's safe actions;
-    ``env_kwargs`` go to the environments (e.g. ``scenario_params``, ``planner_params``).
+    ``env_kwargs`` go to the environments (e.g. ``scenario_params``, ``planner_params``);
+    ``observation_params`` defaults to the policy's own (:func:`observation_params_of`).
     """
+    env_kwargs.setdefault('observation_params', observation_params_of(policy, observation))
     seeds = [seed_base + k for k in range(n_episodes)]
     if shield_params is None:
         act = policy.act

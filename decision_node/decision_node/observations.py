@@ -56,6 +56,11 @@ class ObservationParams:
     ego_features: bool = True
     """Append the ego block to the list observations (False: the paper's eq. 4 list only)."""
 
+    oncoming_last: bool = False
+    """List order: False sorts every seen car nearest first; True puts the same-direction
+    cars first and the oncoming cars (negative speed) after them, each group nearest first,
+    so that a slot holds one kind of car while the cars pass each other."""
+
     def __post_init__(self):
         if self.kind not in OBSERVATIONS:
             raise ValueError(f'ObservationParams.kind must be one of {OBSERVATIONS}, '
@@ -99,13 +104,14 @@ def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None):
                       world.target_y_m, params.kind == 'limited', float(params.view_range_m),
                       float(params.x_scale_m), float(params.v_scale_mps),
                       float(params.vy_scale_mps), float(lane_width_m),
-                      float((ego_lane + 0.5) * lane_width_m), params.ego_features, out)
+                      float((ego_lane + 0.5) * lane_width_m), params.ego_features,
+                      params.oncoming_last, out)
     return out
 
 
 @kernel
 def _vehicle_list(ego, veh, present, target_x, target_y, limited, view_range, x_scale,
-                  v_scale, vy_scale, lane_w, lane_y, ego_features, out):
+                  v_scale, vy_scale, lane_w, lane_y, ego_features, oncoming_last, out):
     n = veh.shape[1]
     key = np.empty(n)
     for b in range(ego.shape[0]):
@@ -114,6 +120,8 @@ def _vehicle_list(ego, veh, present, target_x, target_y, limited, view_range, x_
             dx = veh[b, j, VEH_X] - ex
             seen = present[b, j] and (not limited or abs(dx) <= view_range)
             key[j] = abs(dx) if seen else np.inf
+            if seen and oncoming_last and veh[b, j, VEH_VX] < 0.0:
+                key[j] += 1e9                           # after every same-direction car
         order = np.argsort(key, kind='mergesort')       # nearest first, stable
         for k in range(n):
             j = order[k]

@@ -7,7 +7,7 @@ import pathlib
 import numpy as np
 
 from .agent import Policy
-from .evaluation import TEST_SEED_BASE, evaluate_policy, selection_key
+from .evaluation import TEST_SEED_BASE, evaluate_policy, observation_params_of, selection_key
 
 OBS_LABEL = {'full': 'Fully observable', 'limited': 'Limited view', 'grid': 'Grid'}
 OBS_COLOR = {'full': 'tab:blue', 'limited': 'tab:green', 'grid': 'tab:red'}
@@ -100,7 +100,7 @@ def _agent_paths(policies, scenario, seed):
 
     out = {}
     for obs, policy in policies.items():
-        env = HighwayEnv(scenario, obs)
+        env = HighwayEnv(scenario, obs, observation_params=observation_params_of(policy, obs))
         o, _ = env.reset(seed=seed)
         xs, ys = [0.0], [env.core.sim.world().ego_y_m[0]]
         while True:
@@ -143,7 +143,8 @@ def _overtake_frames(policy, scenario, observation, seed, path):
     from .demo import filmstrip
     from .envs import HighwayEnv
 
-    env = HighwayEnv(scenario, observation, render_mode='rgb_array')
+    env = HighwayEnv(scenario, observation, render_mode='rgb_array',
+                     observation_params=observation_params_of(policy, observation))
     o, _ = env.reset(seed=seed)
     frames = []
     step = 0

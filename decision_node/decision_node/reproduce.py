@@ -22,11 +22,21 @@ SCENARIOS = ('overtake', 'oncoming')
 OBSERVATIONS = ('full', 'limited', 'grid')
 SEEDS = (0, 1, 2)
 
-SCENARIO_FLAGS = {'overtake': [], 'oncoming': ['--reward-scale', '0.001']}
-"""Per-scenario training flags on top of ``--preset fast``. Oncoming runs scale rewards by
-0.001 instead of 0.01: with 0.01 the -5000 collision penalty is -50 in the Huber loss's linear
-region, which damps exactly the rare large errors that teach the agent to wait for a gap
-(docs/paper_conformance.md has the measurements)."""
+SCENARIO_FLAGS = {
+    'overtake': [],
+    'oncoming': ['--n-step', '10', '--learning-rate-end', '1e-5', '--collision-penalty', '20000',
+                 '--reward-scale', '0.0005', '--oncoming-last', '--eval-episodes', '200'],
+}
+"""Per-scenario training flags on top of ``--preset fast`` (docs/paper_conformance.md has the
+measurements). Oncoming runs use 10-step returns (the crash that follows a late pull-out
+reaches that decision in one update instead of one target sync per step), a learning rate
+decaying linearly to 1e-5 (the evaluations stop swinging between never overtaking and
+crashing), a training collision penalty of 20,000 (with 5,000, saving 10 s behind a car at
+20 m/s, about 1,300 of reward, is worth a pull-out with a 20 % risk of crashing), rewards
+scaled by 0.0005 (the penalty is -10 in the loss), list observations with the oncoming cars
+after the same-direction ones (a slot keeps one kind of car while the cars pass each other)
+and 200 evaluation episodes per evaluation (100 cannot tell 1 % collisions from none)."""
+
 
 PAPER_TABLE_III = {  # overtake: completion %, avg reward, avg velocity m/s; best (mean)
     'full': ('100 (73.66)', '-857 (-4639)', '31.97 (29.97)'),
@@ -40,9 +50,9 @@ PAPER_TABLE_IV = {  # oncoming: completion %, collision %, avg velocity m/s; bes
 }
 
 
-RUN_STEPS = {('oncoming', 'full'): 1_000_000, ('oncoming', 'limited'): 1_000_000}
+RUN_STEPS = {('oncoming', 'full'): 1_500_000, ('oncoming', 'limited'): 1_500_000}
 """Env steps per run where not 400,000: the oncoming list agents were still improving at
-400,000 (the grid runs, three times slower per step, stayed at 400,000)."""
+1,000,000 (the grid runs, three times slower per step, stay at 400,000)."""
 DEFAULT_STEPS = 400_000
 
 
@@ -106,7 +116,7 @@ def main(argv=None):
                        default=list(OBSERVATIONS))
         p.add_argument('--seeds', nargs='+', type=int, default=list(SEEDS))
     sub.choices['run'].add_argument('--total-steps', type=int, default=None,
-                                    help='env steps per run (default: 400,000, and 1,000,000 '
+                                    help='env steps per run (default: 400,000, and 1,500,000 '
                                          'for the oncoming full and limited runs)')
     sub.choices['run'].add_argument('--workers', type=int, default=2,
                                     help='training processes at a time')

@@ -36,6 +36,7 @@ import yaml
 from . import ENV_IDS
 from .agent import NetworkSpec, Policy, QNetwork, epsilon_greedy, save_checkpoint
 from .evaluation import EVAL_SEED_BASE, evaluate_policy, selection_key, train_seeds
+from .observations import ObservationParams
 from .reward import RewardParams
 from .shield import ShieldParams
 
@@ -50,6 +51,8 @@ class TrainConfig:
 
     scenario: str = _f('overtake', "scenario: 'overtake' or 'oncoming'")
     observation: str = _f('limited', "observation: 'full', 'limited' or 'grid'")
+    oncoming_last: bool = _f(False, 'list observations: the oncoming cars after the '
+                                    'same-direction ones (ObservationParams.oncoming_last)')
     env_id: str = _f('', 'any Gymnasium env id (Box obs, Discrete actions) instead of the '
                          'highway scenario')
     seed: int = _f(0, 'run seed: networks, exploration and training episodes')
@@ -352,7 +355,9 @@ def make_envs(config):
                             observation=config.observation,
                             shield_params=ShieldParams() if config.shield else None,
                             reward_params=RewardParams(
-                                collision_penalty=config.collision_penalty))
+                                collision_penalty=config.collision_penalty),
+                            observation_params=ObservationParams(
+                                oncoming_last=config.oncoming_last))
     if not isinstance(envs.single_observation_space, gym.spaces.Box):
         raise ValueError(f'{config.env_id}: the observation space must be a Box, got '
                          f'{envs.single_observation_space}')
@@ -610,7 +615,9 @@ def _evaluate(policy, config):
         return evaluate_generic(policy, config.env_id, config.eval_episodes)
     result, _ = evaluate_policy(policy, config.scenario, config.observation,
                                 config.eval_episodes,
-                                shield_params=ShieldParams() if config.shield else None)
+                                shield_params=ShieldParams() if config.shield else None,
+                                observation_params=ObservationParams(
+                                    oncoming_last=config.oncoming_last))
     return result.as_dict()
 
 

@@ -43,6 +43,21 @@ def test_list_shapes_and_features():
     np.testing.assert_allclose(ego, [0.0, 0.0, 30.0 / V_MAX, 100.0 / 150.0, 0.0], rtol=1e-6)
 
 
+def test_oncoming_last_keeps_one_kind_of_car_per_slot():
+    # An oncoming car 30 m ahead, slow cars 150 m ahead and 20 m behind, an oncoming car
+    # 400 m ahead (out of the limited view).
+    cars = [(130.0, 5.25, -22.0), (250.0, 1.75, 20.0), (80.0, 1.75, 22.0), (500.0, 5.25, -20.0)]
+    world = scene(cars)
+    rows = obs_of(world, 'full', oncoming_last=True)[:4 * VEHICLE_FEATURES].reshape(4, -1)
+    np.testing.assert_allclose(rows[:, 1] * 150.0, [-20.0, 150.0, 30.0, 400.0], rtol=1e-6)
+    nearest = obs_of(world, 'full')[:4 * VEHICLE_FEATURES].reshape(4, -1)
+    np.testing.assert_allclose(nearest[:, 1] * 150.0, [-20.0, 30.0, 150.0, 400.0], rtol=1e-6)
+    # The limited view drops the far car; unseen slots stay at the end.
+    rows = obs_of(world, 'limited', oncoming_last=True)[:4 * VEHICLE_FEATURES].reshape(4, -1)
+    np.testing.assert_allclose(rows[:3, 1] * 150.0, [-20.0, 150.0, 30.0], rtol=1e-6)
+    np.testing.assert_array_equal(rows[3], 0.0)
+
+
 def test_ego_block_sees_the_lateral_state_and_target():
     world = scene([], ego_y=3.5, ego_vy=1.0, target=(160.0, 5.25))
     ego = obs_of(world, 'full')[-EGO_FEATURES:]

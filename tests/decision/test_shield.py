@@ -1,5 +1,7 @@
 """The safety shield: hand-made scenes, the simulator as reference, integration, outcomes."""
 
+import pathlib
+
 import numpy as np
 import pytest
 import torch
@@ -207,8 +209,10 @@ def test_vector_env_masks_and_final_masks():
     assert found
 
 
-def test_the_shield_removes_collisions_of_a_shipped_policy():
-    policy, scenario, observation = load_policy('oncoming-full')
+def test_the_shield_removes_collisions_of_an_agent_trained_without_it():
+    # A real agent that crashes now and then (tests/data/README.md).
+    policy, scenario, observation = load_policy(
+        pathlib.Path(__file__).parents[1] / 'data' / 'oncoming-full-onestep.safetensors')
     seed_base = TEST_SEED_BASE + 700_000
     plain, _ = evaluate_policy(policy, scenario, observation, 100, seed_base)
     shielded, _ = evaluate_policy(policy, scenario, observation, 100, seed_base,

@@ -1,6 +1,7 @@
 """The whole graph, as a user runs it (``highway-run``), against the in-process episode."""
 
 import json
+import pathlib
 import subprocess
 import sys
 
@@ -9,16 +10,22 @@ import pytest
 
 from decision_node.envs import HighwayEnv
 from decision_node.evaluate import load_policy
+from decision_node.evaluation import observation_params_of
 from decision_node.shield import ShieldParams
 from sim_node.simulator import EpisodeStatus
 
-SEED = 2_000_000_003        # a collision (the shipped full-view agent's), then a completion
+SEED = 2_000_000_003        # a collision (of the agent below), then a completion
+COLLIDING_AGENT = str(pathlib.Path(__file__).parents[1] / 'data'
+                      / 'oncoming-full-onestep.safetensors')
+"""A real oncoming agent trained without the shield that crashes in episode SEED
+(tests/data/README.md)."""
 
 
 def in_process(policy_name, scenario, seeds, shield=False):
     """Actions and final states of the in-process episodes of ``seeds``."""
     policy, _, kind = load_policy(policy_name)
-    env = HighwayEnv(scenario, kind, shield_params=ShieldParams() if shield else None)
+    env = HighwayEnv(scenario, kind, shield_params=ShieldParams() if shield else None,
+                     observation_params=observation_params_of(policy, kind))
     episodes = []
     for seed in seeds:
         obs, _ = env.reset(seed=seed)
@@ -47,11 +54,11 @@ def run_graph(tmp_path, domain_id, *args):
 def test_lockstep_graph_reproduces_the_in_process_episodes(tmp_path, domain_id, shield):
     flags = [] if shield else ['--no-shield']
     result, out = run_graph(tmp_path, domain_id, '--episodes', '2', '--seed', str(SEED),
-                            '--policy', 'oncoming-full', '--json', *flags)
+                            '--policy', COLLIDING_AGENT, '--json', *flags)
     assert result.returncode == 0, result.stderr
     summary = json.loads((out / 'summary.json').read_text())
     decisions = [json.loads(line) for line in (out / 'decisions.jsonl').read_text().splitlines()]
-    expected = in_process('oncoming-full', 'oncoming', [SEED, SEED + 1], shield)
+    expected = in_process(COLLIDING_AGENT, 'oncoming', [SEED, SEED + 1], shield)
     assert [r['status'] for r in summary['results']] == [e['status'].lower() for e in expected]
     # Without the shield the first episode is a collision; the shield avoids it.
     assert (expected[0]['status'] == 'COLLISION') != shield

@@ -10,7 +10,8 @@ from sensor_msgs.msg import PointCloud2
 from controller_node.longitudinal import LongitudinalController
 from decision_node.actions import ActionCodec
 from decision_node.evaluate import load_policy
-from decision_node.observations import ObservationParams, observe
+from decision_node.evaluation import observation_params_of
+from decision_node.observations import observe
 from planner_node.quintic import PlannerParams, QuinticPath, eval_quintic, plan_batch
 from planner_node.ros_common import (ego_of_odometry, ns_of_stamp, odometry_msg, path_msg,
                                      path_of_msg, target_msg)
@@ -124,7 +125,7 @@ def test_policy_answers_an_observation_with_the_in_process_agents_action(peer, n
     odom, objects, ep = pubs
     policy, _, kind = load_policy('oncoming-full')
     codec = ActionCodec(SCENARIO.n_lanes, 5)
-    obs_params = ObservationParams(kind=kind)
+    obs_params = observation_params_of(policy, kind)
     sim = HighwaySim(SCENARIO, 1)
     answered = 0
     for k, seed in enumerate((11, 12, 13)):

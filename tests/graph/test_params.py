@@ -35,7 +35,8 @@ def test_params_yaml_mirrors_the_dataclass_defaults():
     data = yaml.safe_load(params_file().read_text())
     for (node, prefix), cls in SECTIONS.items():
         section = data[node]['ros__parameters'][prefix]
-        skip = {'kind'} if cls is ObservationParams else set()
+        # The kind and the list order come with the policy, not from the file.
+        skip = {'kind', 'oncoming_last'} if cls is ObservationParams else set()
         expected = {f.name: getattr(cls(), f.name) for f in dataclasses.fields(cls)
                     if f.name not in skip}
         assert section == expected, f'{node}.{prefix} differs from {cls.__name__}'
