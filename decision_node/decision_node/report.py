@@ -30,7 +30,7 @@ def _fmt(best, mean, digits):
     return f'{best:.{digits}f} ({mean:.{digits}f})'
 
 
-def _training_figure(curves, scenario, path):
+def _training_figure(curves, scenario, path, episodes):
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -53,7 +53,7 @@ def _training_figure(curves, scenario, path):
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
     axes[0].legend(loc='lower right', fontsize=8)
-    fig.suptitle(f'Training, {scenario} scenario: greedy evaluation on 100 fixed episodes, '
+    fig.suptitle(f'Training, {scenario} scenario: greedy evaluation on {episodes} fixed episodes, '
                  f'mean and one standard deviation across 3 seeds')
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -187,7 +187,10 @@ def write_report(args, paper_iii, paper_iv, run_dir, shutil):
                     if (scenario, obs, s) in results]
             if runs:
                 best[(scenario, obs)] = max(runs, key=lambda r: selection_key(r['test']))
-        _training_figure(curves[scenario], scenario, figures / f'training_{scenario}.png')
+        counts = sorted({(r['policy'].metadata.get('config') or {}).get('eval_episodes', 100)
+                         for (s, _, _), r in results.items() if s == scenario})
+        _training_figure(curves[scenario], scenario, figures / f'training_{scenario}.png',
+                         '/'.join(map(str, counts)) or '100')
     _trajectory_figure(figures / 'trajectories_distance_factor.png')
     paths = {s: _agent_paths({o: best[(s, o)]['policy'] for o in args.observations
                               if (s, o) in best}, s, TEST_SEED_BASE)
@@ -223,6 +226,37 @@ def _ship(best, shutil):
         (target / f'{name}.json').write_text(json.dumps(sidecar, indent=2) + '\n')
 
 
+def _oncoming_summary(args, best):
+    """The paragraph under Table IV: who reaches the paper's best, and the larger test."""
+    perfect = [OBS_LABEL[o] for o in args.observations if (('oncoming', o) in best
+               and best[('oncoming', o)]['test']['completion_pct'] == 100.0
+               and best[('oncoming', o)]['test']['collision_pct'] == 0.0)]
+    lines = [f"Best agent at the paper's 100 % completion and 0 % collisions on the "
+             f"{args.episodes} test episodes: {', '.join(perfect) or 'none'}. The oncoming "
+             'runs train with 10-step returns, a decaying learning rate, a training collision '
+             'penalty of 20,000 and the oncoming cars listed after the same-direction ones '
+             '(`SCENARIO_FLAGS` in `decision_node/reproduce.py`; the measurements behind each '
+             'choice are in `docs/paper_conformance.md`). With the 150 m limited view an '
+             'oncoming car closing at 40-56 m/s is seen 3-4 s before it arrives, less than a '
+             'pass takes, so that agent can only be as safe as its guesses about what it '
+             'cannot see.', '']
+    big = 1000
+    rows = []
+    for obs in args.observations:
+        if ('oncoming', obs) not in best:
+            continue
+        r = best[('oncoming', obs)]
+        test, _ = evaluate_policy(r['policy'], 'oncoming', obs, big, TEST_SEED_BASE)
+        rows.append(f'| {OBS_LABEL[obs]} | {r["folder"].name} | {test.completion_pct:.1f} | '
+                    f'{test.collision_pct:.1f} | {test.timeout_pct:.1f} | '
+                    f'{test.mean_speed_mps:.2f} |')
+    lines += [f'The same best agents on {big:,} test episodes (seeds {TEST_SEED_BASE} + '
+              f'0..{big - 1}, the first {args.episodes} being those of the table):', '',
+              '| Observation | run | completion % | collision % | timeout % | avg. velo m/s |',
+              '|---|---|---:|---:|---:|---:|', *rows, '']
+    return lines
+
+
 def _markdown(args, results, best, curves, paper_iii, paper_iv):
     def agg(scenario, obs, key):
         vals = [results[(scenario, obs, s)]['test'][key] for s in args.seeds
@@ -231,8 +265,9 @@ def _markdown(args, results, best, curves, paper_iii, paper_iv):
 
     lines = ['# Results', '',
              'Produced by `make reproduce` (`highway-reproduce run`, then `report`). Every agent '
-             'is the best checkpoint of its run, selected on 100 fixed evaluation episodes '
-             'during training (completions minus collisions, then collisions, speed, reward; '
+             'is the best checkpoint of its run, selected on fixed evaluation episodes (100, '
+             'and 200 for the oncoming runs) during training (completions minus collisions, '
+             'then collisions, speed, reward; '
              'the overtake runs were selected with an earlier key, completion first), then '
              'tested on 100 '
              f'fresh episodes (seeds {TEST_SEED_BASE} + 0..99) that no run saw. In the tables '
@@ -265,17 +300,7 @@ def _markdown(args, results, best, curves, paper_iii, paper_iv):
                          + ' | '.join(paper[obs]) + ' |')
         lines += ['', f'![training, {scenario}](figures/training_{scenario}.png)', '']
         if scenario == 'oncoming':
-            lines += ["**Not solved.** No oncoming agent reaches the paper's 100 % completion "
-                      'and 0 % collisions on the test episodes (trained env steps per run in '
-                      'the table below); the evaluations oscillate strongly (figure). '
-                      'With the 150 m limited view an oncoming car closing '
-                      'at 40-56 m/s is visible 3-4 s before it arrives, less than a pass takes, '
-                      'so this scenario cannot be driven safely from that view alone; the full '
-                      'list sees every car but its agents learned to wait for gaps only in part. '
-                      'A hand-written rule with the full world state completes 96 % with '
-                      '0.3 % collisions (`decision_node/baselines.py`), so the scenario is '
-                      'solvable. The runs with a collision penalty of 1000 (the first choice) '
-                      'collided far more often: see `docs/paper_conformance.md`.', '']
+            lines += _oncoming_summary(args, best)
     lines += ['## Every agent on the test episodes', '',
               '| scenario | observation | seed | env steps trained | completion % | '
               'collision % | timeout % | avg. reward | avg. velocity m/s | selected at step |',

@@ -30,7 +30,11 @@ def test_replayed_inputs_give_the_recorded_decisions(tmp_path, nodes, peer, doma
                   procs=[policy])
     replay = subprocess.run([sys.executable, '-m', 'highway_bringup.replay', str(out / 'bag'),
                              '--topics', '/clock', 'ego/odometry', 'traffic/objects',
-                             'sim/episode', 'planning/trajectory', '--wait-for-subscribers'],
+                             'sim/episode', 'planning/trajectory', '--wait-for-subscribers',
+                             # The lockstep run was recorded at ~25x real time; a policy that
+                             # falls 2 ticks of sim time behind (a loaded machine) rightly
+                             # publishes nothing for a stale observation, so replay slower.
+                             '--rate', '0.25'],
                             env=env, capture_output=True, text=True, timeout=300)
     assert replay.returncode == 0, replay.stdout + replay.stderr
     recorder.send_signal(signal.SIGINT)
