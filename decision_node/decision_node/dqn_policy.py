@@ -89,7 +89,9 @@ class DqnPolicyNode(TickInputs, Node):
             raise ValueError(f'policy {policy_name!r} takes observations of shape '
                              f'{tuple(self.policy.spec.obs_shape)}, the scenario gives '
                              f'{tuple(expected)}')
-        self.get_logger().info(f'policy {policy_name} ({self.obs_params.kind} observation)')
+        order = ', oncoming cars listed last' if self.obs_params.oncoming_last else ''
+        self.get_logger().info(f'policy {policy_name} ({self.obs_params.kind} observation'
+                               f'{order})')
         s = self.scenario                            # compile (load) the kernels before a tick
         world = world_of((0.0, 1.75, 30.0, 0.0), np.zeros((s.n_vehicles, 6)),
                          np.zeros(s.n_vehicles, bool), (1.0, 1.75), s.vehicle_length_m,
