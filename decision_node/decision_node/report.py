@@ -235,7 +235,7 @@ def _oncoming_summary(args, best):
              f"{args.episodes} test episodes: {', '.join(perfect) or 'none'}. The oncoming "
              'runs train with 10-step returns, a decaying learning rate, a training collision '
              'penalty of 20,000 and the oncoming cars listed after the same-direction ones '
-             '(`SCENARIO_FLAGS` in `decision_node/reproduce.py`; the measurements behind each '
+             '(`highway-train --preset oncoming`; the measurements behind each '
              'choice are in `docs/paper_conformance.md`). With the 150 m limited view an '
              'oncoming car closing at 40-56 m/s is seen 3-4 s before it arrives, less than a '
              'pass takes, so that agent can only be as safe as its guesses about what it '

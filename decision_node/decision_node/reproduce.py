@@ -22,20 +22,8 @@ SCENARIOS = ('overtake', 'oncoming')
 OBSERVATIONS = ('full', 'limited', 'grid')
 SEEDS = (0, 1, 2)
 
-SCENARIO_FLAGS = {
-    'overtake': [],
-    'oncoming': ['--n-step', '10', '--learning-rate-end', '1e-5', '--collision-penalty', '20000',
-                 '--reward-scale', '0.0005', '--oncoming-last', '--eval-episodes', '200'],
-}
-"""Per-scenario training flags on top of ``--preset fast`` (docs/paper_conformance.md has the
-measurements). Oncoming runs use 10-step returns (the crash that follows a late pull-out
-reaches that decision in one update instead of one target sync per step), a learning rate
-decaying linearly to 1e-5 (the evaluations stop swinging between never overtaking and
-crashing), a training collision penalty of 20,000 (with 5,000, saving 10 s behind a car at
-20 m/s, about 1,300 of reward, is worth a pull-out with a 20 % risk of crashing), rewards
-scaled by 0.0005 (the penalty is -10 in the loss), list observations with the oncoming cars
-after the same-direction ones (a slot keeps one kind of car while the cars pass each other)
-and 200 evaluation episodes per evaluation (100 cannot tell 1 % collisions from none)."""
+SCENARIO_PRESET = {'overtake': 'fast', 'oncoming': 'oncoming'}
+"""The ``highway-train --preset`` of each scenario's runs (``PRESETS`` in ``train.py``)."""
 
 
 PAPER_TABLE_III = {  # overtake: completion %, avg reward, avg velocity m/s; best (mean)
@@ -61,15 +49,15 @@ def run_dir(root, scenario, observation, seed):
     return pathlib.Path(root) / f'{scenario}-{observation}-s{seed}'
 
 
-def _train_one(root, scenario, observation, seed, total_steps, extra):
+def _train_one(root, scenario, observation, seed, total_steps):
     out = run_dir(root, scenario, observation, seed)
     done = out / 'done'
     if done.exists() and json.loads(done.read_text())['total_steps'] >= total_steps:
         return str(out), 0.0, 'skipped (finished)'
     # A shorter finished run is resumed from its checkpoint and trained on to total_steps.
-    cmd = [sys.executable, '-m', 'decision_node.train', '--preset', 'fast',
+    cmd = [sys.executable, '-m', 'decision_node.train', '--preset', SCENARIO_PRESET[scenario],
            '--scenario', scenario, '--observation', observation, '--seed', str(seed),
-           '--total-steps', str(total_steps), '--out-dir', str(out), '--no-progress', *extra]
+           '--total-steps', str(total_steps), '--out-dir', str(out), '--no-progress']
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     # One BLAS/OpenMP thread per run: the runs share the cores, and numpy's threaded matmuls
@@ -93,8 +81,8 @@ def cmd_run(args):
           f'steps in all), {args.workers} at a time, into {args.root}')
     failed = 0
     with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futures = [pool.submit(_train_one, args.root, s, o, seed, steps[s, o],
-                               SCENARIO_FLAGS[s]) for s, o, seed in jobs]
+        futures = [pool.submit(_train_one, args.root, s, o, seed, steps[s, o])
+                   for s, o, seed in jobs]
         for k, fut in enumerate(concurrent.futures.as_completed(futures), 1):
             out, wall, status = fut.result()
             failed += status.startswith('failed')

@@ -127,14 +127,25 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
 
+_FAST = {'target_update_steps': 2_000, 'eval_every': 10_000}
+
 PRESETS = {
     'paper': {},
-    'fast': {'target_update_steps': 2_000, 'eval_every': 10_000},
+    'fast': _FAST,
+    'oncoming': {**_FAST, 'n_step': 10, 'learning_rate_end': 1e-5, 'collision_penalty': 20_000.0,
+                 'reward_scale': 0.0005, 'oncoming_last': True, 'eval_episodes': 200},
 }
 """Named sets of TrainConfig overrides. ``paper`` is Table II. ``fast`` syncs the target network
 every 2,000 instead of 20,000 env steps: with 16 environments and one update per 16 env steps,
 Table II's interval leaves too few syncs for the completion bonus, ~150 steps away, to reach
-the decision to overtake within a few minutes of training (docs/paper_conformance.md)."""
+the decision to overtake within a few minutes of training. ``oncoming`` (the oncoming runs of
+``make reproduce``) adds 10-step returns (the crash that follows a late pull-out reaches that
+decision in one update), a learning rate decaying linearly to 1e-5 (the evaluations stop
+swinging between never overtaking and crashing), a training collision penalty of 20,000 (with
+5,000, saving 10 s behind a car at 20 m/s, about 1,300 of reward, is worth a pull-out with a
+20 % risk of crashing), rewards scaled by 0.0005 (the penalty is -10 in the loss), list
+observations with the oncoming cars after the same-direction ones, and 200 evaluation episodes
+(100 cannot tell 1 % collisions from none). docs/paper_conformance.md has the measurements."""
 
 
 def learning_rate_at(step, config):

@@ -118,6 +118,9 @@ def test_config_errors_name_the_field():
         config_from_args(['--gamma', '1.5'])
     config = config_from_args(['--preset', 'fast', '--seed', '3', '--no-dueling'])
     assert config.target_update_steps == 2_000 and config.seed == 3 and not config.dueling
+    config = config_from_args(['--preset', 'oncoming', '--scenario', 'oncoming', '--n-step', '3'])
+    assert (config.target_update_steps, config.n_step, config.oncoming_last,
+            config.collision_penalty, config.eval_episodes) == (2_000, 3, True, 20_000.0, 200)
 
 
 def small(tmp_path, name, **kw):
