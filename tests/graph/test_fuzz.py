@@ -176,9 +176,13 @@ def valid_tick(kinds):
                      st.floats(0.5, 6.5), st.floats(0.0, 40.0), st.floats(-10.0, 300.0))
 
 
-def fuzz_lists(random_messages, kinds):
-    """Random messages with a well-formed tick mixed in, in any order."""
-    return st.tuples(st.lists(random_messages, max_size=6), valid_tick(kinds)).flatmap(
+def fuzz_lists(**strategies):
+    """Random (kind, message) pairs of the given kinds with a well-formed tick of those kinds
+    mixed in, in any order."""
+    random_messages = st.one_of(*(st.tuples(st.just(kind), strategy)
+                                  for kind, strategy in strategies.items()))
+    return st.tuples(st.lists(random_messages, max_size=6),
+                     valid_tick(tuple(strategies))).flatmap(
         lambda parts: st.permutations(parts[0] + parts[1]))
 
 
@@ -230,10 +234,7 @@ def assert_finite(sent):
 
 
 @SETTINGS
-@given(fuzz_lists(st.one_of(st.tuples(st.just('target'), targets()),
-                           st.tuples(st.just('odometry'), odometries()),
-                           st.tuples(st.just('episode'), episodes())),
-                  ('target', 'odometry', 'episode')))
+@given(fuzz_lists(target=targets(), odometry=odometries(), episode=episodes()))
 def test_planner_survives_any_messages(nodes_in_process, msgs):
     made, sent = nodes_in_process
     feed(made['planner'], msgs)
@@ -241,10 +242,7 @@ def test_planner_survives_any_messages(nodes_in_process, msgs):
 
 
 @SETTINGS
-@given(fuzz_lists(st.one_of(st.tuples(st.just('odometry'), odometries()),
-                           st.tuples(st.just('objects'), clouds()),
-                           st.tuples(st.just('path'), paths())),
-                  ('odometry', 'objects', 'path')))
+@given(fuzz_lists(odometry=odometries(), objects=clouds(), path=paths()))
 def test_controller_survives_any_messages(nodes_in_process, msgs):
     made, sent = nodes_in_process
     node = made['controller']
@@ -254,10 +252,7 @@ def test_controller_survives_any_messages(nodes_in_process, msgs):
 
 
 @SETTINGS
-@given(fuzz_lists(st.one_of(st.tuples(st.just('odometry'), odometries()),
-                           st.tuples(st.just('objects'), clouds()),
-                           st.tuples(st.just('episode'), episodes())),
-                  ('odometry', 'objects', 'episode')))
+@given(fuzz_lists(odometry=odometries(), objects=clouds(), episode=episodes()))
 def test_decision_survives_any_messages(nodes_in_process, msgs):
     made, sent = nodes_in_process
     node = made['decision']
