@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-PACKAGES := sim_node planner_node controller_node decision_node bringup
+PACKAGES := highway_common highway_ros sim_node planner_node controller_node highway_gym decision_node bringup
 PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xml)
 
 .PHONY: setup demo test lint colcon bench reproduce clean

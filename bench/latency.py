@@ -26,7 +26,7 @@ def _percentiles(samples_s):
 def planner_problems(n, seed=0):
     """Planning problems from the states of rule-driven oncoming episodes, random targets."""
     from decision_node.baselines import RuleBasedPolicy
-    from decision_node.envs import HighwayVecEnv
+    from highway_gym.envs import HighwayVecEnv
 
     env = HighwayVecEnv(64, 'oncoming')
     env.reset(seed=seed)
@@ -54,6 +54,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     import torch
+
     from decision_node.agent import NetworkSpec, Policy, QNetwork
     from planner_node.quintic import OsqpQuinticPlanner, plan_batch
 

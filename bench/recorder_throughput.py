@@ -31,8 +31,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 def publisher_main(rate, seconds, out):
     """The publisher process: send at ``rate`` msg/s (0: flat out) for ``seconds``."""
-    import rclpy
     from nav_msgs.msg import Odometry
+    import rclpy
     from rclpy.duration import Duration
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rclpy.serialization import serialize_message

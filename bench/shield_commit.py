@@ -8,8 +8,8 @@ agent. Two processes. The figures of docs/results.md ("A 4 s commitment") come f
 """
 
 import argparse
-import os
 from multiprocessing import Pool
+import os
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
@@ -20,7 +20,7 @@ def evaluate(job):
     torch.set_num_threads(1)
     from decision_node.agent import Policy
     from decision_node.evaluation import TEST_SEED_BASE, evaluate_policy
-    from decision_node.shield import ShieldParams
+    from highway_gym.shield import ShieldParams
     path, commit, horizon, episodes = job
     policy = Policy.load(path)
     result, _ = evaluate_policy(policy, 'oncoming', policy.metadata['config']['observation'],

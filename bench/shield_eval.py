@@ -2,7 +2,7 @@
 
 For each policy, the same test episodes (seeds 2000000000 + k, as ``highway-evaluate``) are
 driven greedily without the shield and with it (the greedy choice restricted to the safe
-actions, ``decision_node.shield``). Policies: the shipped ``oncoming-*`` ones and, where a
+actions, ``highway_gym.shield``). Policies: the shipped ``oncoming-*`` ones and, where a
 reproduction left them in ``runs/reproduce/oncoming-<obs>-s<seed>/best.safetensors``, the best
 checkpoint of each training seed. Prints one row per policy and run, and the mean across the
 seeds of each observation; ``--json`` writes the rows.
@@ -15,10 +15,11 @@ import sys
 import time
 
 import numpy as np
+
 from decision_node.agent import Policy
-from decision_node.evaluate import POLICY_DIR
 from decision_node.evaluation import TEST_SEED_BASE, evaluate_policy
-from decision_node.shield import ShieldParams
+from decision_node.registry import POLICY_DIR
+from highway_gym.shield import ShieldParams
 
 OBSERVATIONS = ('full', 'limited', 'grid')
 

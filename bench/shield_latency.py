@@ -12,9 +12,10 @@ import sys
 import time
 
 import numpy as np
+
 from decision_node.baselines import RuleBasedPolicy
-from decision_node.envs import HighwayVecEnv
-from decision_node.shield import Shield, ShieldParams
+from highway_gym.envs import HighwayVecEnv
+from highway_gym.shield import Shield, ShieldParams
 
 
 def states(n_envs, n_steps, seed=0):

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Throughput of the in-process decision step, against highway-env where it is installed.
 
-One *env step* is the whole decision step of :mod:`decision_node.envs`: action decoding, the
+One *env step* is the whole decision step of :mod:`highway_gym.envs`: action decoding, the
 quintic planner, the longitudinal controller, 0.2 s of simulation, reward, observation and
 same-step autoreset of finished episodes. Actions are random: per environment and step, with
 probability ``--replan-prob`` a uniformly drawn target action, else the keep action. The action
@@ -25,12 +25,12 @@ interpreter or ``highway_env`` is missing.
 import argparse
 import json
 import os
+from pathlib import Path
 import platform
 import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_PEER_PYTHON = REPO / '.venv-peer' / 'bin' / 'python'
@@ -157,8 +157,8 @@ def measure_ours(kind, scenario, batch, observation, replan_prob, seconds, repea
     import gymnasium as gym
     import numpy as np
 
-    from decision_node import ENV_IDS
-    from decision_node.envs import HighwayEnv, HighwayVecEnv
+    from highway_gym import ENV_IDS
+    from highway_gym.envs import HighwayEnv, HighwayVecEnv
 
     t0 = time.perf_counter()
     if kind == 'vec':

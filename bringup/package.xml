@@ -7,6 +7,9 @@
   <maintainer email="maintainers@highway-dqn.dev">Highway DQN maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>highway_common</exec_depend>
+  <exec_depend>highway_ros</exec_depend>
+  <exec_depend>highway_gym</exec_depend>
   <exec_depend>sim_node</exec_depend>
   <exec_depend>planner_node</exec_depend>
   <exec_depend>controller_node</exec_depend>

@@ -2,6 +2,7 @@
 
 import itertools
 import os
+import pathlib
 import signal
 import subprocess
 import sys
@@ -10,8 +11,19 @@ import time
 
 import pytest
 
+DDS_FOLDERS = ('graph', 'bags')
+"""Test folders whose every test starts rclpy, a node or the graph (marker ``dds``)."""
+
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 _DOMAINS = itertools.count()
+
+
+def pytest_collection_modifyitems(items):
+    """Mark the tests of the DDS folders ``dds``, so that ``-m 'not dds'`` runs the cores."""
+    for item in items:
+        folder = pathlib.Path(str(item.fspath)).parent.name
+        if folder in DDS_FOLDERS:
+            item.add_marker(pytest.mark.dds)
 
 
 def next_domain_id():
@@ -83,12 +95,12 @@ class Peer:
 
     def publisher(self, msg_type, topic):
         """A publisher with the graph's QoS."""
-        from planner_node.ros_common import QOS
+        from highway_ros.qos import QOS
         return self.node.create_publisher(msg_type, topic, QOS)
 
     def subscribe(self, msg_type, topic):
         """Collect the messages of ``topic`` in ``self.received[topic]``."""
-        from planner_node.ros_common import QOS
+        from highway_ros.qos import QOS
         self.received[topic] = []
 
         def callback(msg):

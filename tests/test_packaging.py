@@ -10,10 +10,13 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
+pytestmark = pytest.mark.dds
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-PACKAGES = {'sim_node': 'sim_node', 'planner_node': 'planner_node',
-            'controller_node': 'controller_node', 'decision_node': 'decision_node',
-            'bringup': 'highway_bringup'}
+PACKAGES = {'highway_common': 'highway_common', 'highway_ros': 'highway_ros',
+            'sim_node': 'sim_node', 'planner_node': 'planner_node',
+            'controller_node': 'controller_node', 'highway_gym': 'highway_gym',
+            'decision_node': 'decision_node', 'bringup': 'highway_bringup'}
 
 
 @pytest.mark.parametrize('folder, name', sorted(PACKAGES.items()))

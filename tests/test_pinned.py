@@ -31,10 +31,10 @@ def case_id(scenario, kind, shield):
 
 def in_process_fingerprint(scenario, kind, shield, seed=SEED):
     """Digest and summary of one greedy in-process episode of the shipped policy."""
-    from decision_node.envs import HighwayEnv
     from decision_node.evaluation import observation_params_of
-    from decision_node.evaluate import load_policy
-    from decision_node.shield import ShieldParams
+    from decision_node.registry import load_policy
+    from highway_gym.envs import HighwayEnv
+    from highway_gym.shield import ShieldParams
     policy, _, _ = load_policy(f'{scenario}-{kind}')
     env = HighwayEnv(scenario, kind, shield_params=ShieldParams() if shield else None,
                      observation_params=observation_params_of(policy, kind))

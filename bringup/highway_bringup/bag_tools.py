@@ -31,11 +31,11 @@ simulator counts once):
 """
 
 import argparse
+from datetime import datetime, timezone
 import json
 import math
 import pathlib
 import sys
-from datetime import datetime, timezone
 
 import numpy as np
 
@@ -182,7 +182,7 @@ def episodes_of(ticks):
 
 def scenario_params(name):
     """The ScenarioParams of a scenario name (the default scenario for an unknown name)."""
-    from sim_node.scenario import SCENARIOS, ScenarioParams
+    from highway_common.scenarios import SCENARIOS, ScenarioParams
 
     return SCENARIOS.get(name, ScenarioParams())
 
@@ -339,7 +339,7 @@ def print_info(info):
 
 def fit_path(xs, ys):
     """A QuinticPath through sampled poses (least squares in s = (x - x0) / L, degree 5)."""
-    from planner_node.quintic import QuinticPath
+    from highway_common.path import QuinticPath
 
     xs, ys = np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64)
     length = float(xs[-1] - xs[0]) if xs.size >= 2 else 0.0
@@ -352,7 +352,7 @@ def fit_path(xs, ys):
 
 def tick_world(tick, scenario):
     """A one-environment WorldState of a decoded tick."""
-    from sim_node.world import WorldState
+    from highway_common.world import WorldState
 
     objects = tick.get('objects') or {}
     ids = objects.get('id', np.zeros(0)).astype(int)
@@ -373,7 +373,7 @@ def tick_world(tick, scenario):
 
 def render_episode(reader, episode, out, stride=1, fps=5.0):
     """Draw episode ``episode`` to ``out``: a ``.gif`` file or a directory of PNG frames."""
-    from planner_node.quintic import QuinticPath
+    from highway_common.path import QuinticPath
     from sim_node.render import label, render_frame
 
     groups = episodes_of(load_ticks(reader, with_path=True))

@@ -26,8 +26,7 @@ import pathlib
 import sys
 import time
 
-from highway_bringup.rosbag import (BagError, BagWriter, COMPRESSIONS, INFINITE_NS,
-                                    qos_profile)
+from highway_bringup.rosbag import COMPRESSIONS, INFINITE_NS, BagError, BagWriter, qos_profile
 
 GRAPH_TOPICS = {
     '/clock': 'rosgraph_msgs/msg/Clock',
@@ -246,7 +245,7 @@ def make_executor():
 
 def is_events_executor(executor):
     """Whether ``executor`` is rclpy's EventsExecutor (no message info in callbacks)."""
-    from rclpy.executors import SingleThreadedExecutor, MultiThreadedExecutor
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
     return not isinstance(executor, (SingleThreadedExecutor, MultiThreadedExecutor))
 
 

@@ -153,8 +153,8 @@ def build_parser():
 def main(argv=None):
     """``highway-replay``: play a bag; exit 0 at its end, 2 on a bad bag or argument."""
     import rclpy
-    import rclpy.utilities
     from rclpy.executors import ExternalShutdownException
+    import rclpy.utilities
 
     argv = sys.argv if argv is None else [sys.argv[0]] + list(argv)
     args = build_parser().parse_args(rclpy.utilities.remove_ros_args(argv)[1:])

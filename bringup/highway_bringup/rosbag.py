@@ -39,6 +39,8 @@ footer or summary is caught when the bag is opened. Every error of this module i
 :class:`BagError` whose message is one line.
 """
 
+from collections import namedtuple
+from io import BytesIO
 import json
 import os
 import pathlib
@@ -46,8 +48,6 @@ import re
 import sys
 import time
 import zlib
-from collections import namedtuple
-from io import BytesIO
 
 import yaml
 
@@ -563,7 +563,8 @@ class BagReader:
 
     def _scan(self, path, size):
         """Read an unfinished file record by record, up to its last complete record."""
-        from mcap.records import Channel, Chunk, Message as McapMessage, Schema
+        from mcap.records import Channel, Chunk, Schema
+        from mcap.records import Message as McapMessage
         from mcap.stream_reader import StreamReader
 
         schemas, channels, counts = {}, {}, {}

@@ -24,7 +24,7 @@ from . import params_file
 
 NODES = {
     'highway_sim': 'sim_node.highway_sim_node',
-    'dqn_policy': 'decision_node.dqn_policy',
+    'dqn_policy': 'decision_node.dqn_policy_node',
     'trajectory_planner': 'planner_node.trajectory_planner_node',
     'longitudinal_controller': 'controller_node.longitudinal_controller_node',
 }

@@ -19,12 +19,13 @@ and shared by the node, the batch API below and the fused training step; this mo
 no ROS package.
 """
 
-import math
 from dataclasses import dataclass, fields
+import math
 
 import numpy as np
-from planner_node.jit import float_fields, kernel
-from sim_node.world import EGO_LENGTH, EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X, VEH_Y
+
+from highway_common.jit import float_fields, kernel
+from highway_common.world import EGO_LENGTH, EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X, VEH_Y
 
 
 @dataclass(frozen=True)

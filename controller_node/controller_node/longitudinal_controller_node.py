@@ -13,18 +13,21 @@ whatever the other nodes do. Interfaces: ``docs/interfaces.md``.
 
 import math
 
-import numpy as np
-
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path
-from planner_node.ros_common import (EGO_FRAME, QOS, Health, MessageError, TickSync,
-                                     answered_before, declare_dataclass, declare_value,
-                                     ego_of_odometry, main_of, ns_of_stamp, path_of_msg,
-                                     stamp_of_ns)
+import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
-from sim_node.ros_messages import declare_scenario, vehicles_of_cloud, world_of
+
+from highway_ros.conversions import EGO_FRAME, MessageError, ego_of_odometry, path_of_msg
+from highway_ros.health import Health
+from highway_ros.parameters import declare_dataclass, declare_scenario, declare_value
+from highway_ros.qos import QOS
+from highway_ros.runtime import main_of
+from highway_ros.stamps import ns_of_stamp, stamp_of_ns
+from highway_ros.ticks import TickSync, answered_before
+from highway_ros.traffic import vehicles_of_cloud, world_of
 
 from .longitudinal import ControllerParams, LongitudinalController
 

@@ -1,20 +1,5 @@
-"""Decision making for highway driving: observations, reward, environments and the DQN.
+"""The DQN decision maker: network and checkpoints, learner, evaluator, policies, node.
 
-Importing the package registers the Gymnasium environments ``highway_dqn/Overtake-v0`` and
-``highway_dqn/Oncoming-v0`` (single: ``gymnasium.make``, batched: ``gymnasium.make_vec``).
-Both take ``observation='full' | 'limited' | 'grid'`` and ``scenario_overrides={...}``.
+The environment it learns in (observations, reward, actions, shield, Gymnasium envs) is the
+package ``highway_gym``.
 """
-
-import gymnasium
-
-ENV_IDS = {'overtake': 'highway_dqn/Overtake-v0', 'oncoming': 'highway_dqn/Oncoming-v0'}
-"""Gymnasium ids of the built-in scenarios."""
-
-for _scenario, _env_id in ENV_IDS.items():
-    if _env_id not in gymnasium.registry:
-        gymnasium.register(
-            id=_env_id,
-            entry_point='decision_node.envs:HighwayEnv',
-            vector_entry_point='decision_node.envs:HighwayVecEnv',
-            kwargs={'scenario': _scenario},
-        )

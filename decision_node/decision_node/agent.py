@@ -13,15 +13,15 @@ pickle. A corrupt, truncated or foreign file raises :class:`CheckpointError` nam
 and the problem.
 """
 
+from dataclasses import asdict, dataclass
 import json
 import pathlib
-from dataclasses import asdict, dataclass
 
 import numpy as np
-import torch
 from safetensors import SafetensorError
 from safetensors.torch import load as load_bytes
 from safetensors.torch import save as save_bytes
+import torch
 from torch import nn
 
 CHECKPOINT_FORMAT = 'highway-dqn/1'

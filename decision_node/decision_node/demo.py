@@ -11,14 +11,15 @@ import pathlib
 import sys
 
 import numpy as np
+
+from highway_common.world import EpisodeStatus
+from highway_gym.envs import HighwayEnv
+from highway_gym.shield import ShieldParams
 from sim_node.render import filmstrip, label, save_png
-from sim_node.simulator import EpisodeStatus
 
 from .baselines import RuleBasedPolicy
-from .envs import HighwayEnv
-from .evaluate import best_shipped, load_policy
 from .evaluation import observation_params_of
-from .shield import ShieldParams
+from .registry import best_shipped, load_policy
 
 
 class _Driver:

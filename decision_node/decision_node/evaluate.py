@@ -17,58 +17,12 @@ import sys
 import numpy as np
 import yaml
 
-from .agent import CheckpointError, Policy
-from .evaluation import TEST_SEED_BASE, evaluate_policy, observation_params_of, selection_key
-from .params_file import load_params_file
-from .shield import ShieldParams
+from highway_gym.params_file import load_params_file
+from highway_gym.shield import ShieldParams
 
-POLICY_DIR = pathlib.Path(__file__).resolve().parent / 'policies'
-"""Where the shipped policies live: ``<scenario>-<observation>.safetensors`` + ``.json``."""
-
-
-def shipped_policies():
-    """Names of the shipped policies."""
-    return sorted(p.stem for p in POLICY_DIR.glob('*.safetensors'))
-
-
-def best_shipped(scenario, shield=False):
-    """Name of the shipped policy of ``scenario`` with the best documented test figures.
-
-    ``shield=False``: among the policies trained and tested without the shield (the paper's
-    agents). ``shield=True``: among the shield-trained ones (``"shield": true`` in the
-    sidecar, ``<name>-shielded``), documented with shielded test figures, for driving with
-    the shield on; where there is none, as ``shield=False``.
-    """
-    best, best_key = None, None
-    for name in shipped_policies():
-        sidecar = json.loads((POLICY_DIR / f'{name}.json').read_text())
-        if sidecar.get('scenario') != scenario or bool(sidecar.get('shield')) != shield:
-            continue
-        key = selection_key(sidecar['test'])
-        if best_key is None or key > best_key:
-            best, best_key = name, key
-    if best is None and shield:
-        return best_shipped(scenario)
-    return best
-
-
-def resolve_policy(name_or_path):
-    """Path of a shipped policy name or of a checkpoint file."""
-    path = pathlib.Path(name_or_path)
-    if path.suffix == '.safetensors' or path.exists():
-        return path
-    candidate = POLICY_DIR / f'{name_or_path}.safetensors'
-    if candidate.exists():
-        return candidate
-    raise CheckpointError(f'{name_or_path!r} is neither a checkpoint file nor a shipped policy '
-                          f'(shipped: {", ".join(shipped_policies()) or "none"})')
-
-
-def load_policy(name_or_path):
-    """Load a :class:`Policy` by shipped name or path; returns (policy, scenario, observation)."""
-    policy = Policy.load(resolve_policy(name_or_path))
-    config = policy.metadata.get('config', {})
-    return policy, config.get('scenario'), config.get('observation')
+from .agent import CheckpointError
+from .evaluation import TEST_SEED_BASE, evaluate_policy, observation_params_of
+from .registry import load_policy
 
 
 def main(argv=None):
@@ -89,7 +43,7 @@ def main(argv=None):
                              'shield.enabled)')
     parser.add_argument('--json', type=pathlib.Path, help='also write the figures as JSON')
     parser.add_argument('--shield', action='store_true',
-                        help='drive with the safety shield (decision_node.shield, default '
+                        help='drive with the safety shield (highway_gym.shield, default '
                              'ShieldParams): the greedy choice among the safe actions')
     args = parser.parse_args(argv)
     if args.episodes < 1:

@@ -9,10 +9,10 @@ test of ``highway-evaluate`` uses ``TEST_SEED_BASE + k``.
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from sim_node.simulator import EpisodeStatus
 
-from .envs import HighwayVecEnv
-from .observations import ObservationParams
+from highway_common.world import EpisodeStatus
+from highway_gym.envs import HighwayVecEnv
+from highway_gym.observations import ObservationParams
 
 TRAIN_SEED_BASE = 0
 """Training environment i of a run with seed s starts from seed s * 10_000 + i."""
@@ -69,7 +69,7 @@ def run_episodes(act, scenario, observation, seeds, scenario_overrides=None,
                  shield_params=None, **env_kwargs):
     """Run one episode per seed with ``act(obs) -> actions`` (batched); return per-episode arrays.
 
-    With ``shield_params`` (a :class:`~decision_node.shield.ShieldParams`) the safety shield
+    With ``shield_params`` (a :class:`~highway_gym.shield.ShieldParams`) the safety shield
     is on: ``act(obs, valid)`` gets the (B, n_actions) mask of safe actions as well and must
     pick among them (``Policy.act(obs, valid=valid)``).
 

@@ -64,6 +64,7 @@ def _trajectory_figure(path):
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+
     from planner_node.quintic import PlannerParams, plan_batch
 
     v = 120.0 / 3.6
@@ -96,7 +97,7 @@ def _trajectory_figure(path):
 
 def _agent_paths(policies, scenario, seed):
     """Drive one test episode per agent; return {obs: (x, y, status)}."""
-    from .envs import HighwayEnv
+    from highway_gym.envs import HighwayEnv
 
     out = {}
     for obs, policy in policies.items():
@@ -118,7 +119,8 @@ def _agents_figure(paths_by_scenario, path):
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    from sim_node.simulator import EpisodeStatus
+
+    from highway_common.world import EpisodeStatus
 
     fig, axes = plt.subplots(len(paths_by_scenario), 1, figsize=(12, 2.6 * len(paths_by_scenario)),
                              squeeze=False)
@@ -138,10 +140,10 @@ def _agents_figure(paths_by_scenario, path):
 
 
 def _overtake_frames(policy, scenario, observation, seed, path):
+    from highway_gym.envs import HighwayEnv
     from sim_node.render import label, save_png
 
     from .demo import filmstrip
-    from .envs import HighwayEnv
 
     env = HighwayEnv(scenario, observation, render_mode='rgb_array',
                      observation_params=observation_params_of(policy, observation))

@@ -3,7 +3,7 @@
 Read it top to bottom like CleanRL's ``dqn.py``: a typed :class:`TrainConfig` (defaults:
 the paper's Table II), a preallocated replay buffer, the TD update as one function
 (:func:`td_update`), and one visible loop in :func:`train`. The environments are a compiled
-batch (:class:`~decision_node.envs.HighwayVecEnv`), so acting and learning dominate the cost.
+batch (:class:`~highway_gym.envs.HighwayVecEnv`), so acting and learning dominate the cost.
 
 Every ``checkpoint_every`` env steps the whole run is saved (networks, optimiser, replay
 buffer, environment state, random generators) and ``--resume`` continues it: after Ctrl-C
@@ -19,12 +19,12 @@ action space (``--env-id CartPole-v1``).
 import argparse
 import csv
 import dataclasses
+from dataclasses import dataclass, field
 import json
 import pathlib
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import gymnasium as gym
@@ -33,12 +33,13 @@ import torch
 import torch.nn.functional as F
 import yaml
 
-from . import ENV_IDS
+from highway_gym import ENV_IDS
+from highway_gym.observations import ObservationParams
+from highway_gym.reward import RewardParams
+from highway_gym.shield import ShieldParams
+
 from .agent import NetworkSpec, Policy, QNetwork, epsilon_greedy, save_checkpoint
 from .evaluation import EVAL_SEED_BASE, evaluate_policy, selection_key, train_seeds
-from .observations import ObservationParams
-from .reward import RewardParams
-from .shield import ShieldParams
 
 
 def _f(default, help_text):

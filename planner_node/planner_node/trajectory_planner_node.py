@@ -7,16 +7,21 @@ path, with OSQP (default) or the closed-form solver of the same QP; an infeasibl
 rejected and the current path republished. Interfaces: ``docs/interfaces.md``.
 """
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry, Path
+import numpy as np
 from rclpy.node import Node
 
-from .quintic import OsqpQuinticPlanner, PlannerParams, QuinticPath, eval_quintic, solve_quintic
-from .ros_common import (QOS, Health, MessageError, TickInputs, TickSync, answered_before,
-                         declare_dataclass, declare_value, ego_of_odometry, main_of, path_msg,
-                         target_of_msg)
+from highway_common.path import QuinticPath, eval_quintic
+from highway_ros.conversions import MessageError, ego_of_odometry, path_msg, target_of_msg
+from highway_ros.health import Health
+from highway_ros.parameters import declare_dataclass, declare_value
+from highway_ros.qos import QOS
+from highway_ros.runtime import main_of
+from highway_ros.ticks import TickInputs, TickSync, answered_before
+
+from .quintic import OsqpQuinticPlanner, PlannerParams, solve_quintic
 
 RUNNING = 'running'
 

@@ -13,25 +13,30 @@ import os
 import pathlib
 import time
 
-import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path
-from planner_node.ros_common import (QOS, Health, MessageError, declare_dataclass,
-                                     declare_value, main_of, ns_of_stamp, odometry_msg,
-                                     path_of_msg)
+import numpy as np
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
-from diagnostic_msgs.msg import DiagnosticStatus
+
+from highway_common.world import EGO_VX, EGO_VY, EGO_X, EGO_Y, EpisodeStatus
+from highway_ros.conversions import MessageError, odometry_msg, path_of_msg
+from highway_ros.health import Health
+from highway_ros.markers import MarkerWriter
+from highway_ros.parameters import declare_dataclass, declare_scenario, declare_value
+from highway_ros.qos import QOS
+from highway_ros.runtime import main_of
+from highway_ros.stamps import ns_of_stamp
+from highway_ros.traffic import STATUS_NAMES, cloud_msg, episode_msg
 
 from .idm import IDMParams
 from .render import filmstrip, label, render_frame, save_png
-from .ros_messages import STATUS_NAMES, MarkerWriter, cloud_msg, declare_scenario, episode_msg
-from .simulator import EpisodeStatus, HighwaySim
-from .world import EGO_VX, EGO_VY, EGO_X, EGO_Y
+from .simulator import HighwaySim
 
 DT_NS = 200_000_000
 """Length of one tick in nanoseconds (0.2 s, the decision period)."""

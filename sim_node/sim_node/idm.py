@@ -5,11 +5,12 @@ included, so an ego that cuts in makes the car behind brake (which the reward's 
 Oncoming cars drive at constant speed: they are the hazard the decision layer has to time.
 """
 
-import math
 from dataclasses import dataclass, fields
+import math
 
 import numpy as np
-from planner_node.jit import float_fields, kernel
+
+from highway_common.jit import float_fields, kernel
 
 
 @dataclass(frozen=True)

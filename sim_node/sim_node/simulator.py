@@ -5,7 +5,7 @@ at y = (i + 1/2) * lane_width. The ego follows its planned lateral path y(x) exa
 paper's assumption, sec. II.D) and its longitudinal motion comes from an acceleration command
 (the controller's). The other cars follow the IDM or, when oncoming, drive at constant speed.
 
-The state lives in the packed arrays of :class:`~sim_node.world.WorldState`. One decision
+The state lives in the packed arrays of :class:`~highway_common.world.WorldState`. One decision
 step of one environment is the compiled function :func:`step_env`; the batch API loops over
 environments inside compiled code, so a batch of 4096 costs one Python call, and a single
 environment is a batch of one. Resets draw their traffic in one compiled call as well; Python
@@ -18,26 +18,32 @@ window is checked against the car's. So a head-on pass at 56 m/s relative speed 
 through a 0.2 s step, and neither can an ego that leaves or enters the car's lane within it.
 """
 
-from enum import IntEnum
-
 import numpy as np
-from planner_node.jit import kernel
-from planner_node.quintic import QuinticPath, eval_quintic
+
+from highway_common.jit import kernel
+from highway_common.path import QuinticPath, eval_quintic
+from highway_common.scenarios import ScenarioParams
+from highway_common.world import (
+    EGO_AX,
+    EGO_AY,
+    EGO_LENGTH,
+    EGO_VX,
+    EGO_VY,
+    EGO_WIDTH,
+    EGO_X,
+    EGO_Y,
+    VEH_LENGTH,
+    VEH_VDES,
+    VEH_VX,
+    VEH_WIDTH,
+    VEH_X,
+    VEH_Y,
+    EpisodeStatus,
+    WorldState,
+)
 
 from .idm import IDMParams, idm_accel
-from .scenario import ScenarioParams, check_seed, sample_episode, sampling_args
-from .world import (EGO_AX, EGO_AY, EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X, EGO_Y,
-                    VEH_LENGTH, VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y, WorldState)
-
-
-class EpisodeStatus(IntEnum):
-    """Status of an episode after a step."""
-
-    RUNNING = 0
-    COMPLETED = 1
-    COLLISION = 2
-    OFF_ROAD = 3
-    TIMEOUT = 4
+from .sampling import check_seed, sample_episode, sampling_args
 
 
 def scenario_kernel_args(params):

@@ -157,9 +157,10 @@ def simulate_run(bag_dir, scenario='oncoming', seed=11, episodes=2, replan_prob=
     (not from messages): status, steps, mean speed, minimum same-lane gap, maximum
     lateral acceleration as a finite difference of the ego's lateral velocity.
     """
-    from decision_node.envs import HighwayCore
-    from highway_bringup.rosbag import BagWriter
     from rclpy.serialization import serialize_message
+
+    from highway_bringup.rosbag import BagWriter
+    from highway_gym.envs import HighwayCore
 
     core = HighwayCore(1, scenario)
     core.reset(seeds=[seed])

@@ -5,13 +5,13 @@ import shutil
 import subprocess
 import sys
 
+from geometry_msgs.msg import PointStamped
 import pytest
+from rclpy.serialization import serialize_message
+from std_msgs.msg import String
+
 from highway_bringup import bag_tools
 from highway_bringup.rosbag import BagReader, BagWriter
-from rclpy.serialization import serialize_message
-
-from geometry_msgs.msg import PointStamped
-from std_msgs.msg import String
 
 
 def run_tool(kit, *args):

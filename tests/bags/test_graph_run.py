@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import pytest
+
 from highway_bringup.bag_tools import bag_metrics
 from highway_bringup.rosbag import BagReader
 

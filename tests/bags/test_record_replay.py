@@ -5,15 +5,15 @@ import signal
 import subprocess
 import sys
 
-import pytest
-from highway_bringup.rosbag import BagError, BagReader
-from rclpy.serialization import deserialize_message
-
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path
+import pytest
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2
+
+from highway_bringup.rosbag import BagError, BagReader
 
 TYPES = {'/clock': Clock, '/ego/odometry': Odometry, '/traffic/objects': PointCloud2,
          '/planning/trajectory': Path, '/control/command': AccelStamped,

@@ -3,16 +3,16 @@
 import subprocess
 import sys
 
-import pytest
-import yaml
-from highway_bringup import rosbag
-from highway_bringup.rosbag import BagError, BagReader, BagWriter, message_definition
-from rclpy.serialization import deserialize_message, serialize_message
-
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
+import yaml
+
+from highway_bringup import rosbag
+from highway_bringup.rosbag import BagError, BagReader, BagWriter, message_definition
 
 
 def odometry(i):

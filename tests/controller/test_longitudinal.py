@@ -4,15 +4,16 @@ import math
 
 import numpy as np
 import pytest
+
 from controller_node.longitudinal import (
     ControllerParams,
     LongitudinalController,
     eq10_accel,
     front_vehicle,
 )
-from sim_node.scenario import KMH, ScenarioParams
-from sim_node.simulator import EpisodeStatus, HighwaySim
-from sim_node.world import EGO_VX, EGO_X, VEH_LENGTH, VEH_VDES, VEH_VX, VEH_X
+from highway_common.scenarios import KMH, ScenarioParams
+from highway_common.world import EGO_VX, EGO_X, VEH_LENGTH, VEH_VDES, VEH_VX, VEH_X, EpisodeStatus
+from sim_node.simulator import HighwaySim
 
 LANE_WIDTH_M = 3.5
 LANE_0_M = 1.75

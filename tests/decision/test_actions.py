@@ -2,7 +2,8 @@
 
 import numpy as np
 import pytest
-from decision_node.actions import ActionCodec
+
+from highway_gym.actions import ActionCodec
 
 
 def test_every_action_decodes_as_documented():

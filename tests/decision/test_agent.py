@@ -5,11 +5,20 @@ import pickle
 
 import numpy as np
 import pytest
-import torch
-from decision_node.agent import (CheckpointError, NetworkSpec, NumpyQ, Policy, QNetwork,
-                                 epsilon_greedy, load_checkpoint, save_checkpoint)
-from decision_node.envs import HighwayEnv
 from safetensors.torch import save_file
+import torch
+
+from decision_node.agent import (
+    CheckpointError,
+    NetworkSpec,
+    NumpyQ,
+    Policy,
+    QNetwork,
+    epsilon_greedy,
+    load_checkpoint,
+    save_checkpoint,
+)
+from highway_gym.envs import HighwayEnv
 
 
 @pytest.mark.parametrize('observation', ['full', 'limited', 'grid'])

@@ -7,6 +7,7 @@ import sys
 
 import pytest
 import torch
+
 from decision_node.agent import NetworkSpec, QNetwork, save_checkpoint
 
 BIN = os.path.dirname(sys.executable)

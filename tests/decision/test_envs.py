@@ -3,13 +3,14 @@
 import warnings
 
 import gymnasium as gym
+from gymnasium.utils.env_checker import check_env
 import numpy as np
 import pytest
-from decision_node import ENV_IDS
+
 from decision_node.baselines import RuleBasedPolicy
-from decision_node.envs import HighwayEnv, HighwayVecEnv
-from gymnasium.utils.env_checker import check_env
-from sim_node.simulator import EpisodeStatus
+from highway_common.world import EpisodeStatus
+from highway_gym import ENV_IDS
+from highway_gym.envs import HighwayEnv, HighwayVecEnv
 
 
 @pytest.mark.parametrize('scenario', sorted(ENV_IDS))

@@ -4,9 +4,10 @@ import json
 import math
 
 import pytest
-from decision_node.evaluate import POLICY_DIR, best_shipped, load_policy, shipped_policies
+
 from decision_node.evaluation import TEST_SEED_BASE, evaluate_policy
-from decision_node.shield import ShieldParams
+from decision_node.registry import POLICY_DIR, best_shipped, load_policy, shipped_policies
+from highway_gym.shield import ShieldParams
 
 EXPECTED = [f'{s}-{o}' for s in ('overtake', 'oncoming') for o in ('full', 'limited', 'grid')]
 FRESH_SEED_BASE = TEST_SEED_BASE + 500_000     # not the report's test seeds either

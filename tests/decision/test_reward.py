@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
-from decision_node.reward import RewardParams, lane_distance_m, reward_terms
-from sim_node.world import (EGO_AX, EGO_AY, EGO_VX, EGO_Y, VEH_VDES, VEH_VX, VEH_Y,
-                            WorldState)
+
+from highway_common.world import EGO_AX, EGO_AY, EGO_VX, EGO_Y, VEH_VDES, VEH_VX, VEH_Y, WorldState
+from highway_gym.reward import RewardParams, lane_distance_m, reward_terms
 
 V_MAX = 120.0 / 3.6
 LANE_W = 3.5

@@ -5,16 +5,18 @@ import pathlib
 import numpy as np
 import pytest
 import torch
-from decision_node.actions import ActionCodec
+
 from decision_node.baselines import RuleBasedPolicy
-from decision_node.envs import HighwayCore, HighwayVecEnv
-from decision_node.evaluate import load_policy
 from decision_node.evaluation import TEST_SEED_BASE, evaluate_policy
-from decision_node.shield import Shield, ShieldParams
+from decision_node.registry import load_policy
 from decision_node.train import ReplayBuffer, TrainConfig, td_target, train
-from planner_node.quintic import QuinticPath, plan_batch
-from sim_node.scenario import get_scenario
-from sim_node.world import EGO_X, EGO_Y, VEH_X, WorldState
+from highway_common.path import QuinticPath
+from highway_common.scenarios import get_scenario
+from highway_common.world import EGO_X, EGO_Y, VEH_X, WorldState
+from highway_gym.actions import ActionCodec
+from highway_gym.envs import HighwayCore, HighwayVecEnv
+from highway_gym.shield import Shield, ShieldParams
+from planner_node.quintic import plan_batch
 
 SCENARIO = get_scenario('oncoming')
 CODEC = ActionCodec(2, 5)

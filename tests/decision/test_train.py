@@ -4,10 +4,19 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+
 from decision_node.agent import NetworkSpec, Policy, QNetwork, load_checkpoint
-from decision_node.train import (NStepAccumulator, ReplayBuffer, TrainConfig,
-                                 config_from_args, epsilon_at, learning_rate_at, make_envs,
-                                 td_target, train)
+from decision_node.train import (
+    NStepAccumulator,
+    ReplayBuffer,
+    TrainConfig,
+    config_from_args,
+    epsilon_at,
+    learning_rate_at,
+    make_envs,
+    td_target,
+    train,
+)
 
 
 class Fixed(torch.nn.Module):

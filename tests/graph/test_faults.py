@@ -7,17 +7,18 @@ import subprocess
 import sys
 import time
 
-import numpy as np
-import pytest
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path
+import numpy as np
+import pytest
 from sensor_msgs.msg import PointCloud2
 
 from controller_node.longitudinal import LongitudinalController
-from planner_node.quintic import QuinticPath
-from planner_node.ros_common import ns_of_stamp, odometry_msg, path_msg
-from sim_node.ros_messages import cloud_msg, world_of
-from sim_node.scenario import get_scenario
+from highway_common.path import QuinticPath
+from highway_common.scenarios import get_scenario
+from highway_ros.conversions import odometry_msg, path_msg
+from highway_ros.stamps import ns_of_stamp
+from highway_ros.traffic import cloud_msg, world_of
 
 DT = 200_000_000
 SCENARIO = get_scenario('oncoming')

@@ -9,15 +9,15 @@ import math
 import os
 import struct
 
-import pytest
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped, PointStamped, PoseStamped
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from nav_msgs.msg import Odometry, Path
+import pytest
 from sensor_msgs.msg import PointCloud2, PointField
 
-from planner_node.ros_common import stamp_of_ns
+from highway_ros.stamps import stamp_of_ns
 
 PLAUSIBLE = st.one_of(st.floats(-50.0, 400.0), st.sampled_from([0.0, 1.75, 5.25, 30.0]))
 FLOATS = st.one_of(PLAUSIBLE, PLAUSIBLE, PLAUSIBLE,
@@ -121,7 +121,7 @@ def nodes_in_process():
     import rclpy
 
     from controller_node.longitudinal_controller_node import LongitudinalControllerNode
-    from decision_node.dqn_policy import DqnPolicyNode
+    from decision_node.dqn_policy_node import DqnPolicyNode
     from planner_node.trajectory_planner_node import TrajectoryPlannerNode
     from sim_node.highway_sim_node import HighwaySimNode
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -153,11 +153,12 @@ def nodes_in_process():
 
 def valid_tick(kinds):
     """Strategy: the messages of one well-formed tick (stamp 0..3) for the given kinds."""
-    from planner_node.quintic import QuinticPath
-    from planner_node.ros_common import odometry_msg, path_msg, target_msg
-    from sim_node.ros_messages import cloud_msg, episode_msg
-    from sim_node.scenario import get_scenario
-    from sim_node.simulator import EpisodeStatus, HighwaySim
+    from highway_common.path import QuinticPath
+    from highway_common.scenarios import get_scenario
+    from highway_common.world import EpisodeStatus
+    from highway_ros.conversions import odometry_msg, path_msg, target_msg
+    from highway_ros.traffic import cloud_msg, episode_msg
+    from sim_node.simulator import HighwaySim
     sim = HighwaySim(get_scenario('oncoming'), 1)
 
     def build(k, seed, step, y, v, tx):
@@ -267,8 +268,8 @@ def test_decision_survives_any_messages(nodes_in_process, msgs):
                               lambda stamp, frame, a: _accel(stamp, frame, a),
                               STAMPS, FRAMES, FLOATS))), min_size=1, max_size=8))
 def test_simulator_survives_any_messages(nodes_in_process, msgs):
-    from planner_node.quintic import QuinticPath
-    from planner_node.ros_common import path_msg
+    from highway_common.path import QuinticPath
+    from highway_ros.conversions import path_msg
     made, sent = nodes_in_process
     node = made['sim']
     for kind, msg in msgs:

@@ -8,11 +8,11 @@ import sys
 import numpy as np
 import pytest
 
-from decision_node.envs import HighwayEnv
-from decision_node.evaluate import load_policy
 from decision_node.evaluation import observation_params_of
-from decision_node.shield import ShieldParams
-from sim_node.simulator import EpisodeStatus
+from decision_node.registry import load_policy
+from highway_common.world import EpisodeStatus
+from highway_gym.envs import HighwayEnv
+from highway_gym.shield import ShieldParams
 
 SEED = 2_000_000_003        # a collision (of the agent below), then a completion
 COLLIDING_AGENT = str(pathlib.Path(__file__).parents[1] / 'data'

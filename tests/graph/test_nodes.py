@@ -1,25 +1,42 @@
 """Each node alone over real DDS, in its own process, against a scripted peer (this test)."""
 
-import numpy as np
-import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import AccelStamped, PointStamped
 from nav_msgs.msg import Odometry, Path
+import numpy as np
+import pytest
 from sensor_msgs.msg import PointCloud2
 
 from controller_node.longitudinal import LongitudinalController
-from decision_node.actions import ActionCodec
-from decision_node.evaluate import load_policy
 from decision_node.evaluation import observation_params_of
-from decision_node.observations import observe
-from planner_node.quintic import PlannerParams, QuinticPath, eval_quintic, plan_batch
-from planner_node.ros_common import (ego_of_odometry, ns_of_stamp, odometry_msg, path_msg,
-                                     path_of_msg, target_msg)
-from sim_node.ros_messages import cloud_msg, episode_msg, vehicles_of_cloud, world_of
-from sim_node.scenario import get_scenario
-from sim_node.simulator import EpisodeStatus, HighwaySim
-from sim_node.world import (EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VDES, VEH_VX, VEH_WIDTH,
-                            VEH_X, VEH_Y)
+from decision_node.registry import load_policy
+from highway_common.path import QuinticPath, eval_quintic
+from highway_common.scenarios import get_scenario
+from highway_common.world import (
+    EGO_VX,
+    EGO_X,
+    EGO_Y,
+    VEH_LENGTH,
+    VEH_VDES,
+    VEH_VX,
+    VEH_WIDTH,
+    VEH_X,
+    VEH_Y,
+    EpisodeStatus,
+)
+from highway_gym.actions import ActionCodec
+from highway_gym.observations import observe
+from highway_ros.conversions import (
+    ego_of_odometry,
+    odometry_msg,
+    path_msg,
+    path_of_msg,
+    target_msg,
+)
+from highway_ros.stamps import ns_of_stamp
+from highway_ros.traffic import cloud_msg, episode_msg, vehicles_of_cloud, world_of
+from planner_node.quintic import PlannerParams, plan_batch
+from sim_node.simulator import HighwaySim
 
 DT = 200_000_000
 SCENARIO = get_scenario('oncoming')
@@ -115,7 +132,7 @@ def test_controller_brakes_behind_a_slow_car_and_matches_the_core(peer, nodes):
 
 
 def test_policy_answers_an_observation_with_the_in_process_agents_action(peer, nodes):
-    proc = nodes.start('decision_node.dqn_policy', '-p', 'policy:=oncoming-full', '-p',
+    proc = nodes.start('decision_node.dqn_policy_node', '-p', 'policy:=oncoming-full', '-p',
                        'shield.enabled:=false')
     pubs = [peer.publisher(Odometry, 'ego/odometry'),
             peer.publisher(PointCloud2, 'traffic/objects'),

@@ -17,7 +17,7 @@ def test_replayed_inputs_give_the_recorded_decisions(tmp_path, nodes, peer, doma
     assert run.returncode == 0, run.stderr
     recorded = [json.loads(line) for line in (out / 'decisions.jsonl').read_text().splitlines()]
     # The same policy, alone, on sim time, fed by the player; a recorder for its decisions.
-    policy = nodes.start('decision_node.dqn_policy', '-p', 'use_sim_time:=true', '-p',
+    policy = nodes.start('decision_node.dqn_policy_node', '-p', 'use_sim_time:=true', '-p',
                          'policy:=oncoming-full')
     new_bag = tmp_path / 'new'
     ready = tmp_path / 'recorder.ready'

@@ -6,23 +6,24 @@ import os
 import subprocess
 import sys
 
-import pytest
-import yaml
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry, Path
+import pytest
+import yaml
 
 from controller_node.longitudinal import ControllerParams
-from decision_node.observations import ObservationParams
-from decision_node.shield import ShieldParams
 from highway_bringup import params_file
-from planner_node.params import build, field_docs, group, read_params_file
+from highway_common.params import build, field_docs, group, read_params_file
+from highway_common.scenarios import ScenarioParams, get_scenario
+from highway_common.world import EpisodeStatus
+from highway_gym.observations import ObservationParams
+from highway_gym.shield import ShieldParams
+from highway_ros.conversions import odometry_msg, path_of_msg, target_msg
+from highway_ros.stamps import ns_of_stamp
+from highway_ros.traffic import episode_msg
 from planner_node.quintic import PlannerParams
-from planner_node.ros_common import ns_of_stamp, odometry_msg, path_of_msg, target_msg
 from sim_node.idm import IDMParams
-from sim_node.ros_messages import episode_msg
-from sim_node.scenario import ScenarioParams, get_scenario
-from sim_node.simulator import EpisodeStatus
 
 SECTIONS = {('highway_sim', 'idm'): IDMParams,
             ('trajectory_planner', 'planner'): PlannerParams,

@@ -1,6 +1,7 @@
 """The corridor constraint: a replan never swings the path past the lanes it joins."""
 
 import numpy as np
+
 from planner_node.quintic import OsqpQuinticPlanner, PlannerParams, plan_batch
 
 

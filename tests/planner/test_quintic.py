@@ -4,13 +4,9 @@ import dataclasses
 
 import numpy as np
 import pytest
-from planner_node.quintic import (
-    OsqpQuinticPlanner,
-    PlannerParams,
-    QuinticPath,
-    hessian,
-    plan_batch,
-)
+
+from highway_common.path import QuinticPath
+from planner_node.quintic import OsqpQuinticPlanner, PlannerParams, hessian, plan_batch
 
 LANE_CENTRES_M = (1.75, 5.25)
 LANE_WIDTH_M = 3.5

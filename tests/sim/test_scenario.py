@@ -5,10 +5,26 @@ import math
 
 import numpy as np
 import pytest
-from sim_node.scenario import KMH, SCENARIOS, ScenarioParams, get_scenario, sample_vehicles
-from sim_node.simulator import EpisodeStatus, HighwaySim
-from sim_node.world import (EGO_AX, EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X, EGO_Y,
-                            VEH_LENGTH, VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y)
+
+from highway_common.scenarios import KMH, SCENARIOS, ScenarioParams, get_scenario
+from highway_common.world import (
+    EGO_AX,
+    EGO_LENGTH,
+    EGO_VX,
+    EGO_VY,
+    EGO_WIDTH,
+    EGO_X,
+    EGO_Y,
+    VEH_LENGTH,
+    VEH_VDES,
+    VEH_VX,
+    VEH_WIDTH,
+    VEH_X,
+    VEH_Y,
+    EpisodeStatus,
+)
+from sim_node.sampling import sample_vehicles
+from sim_node.simulator import HighwaySim
 
 N_EPISODES = 400
 ONCOMING_CARS = 2

@@ -2,14 +2,27 @@
 
 import numpy as np
 import pytest
+
 from controller_node.longitudinal import LongitudinalController
-from decision_node.envs import HighwayCore, HighwayVecEnv
-from planner_node.quintic import QuinticPath, plan_batch
+from highway_common.path import QuinticPath
+from highway_common.scenarios import KMH, ScenarioParams, get_scenario
+from highway_common.world import (
+    EGO_AX,
+    EGO_AY,
+    EGO_LENGTH,
+    EGO_VX,
+    EGO_VY,
+    EGO_X,
+    EGO_Y,
+    VEH_LENGTH,
+    VEH_VX,
+    VEH_X,
+    EpisodeStatus,
+)
+from highway_gym.envs import HighwayCore, HighwayVecEnv
+from planner_node.quintic import plan_batch
 from sim_node.idm import IDMParams
-from sim_node.scenario import KMH, ScenarioParams, get_scenario
-from sim_node.simulator import EpisodeStatus, HighwaySim
-from sim_node.world import (EGO_AX, EGO_AY, EGO_LENGTH, EGO_VX, EGO_VY, EGO_X, EGO_Y,
-                            VEH_LENGTH, VEH_VX, VEH_X)
+from sim_node.simulator import HighwaySim
 
 LANE_0_M = 1.75
 LANE_1_M = 5.25

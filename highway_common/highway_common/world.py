@@ -8,6 +8,7 @@ from messages, so observations, reward and controller run the same code in both 
 """
 
 from dataclasses import dataclass, fields
+from enum import IntEnum
 
 import numpy as np
 
@@ -30,6 +31,16 @@ VEH_VDES = 3
 VEH_LENGTH = 4
 VEH_WIDTH = 5
 VEH_COLUMNS = 6
+
+
+class EpisodeStatus(IntEnum):
+    """Status of an episode after a step (the simulator decides it; every reader names it)."""
+
+    RUNNING = 0
+    COMPLETED = 1
+    COLLISION = 2
+    OFF_ROAD = 3
+    TIMEOUT = 4
 
 
 @dataclass

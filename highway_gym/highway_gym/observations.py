@@ -18,8 +18,9 @@ lanes in the occupancy layer with negative weights (docs/paper_conformance.md).
 from dataclasses import dataclass
 
 import numpy as np
-from planner_node.jit import kernel
-from sim_node.world import EGO_VX, EGO_VY, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X, VEH_Y
+
+from highway_common.jit import kernel
+from highway_common.world import EGO_VX, EGO_VY, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X, VEH_Y
 
 OBSERVATIONS = ('full', 'limited', 'grid')
 """Names of the observation kinds."""
@@ -86,7 +87,7 @@ class ObservationParams:
 def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None):
     """Return the observations of a batch of worlds, float32 of shape (B, *params.shape(...)).
 
-    ``world`` is a ``sim_node.world.WorldState``; ``ego_lane`` is the lane index the ego
+    ``world`` is a ``highway_common.world.WorldState``; ``ego_lane`` is the lane index the ego
     started in (its offset from that lane is in the ego block). ``out`` may be a preallocated
     array of that shape.
     """

@@ -19,8 +19,9 @@ the ego to the nearest lane centre [m]: r2 is +5 on a centre and negative half-w
 from dataclasses import dataclass, fields
 
 import numpy as np
-from planner_node.jit import float_fields, kernel
-from sim_node.world import EGO_AX, EGO_AY, EGO_VX, EGO_Y, VEH_VDES, VEH_VX
+
+from highway_common.jit import float_fields, kernel
+from highway_common.world import EGO_AX, EGO_AY, EGO_VX, EGO_Y, VEH_VDES, VEH_VX
 
 
 @dataclass(frozen=True)

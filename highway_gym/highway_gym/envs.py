@@ -15,7 +15,7 @@ episode is in ``info['final_obs']``, masked by ``info['_final_obs']``). :class:`
 batch of one with the single-environment API.
 
 ``action_mask()`` returns the safety shield's mask of the current state
-(:mod:`decision_node.shield`, not in the paper): which actions have a trajectory that stays
+(:mod:`highway_gym.shield`, not in the paper): which actions have a trajectory that stays
 clear of the predicted cars. With ``shield_params`` given, :class:`HighwayVecEnv` also puts the
 mask of each finished episode's last state in ``info['final_action_mask']``.
 """
@@ -23,16 +23,27 @@ mask of each finished episode's last state in ``info['final_action_mask']``.
 from dataclasses import replace
 
 import gymnasium as gym
-import numpy as np
-from controller_node.longitudinal import ControllerParams, eq10_accel, front_vehicle
 from gymnasium.vector import AutoresetMode
-from planner_node.jit import kernel
-from planner_node.quintic import PlannerParams, eval_quintic, solve_quintic
+import numpy as np
+
+from controller_node.longitudinal import ControllerParams, eq10_accel, front_vehicle
+from highway_common.jit import kernel
+from highway_common.path import eval_quintic
+from highway_common.scenarios import get_scenario
+from highway_common.world import (
+    EGO_LENGTH,
+    EGO_VX,
+    EGO_X,
+    EGO_Y,
+    VEH_LENGTH,
+    VEH_VX,
+    VEH_X,
+    VEH_Y,
+    EpisodeStatus,
+)
+from planner_node.quintic import PlannerParams, solve_quintic
 from sim_node.render import render_frame
-from sim_node.scenario import get_scenario
-from sim_node.simulator import EpisodeStatus, HighwaySim, step_env
-from sim_node.world import (EGO_LENGTH, EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X,
-                            VEH_Y)
+from sim_node.simulator import HighwaySim, step_env
 
 from .actions import ActionCodec
 from .observations import ObservationParams, observe
@@ -136,7 +147,7 @@ class HighwayCore:
 
     @property
     def shield(self):
-        """The safety :class:`~decision_node.shield.Shield` of this batch.
+        """The safety :class:`~highway_gym.shield.Shield` of this batch.
 
         Its parameters are ``shield_params``, or the defaults when none were given.
         """

@@ -2,7 +2,7 @@
 
 The paper has no shield; this module is this project's addition (docs/paper_conformance.md).
 Before an action is executed, the shield does for every action of the
-:class:`~decision_node.actions.ActionCodec` what the environment step would do with it, and
+:class:`~highway_gym.actions.ActionCodec` what the environment step would do with it, and
 looks ahead:
 
 1. **Candidate path.** A target action is planned exactly as the decision step plans it: a
@@ -48,16 +48,29 @@ the actions and the horizon; :class:`Shield` wraps it for a ``WorldState`` and t
 ``QuinticPath``. This module imports no ROS package.
 """
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
+
 from controller_node.longitudinal import ControllerParams, eq10_accel, front_vehicle
-from planner_node.jit import kernel
-from planner_node.quintic import PlannerParams, eval_quintic, solve_quintic
+from highway_common.jit import kernel
+from highway_common.path import eval_quintic
+from highway_common.world import (
+    EGO_LENGTH,
+    EGO_VX,
+    EGO_WIDTH,
+    EGO_X,
+    EGO_Y,
+    VEH_LENGTH,
+    VEH_VDES,
+    VEH_VX,
+    VEH_WIDTH,
+    VEH_X,
+    VEH_Y,
+)
+from planner_node.quintic import PlannerParams, solve_quintic
 from sim_node.idm import IDMParams, idm_accel
-from sim_node.world import (EGO_LENGTH, EGO_VX, EGO_WIDTH, EGO_X, EGO_Y, VEH_LENGTH,
-                            VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y)
 
 from .actions import ActionCodec
 

@@ -9,9 +9,9 @@ policies in-process with exactly what the nodes would use. No ROS import.
 from dataclasses import replace
 
 from controller_node.longitudinal import ControllerParams
-from planner_node.params import build, group, read_params_file
+from highway_common.params import build, group, read_params_file
+from highway_common.scenarios import ScenarioParams, get_scenario
 from planner_node.quintic import PlannerParams
-from sim_node.scenario import ScenarioParams, get_scenario
 
 from .observations import ObservationParams
 from .shield import ShieldParams

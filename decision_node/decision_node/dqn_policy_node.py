@@ -8,7 +8,7 @@ action republishes) is the end of the path the ego follows, which the simulator 
 ``sim/episode`` (``path_end_x_m``, ``path_end_y_m``), so the decision never waits for the
 planner. With the safety shield on (``shield.enabled``, the default) the greedy choice is
 restricted to the actions whose trajectory stays clear of the predicted traffic
-(``decision_node.shield``); the shield needs the path being followed, which the node takes from
+(``highway_gym.shield``); the shield needs the path being followed, which the node takes from
 ``planning/trajectory`` (the path of the previous tick, waiting at most ``path_wait_s`` for
 it). Interfaces: ``docs/interfaces.md``.
 """
@@ -16,28 +16,32 @@ it). Interfaces: ``docs/interfaces.md``.
 import json
 import math
 
-import numpy as np
-import torch
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry, Path
-from planner_node.quintic import QuinticPath
-from planner_node.ros_common import (QOS, Health, MessageError, TickInputs, TickSync,
-                                     answered_before, declare_dataclass, declare_value,
-                                     ego_of_odometry, main_of, ns_of_stamp, path_of_msg,
-                                     target_msg)
+import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
-from sim_node.ros_messages import declare_scenario, episode_of_msg, vehicles_of_cloud, world_of
-from sim_node.simulator import EpisodeStatus
+import torch
 
-from .actions import ActionCodec
+from highway_common.path import QuinticPath
+from highway_common.world import EpisodeStatus
+from highway_gym.actions import ActionCodec
+from highway_gym.observations import ObservationParams, observe
+from highway_gym.shield import Shield, ShieldParams
+from highway_ros.conversions import MessageError, ego_of_odometry, path_of_msg, target_msg
+from highway_ros.health import Health
+from highway_ros.parameters import declare_dataclass, declare_scenario, declare_value
+from highway_ros.qos import QOS
+from highway_ros.runtime import main_of
+from highway_ros.stamps import ns_of_stamp
+from highway_ros.ticks import TickInputs, TickSync, answered_before
+from highway_ros.traffic import episode_of_msg, vehicles_of_cloud, world_of
+
 from .agent import CheckpointError
-from .evaluate import best_shipped, load_policy
 from .evaluation import observation_params_of
-from .observations import ObservationParams, observe
-from .shield import Shield, ShieldParams
+from .registry import best_shipped, load_policy
 
 DT_NS = 200_000_000
 MAX_OBSERVATION = 1e6

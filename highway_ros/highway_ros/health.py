@@ -1,0 +1,51 @@
+"""A node's health on ``/diagnostics``: ticks handled, messages rejected, level and message."""
+
+from .qos import QOS
+
+
+class Health:
+    """A node's health on ``/diagnostics`` (diagnostic_msgs/DiagnosticArray), once a second.
+
+    Counts the ticks handled and the messages rejected (with the last reason), and carries a
+    level and a message set by the node (for example a watchdog's fallback). The timer runs
+    on the steady clock, so the report comes even when sim time stands still.
+    """
+
+    def __init__(self, node, period_s=1.0):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.clock import Clock, ClockType
+        self.node = node
+        self.ticks = 0
+        self.rejected = 0
+        self.last_reject = ''
+        self.level = 0
+        self.message = 'ok'
+        self.values = {}
+        self._array = DiagnosticArray
+        self.pub = node.create_publisher(DiagnosticArray, '/diagnostics', QOS)
+        node.create_timer(period_s, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def reject(self, reason):
+        """Count a rejected message and log the reason, throttled."""
+        self.rejected += 1
+        self.last_reject = str(reason)
+        self.node.get_logger().warn(f'rejected: {reason}', throttle_duration_sec=1.0)
+
+    def set(self, level, message):
+        """Set the reported level (0 OK, 1 WARN, 2 ERROR) and message."""
+        self.level, self.message = level, message
+
+    def status(self):
+        """The node's DiagnosticStatus now."""
+        from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+        values = {'ticks': self.ticks, 'rejected': self.rejected,
+                  'last_rejected': self.last_reject, **self.values}
+        return DiagnosticStatus(level=bytes([self.level]), name=self.node.get_name(),
+                                message=self.message, hardware_id='highway_dqn',
+                                values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+    def publish(self):
+        """Publish the status (steady-clock timer callback)."""
+        msg = self._array(status=[self.status()])
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        self.pub.publish(msg)

@@ -1,0 +1,54 @@
+"""Parameter dataclasses as ROS parameters, declared with their descriptions.
+
+The dataclasses and their checks are ``highway_common.params``; this module declares them on a
+node so that ``--ros-args -p prefix.field:=value`` and params files set them.
+"""
+
+import dataclasses
+
+from rcl_interfaces.msg import ParameterDescriptor
+
+from highway_common.params import build, coerce, field_docs
+from highway_common.scenarios import ScenarioParams, get_scenario
+
+
+def declare_dataclass(node, cls, prefix, base=None, skip=()):
+    """Declare every field of ``cls`` as the ROS parameter ``prefix.field``; return the instance.
+
+    Defaults come from ``base`` (default ``cls()``), descriptions from the fields' docstrings;
+    the fields in ``skip`` keep the value of ``base`` and are not declared.
+    Parameters are dynamically typed so that ``-p prefix.x_m:=2`` works for a float field;
+    the value is converted and checked by :func:`highway_common.params.build`, which raises
+    ValueError naming the parameter.
+    """
+    base = base if base is not None else cls()
+    docs = field_docs(cls)
+    values = {}
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        name = f'{prefix}.{f.name}'
+        descriptor = ParameterDescriptor(description=docs.get(f.name, ''), dynamic_typing=True)
+        value = node.declare_parameter(name, getattr(base, f.name), descriptor).value
+        values[f.name] = value
+    return build(cls, values, prefix, base)
+
+
+def declare_value(node, name, default, description):
+    """Declare one plain parameter and return its value, converted like the dataclass fields."""
+    descriptor = ParameterDescriptor(description=description, dynamic_typing=True)
+    value = node.declare_parameter(name, default, descriptor).value
+    return coerce(value, default, name)
+
+
+def declare_scenario(node):
+    """Declare ``scenario.name`` and every other ScenarioParams field; return the params.
+
+    ``scenario.name`` (overtake or oncoming) picks the base scenario; the other
+    ``scenario.*`` parameters override its fields.
+    """
+    name = declare_value(node, 'scenario.name', 'oncoming',
+                         'Base scenario, overtake or oncoming; the other scenario.* '
+                         'parameters override its fields.')
+    return declare_dataclass(node, ScenarioParams, 'scenario', get_scenario(name),
+                             skip=('name',))
