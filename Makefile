@@ -6,9 +6,9 @@ STAMP := $(VENV)/.installed
 PACKAGES := highway_common highway_ros sim_node planner_node controller_node highway_gym decision_node bringup
 PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xml)
 
-.PHONY: setup demo test lint colcon bench reproduce clean
+.PHONY: setup demo test test-core lint colcon bench reproduce clean
 
-## setup: create .venv and install the pinned dependencies and the five packages (idempotent)
+## setup: create .venv and install the pinned dependencies and the eight packages (idempotent)
 setup: $(STAMP)
 
 $(STAMP): requirements.txt requirements-runtime.txt $(PACKAGE_FILES)
@@ -26,6 +26,10 @@ demo: setup
 ## test: the whole test suite (the command CI runs)
 test: setup
 	$(PY) -m pytest
+
+## test-core: the core tests alone: no rclpy, no node, no graph, nothing slow (about a minute)
+test-core: setup
+	$(PY) -m pytest -m "not dds and not slow"
 
 ## lint: ruff (ROS Python style: 99 columns, single quotes, PEP 257)
 lint: setup

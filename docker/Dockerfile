@@ -15,11 +15,14 @@ COPY requirements-runtime.txt /tmp/requirements-runtime.txt
 RUN python3 -m venv --system-site-packages /opt/venv \
     && /opt/venv/bin/pip install --no-cache-dir -r /tmp/requirements-runtime.txt
 
-# The five packages as a colcon workspace.
+# The eight packages as a colcon workspace.
 WORKDIR /ws
+COPY highway_common src/highway_common
+COPY highway_ros src/highway_ros
 COPY sim_node src/sim_node
 COPY planner_node src/planner_node
 COPY controller_node src/controller_node
+COPY highway_gym src/highway_gym
 COPY decision_node src/decision_node
 COPY bringup src/bringup
 RUN . /opt/ros/jazzy/setup.sh \
