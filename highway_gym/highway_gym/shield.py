@@ -63,14 +63,13 @@ from highway_common.world import (
     EGO_X,
     EGO_Y,
     VEH_LENGTH,
-    VEH_VDES,
     VEH_VX,
     VEH_WIDTH,
     VEH_X,
     VEH_Y,
 )
 from planner_node.quintic import PlannerParams, solve_quintic
-from sim_node.idm import IDMParams, idm_accel
+from sim_node.idm import IDMParams, idm_accels
 
 from .actions import ActionCodec
 
@@ -158,6 +157,18 @@ class ShieldParams:
 
 
 @kernel
+def _plan_action(a, d_max, lane_w, x0, y0, dy, ddy, v, planner, out):
+    """Plan target action ``a`` from the ego's state as the decision step does (eqs. 6, 7).
+
+    The target is the centre of lane ``a // d_max``, ``v * (a % d_max + 1)`` metres ahead.
+    Writes the coefficients into ``out`` and returns :func:`solve_quintic`'s
+    ``(length_m, feasible)``.
+    """
+    y_target = (a // d_max + 0.5) * lane_w
+    return solve_quintic(x0, y0, dy, ddy, x0 + v * (a % d_max + 1), y_target, v, planner, out)
+
+
+@kernel
 def _advance(b, t0, ex, ey, ev, el, ew, px0, plen, py0, c, target_y, veh, present, v_max,
              road_w, half_corridor, ctrl, idm, n_steps, dt, long_margin, lat_margin, use_idm,
              x, v, acc):
@@ -168,7 +179,6 @@ def _advance(b, t0, ex, ey, ev, el, ew, px0, plen, py0, c, target_y, veh, presen
     conflict (+inf: none) and the ego's state at the end (or at the conflict).
     """
     n = veh.shape[1]
-    idm_margin = idm[6]
     for i in range(n):
         acc[i] = 0.0
     for k in range(n_steps):
@@ -179,25 +189,7 @@ def _advance(b, t0, ex, ey, ev, el, ew, px0, plen, py0, c, target_y, veh, presen
         # 2. The other cars: IDM behind the nearest same-direction car (the ego included) that
         #    overlaps laterally, as the simulator does; oncoming cars keep their speed.
         if use_idm:
-            for i in range(n):
-                acc[i] = 0.0
-                if not present[b, i] or v[i] < 0.0:
-                    continue
-                yi, wi, li = veh[b, i, VEH_Y], veh[b, i, VEH_WIDTH], veh[b, i, VEH_LENGTH]
-                lead_gap = np.inf
-                v_lead = 0.0
-                if ev >= 0.0 and ex > x[i] and abs(ey - yi) < 0.5 * (ew + wi) + idm_margin:
-                    lead_gap = ex - x[i] - 0.5 * (el + li)
-                    v_lead = ev
-                for j in range(n):
-                    if j == i or not present[b, j] or v[j] < 0.0 or x[j] <= x[i]:
-                        continue
-                    if abs(veh[b, j, VEH_Y] - yi) < 0.5 * (veh[b, j, VEH_WIDTH] + wi) + idm_margin:
-                        g = x[j] - x[i] - 0.5 * (veh[b, j, VEH_LENGTH] + li)
-                        if g < lead_gap:
-                            lead_gap = g
-                            v_lead = v[j]
-                acc[i] = idm_accel(v[i], veh[b, i, VEH_VDES], lead_gap, v_lead, idm)
+            idm_accels(ex, ey, ev, el, ew, x, v, veh[b], present[b], idm, acc)
         # 3. Advance the ego along the path (it stops, it does not reverse) and the cars.
         ev_new = max(ev + a_ego * dt, 0.0)
         ex_new = ex + 0.5 * (ev + ev_new) * dt
@@ -260,9 +252,7 @@ def _first_conflict(b, ex0, ey0, ev0, el, ew, px0, plen, py0, c, target_y, veh, 
         return best
     _, dy, ddy = eval_quintic(ex, px0, plen, py0, c)
     for e in range(keep_action):
-        y_target = (e // d_max + 0.5) * lane_w
-        length, ok = solve_quintic(ex, ey, dy, ddy, ex + ev * (e % d_max + 1), y_target, ev,
-                                   planner, escape)
+        length, ok = _plan_action(e, d_max, lane_w, ex, ey, dy, ddy, ev, planner, escape)
         if not ok:
             continue
         x[:] = x_commit
@@ -315,9 +305,8 @@ def shield_batch(keep_action, d_max, lane_w, road_w, v_max, ego, veh, present, p
         out_conflict_s[b, keep_action] = t_keep
         _, dy, ddy = eval_quintic(ex, px0[b], plen[b], py0[b], pc[b])
         for a in range(keep_action):
-            y_target = (a // d_max + 0.5) * lane_w
-            length, ok = solve_quintic(ex, ey, dy, ddy, ex + ev * (a % d_max + 1), y_target, ev,
-                                       planner_args, coeffs)
+            length, ok = _plan_action(a, d_max, lane_w, ex, ey, dy, ddy, ev, planner_args,
+                                      coeffs)
             if not ok:
                 out_conflict_s[b, a] = -np.inf if mask_infeasible else t_keep
                 continue

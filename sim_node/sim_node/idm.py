@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from highway_common.jit import float_fields, kernel
+from highway_common.world import VEH_LENGTH, VEH_VDES, VEH_WIDTH, VEH_Y
 
 
 @dataclass(frozen=True)
@@ -71,3 +72,37 @@ def idm_accel(v_mps, v_desired_mps, gap_m, v_lead_mps, params):
         s_star = s0 + v * time_gap + v * (v - v_lead_mps) / (2.0 * math.sqrt(a_max * b_comf))
         interaction = (max(s_star, s0) / max(gap_m, 0.1)) ** 2
     return min(max(a_max * (free - interaction), -b_limit), a_max)
+
+
+@kernel
+def idm_accels(ex, ey, ev, el, ew, x, v, veh, present, params, acc):
+    """IDM accelerations [m/s^2] of the cars of one environment, written into ``acc`` (N,).
+
+    ``x`` and ``v`` (N,) are the cars' x [m] and speed [m/s] (the simulator's, or a
+    prediction's); ``veh`` (N, 6) gives their y, width, length and desired speed and
+    ``present`` (N,) which of them exist. Each present same-direction car follows the nearest
+    present same-direction car ahead of it that overlaps it laterally (within
+    ``lateral_margin_m``), the ego included (at x ``ex``, y ``ey``, speed ``ev``, length
+    ``el``, width ``ew``); oncoming and absent cars get 0 (they keep their speed).
+    """
+    n = x.shape[0]
+    margin = params[6]
+    for i in range(n):
+        acc[i] = 0.0
+        if not present[i] or v[i] < 0.0:
+            continue
+        xi, yi, wi, li = x[i], veh[i, VEH_Y], veh[i, VEH_WIDTH], veh[i, VEH_LENGTH]
+        gap = np.inf
+        v_lead = 0.0
+        if ev >= 0.0 and ex > xi and abs(ey - yi) < 0.5 * (ew + wi) + margin:
+            gap = ex - xi - 0.5 * (el + li)
+            v_lead = ev
+        for j in range(n):
+            if j == i or not present[j] or v[j] < 0.0 or x[j] <= xi:
+                continue
+            if abs(veh[j, VEH_Y] - yi) < 0.5 * (veh[j, VEH_WIDTH] + wi) + margin:
+                g = x[j] - xi - 0.5 * (veh[j, VEH_LENGTH] + li)
+                if g < gap:
+                    gap = g
+                    v_lead = v[j]
+        acc[i] = idm_accel(v[i], veh[i, VEH_VDES], gap, v_lead, params)

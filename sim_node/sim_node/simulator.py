@@ -42,7 +42,7 @@ from highway_common.world import (
     WorldState,
 )
 
-from .idm import IDMParams, idm_accel
+from .idm import IDMParams, idm_accels
 from .sampling import check_seed, sample_episode, sampling_args
 
 
@@ -57,33 +57,14 @@ def scenario_kernel_args(params):
 def _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm):
     """Advance environment ``b`` by ``dt`` seconds; return whether the ego collided."""
     n = veh.shape[1]
-    margin = idm[6]
     ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
     el, ew = ego[b, EGO_LENGTH], ego[b, EGO_WIDTH]
     # 1. Accelerations of the other cars from the state at the start of the substep: each
     #    same-direction car follows the nearest same-direction car (the ego included) ahead of
     #    it that overlaps it laterally; oncoming cars keep their speed.
-    acc = np.zeros(n)
-    for i in range(n):
-        if not present[b, i] or veh[b, i, VEH_VX] < 0.0:
-            continue
-        xi, yi, wi, li = veh[b, i, VEH_X], veh[b, i, VEH_Y], veh[b, i, VEH_WIDTH], veh[b, i,
-                                                                                   VEH_LENGTH]
-        gap = np.inf
-        v_lead = 0.0
-        if ev >= 0.0 and ex > xi and abs(ey - yi) < 0.5 * (ew + wi) + margin:
-            gap = ex - xi - 0.5 * (el + li)
-            v_lead = ev
-        for j in range(n):
-            if j == i or not present[b, j] or veh[b, j, VEH_VX] < 0.0:
-                continue
-            xj = veh[b, j, VEH_X]
-            if xj > xi and abs(veh[b, j, VEH_Y] - yi) < 0.5 * (veh[b, j, VEH_WIDTH] + wi) + margin:
-                g = xj - xi - 0.5 * (veh[b, j, VEH_LENGTH] + li)
-                if g < gap:
-                    gap = g
-                    v_lead = veh[b, j, VEH_VX]
-        acc[i] = idm_accel(veh[b, i, VEH_VX], veh[b, i, VEH_VDES], gap, v_lead, idm)
+    acc = np.empty(n)
+    idm_accels(ex, ey, ev, el, ew, veh[b, :, VEH_X], veh[b, :, VEH_VX], veh[b], present[b], idm,
+               acc)
     # 2. The ego: longitudinal from the command (it stops, it does not reverse), lateral from
     #    its path, which it follows exactly.
     ev_new = max(ev + acc_cmd * dt, 0.0)
