@@ -21,7 +21,8 @@ from highway_ros.qos import QOS
 from highway_ros.runtime import main_of
 from highway_ros.ticks import TickInputs, TickSync, answered_before
 
-from .quintic import OsqpQuinticPlanner, PlannerParams, solve_quintic
+from .osqp_planner import OsqpQuinticPlanner
+from .quintic import PlannerParams, solve_quintic
 
 RUNNING = 'running'
 

@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from planner_node.quintic import OsqpQuinticPlanner, PlannerParams, plan_batch
+from planner_node.osqp_planner import OsqpQuinticPlanner
+from planner_node.quintic import PlannerParams, plan_batch
 
 
 def test_aborted_lane_change_stays_in_the_corridor():

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from highway_common.path import QuinticPath
-from planner_node.quintic import OsqpQuinticPlanner, PlannerParams, hessian, plan_batch
+from planner_node.osqp_planner import OsqpQuinticPlanner
+from planner_node.quintic import PlannerParams, hessian, plan_batch
 
 LANE_CENTRES_M = (1.75, 5.25)
 LANE_WIDTH_M = 3.5
