@@ -16,7 +16,6 @@ import time
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path
-import numpy as np
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
@@ -36,6 +35,13 @@ from highway_ros.traffic import STATUS_NAMES, cloud_msg, episode_msg
 
 from .idm import IDMParams
 from .render import filmstrip, label, render_frame, save_png
+from .runs import (
+    MAX_PATH_OFFSET_M,
+    episode_result,
+    path_leaves_road,
+    path_offset_m,
+    summarize,
+)
 from .simulator import HighwaySim
 
 DT_NS = 200_000_000
@@ -44,11 +50,30 @@ DT_NS = 200_000_000
 MAX_ACCEL_MPS2 = 30.0
 """Commands beyond this magnitude are not physical and are rejected [m/s^2]."""
 
-MAX_PATH_OFFSET_M = 0.5
-"""A path must pass this close to the ego's lateral position at its x [m]."""
-
 TEST_SEED_BASE = 2_000_000_000
 """Default seed: the first test seed of ``highway-evaluate``, so runs compare with it."""
+
+PARAMETERS = (
+    ('episodes', 1, 'Episodes to run, then exit (0: run until stopped).'),
+    ('seed', TEST_SEED_BASE, 'Episode i of the run is episode 0 of seed seed + i (the protocol '
+     'of highway-evaluate).'),
+    ('clock_mode', 'lockstep', 'lockstep: wait for the command of each tick; realtime: advance '
+     'on a wall timer.'),
+    ('realtime_factor', 1.0, 'Speed of the realtime mode relative to wall time.'),
+    ('tick_timeout_s', 2.0, 'Lockstep: repeat a tick not answered in this time [s].'),
+    ('start_timeout_s', 60.0, 'Wait at most this long for the graph to connect before the first '
+     'tick [s].'),
+    ('min_subscribers', 3, 'Start once ego/odometry has this many matched subscribers '
+     '(decision, planner, controller).'),
+    ('path_grace_s', 0.05, 'Lockstep: after the command of a tick, wait this long [s, wall] for '
+     'its path, then keep the current path (the planner is down).'),
+    ('publish_markers', True, 'Publish viz/markers every tick.'),
+    ('start_file', '', 'Also wait for this file before the first tick (a recorder creates it '
+     'once it is matched); empty: no.'),
+    ('summary_path', '', 'Write the run summary (JSON) here at the end.'),
+    ('filmstrip_path', '', 'Write a filmstrip PNG of the first episode here.'),
+)
+"""The node's own parameters, (name, default, description); each is kept as an attribute."""
 
 
 class HighwaySimNode(Node):
@@ -59,44 +84,14 @@ class HighwaySimNode(Node):
         # 1. Parameters (docs/interfaces.md; defaults from the core dataclasses).
         self.scenario = declare_scenario(self)
         self.idm = declare_dataclass(self, IDMParams, 'idm')
-        self.episodes = declare_value(self, 'episodes', 1,
-                                      'Episodes to run, then exit (0: run until stopped).')
-        self.seed = declare_value(self, 'seed', TEST_SEED_BASE,
-                                  'Episode i of the run is episode 0 of seed seed + i (the '
-                                  'protocol of highway-evaluate).')
-        self.clock_mode = declare_value(self, 'clock_mode', 'lockstep',
-                                        'lockstep: wait for the command of each tick; '
-                                        'realtime: advance on a wall timer.')
-        self.rate = declare_value(self, 'realtime_factor', 1.0,
-                                  'Speed of the realtime mode relative to wall time.')
-        self.tick_timeout_s = declare_value(self, 'tick_timeout_s', 2.0,
-                                            'Lockstep: repeat a tick not answered in this '
-                                            'time [s].')
-        self.start_timeout_s = declare_value(self, 'start_timeout_s', 60.0,
-                                             'Wait at most this long for the graph to '
-                                             'connect before the first tick [s].')
-        self.min_subscribers = declare_value(self, 'min_subscribers', 3,
-                                             'Start once ego/odometry has this many matched '
-                                             'subscribers (decision, planner, controller).')
-        self.path_grace_s = declare_value(self, 'path_grace_s', 0.05,
-                                          'Lockstep: after the command of a tick, wait this '
-                                          'long [s, wall] for its path, then keep the current '
-                                          'path (the planner is down).')
-        self.publish_markers = declare_value(self, 'publish_markers', True,
-                                             'Publish viz/markers every tick.')
-        self.start_file = declare_value(self, 'start_file', '',
-                                        'Also wait for this file before the first tick (a '
-                                        'recorder creates it once it is matched); empty: no.')
-        self.summary_path = declare_value(self, 'summary_path', '',
-                                          'Write the run summary (JSON) here at the end.')
-        self.filmstrip_path = declare_value(self, 'filmstrip_path', '',
-                                            'Write a filmstrip PNG of the first episode here.')
+        for name, default, description in PARAMETERS:
+            setattr(self, name, declare_value(self, name, default, description))
         if self.clock_mode not in ('lockstep', 'realtime'):
             raise ValueError(f"clock_mode must be 'lockstep' or 'realtime', "
                              f'got {self.clock_mode!r}')
         if self.episodes < 0:
             raise ValueError(f'episodes must be >= 0, got {self.episodes}')
-        if not self.rate > 0 or not self.tick_timeout_s > 0:
+        if not self.realtime_factor > 0 or not self.tick_timeout_s > 0:
             raise ValueError('realtime_factor and tick_timeout_s must be > 0')
 
         # 2. The core: a batch of one environment.
@@ -171,18 +166,20 @@ class HighwaySimNode(Node):
         if self.clock_mode == 'lockstep':
             self.step_timer = self.create_timer(self.tick_timeout_s, self.on_tick_timeout)
         else:
-            self.step_timer = self.create_timer(0.2 / self.rate, self.on_realtime_timer)
+            self.step_timer = self.create_timer(0.2 / self.realtime_factor, self.on_realtime_timer)
 
     # -- inputs -------------------------------------------------------------------------
 
     def on_path(self, msg):
         """Keep the path of a tick (lockstep) or the latest path (real time)."""
+        # 1. Take the path and check that the ego can follow it from where it is.
         try:
             path, end_x, end_y = path_of_msg(msg)
             self.check_path(path)
         except MessageError as exc:
             self.health.reject(exc)
             return
+        # 2. Keep it; in lockstep it may complete the current tick.
         stamp = ns_of_stamp(msg.header.stamp)
         self.first_path_seen = True
         path = (path, (end_x, end_y))
@@ -197,14 +194,9 @@ class HighwaySimNode(Node):
         The ego follows its path exactly, so a path must stay on the road (within half a lane
         of its edges) and pass within ``MAX_PATH_OFFSET_M`` of the ego laterally.
         """
-        s = self.scenario
-        x, y = path.sample(32)
-        ego = self.sim.state.ego[0]
-        low, high = -0.5 * s.lane_width_m, (s.n_lanes + 0.5) * s.lane_width_m
-        if not np.all(np.isfinite(path.coeffs)) or np.any(y < low) or np.any(y > high):
+        if path_leaves_road(path, self.scenario):
             raise MessageError('planning/trajectory: poses[].pose.position.y leave the road')
-        y_ego, _, _ = path.evaluate(np.array([ego[EGO_X]]))
-        if abs(float(np.ravel(y_ego)[0]) - ego[EGO_Y]) > MAX_PATH_OFFSET_M:
+        if path_offset_m(path, self.sim.state.ego[0]) > MAX_PATH_OFFSET_M:
             raise MessageError('planning/trajectory: the path does not pass through the ego '
                                f'(more than {MAX_PATH_OFFSET_M} m away laterally)')
 
@@ -302,17 +294,11 @@ class HighwaySimNode(Node):
 
     def finish_episode(self, status):
         """Record the episode; start the next one or end the run."""
-        st = self.sim.state
-        steps = int(st.step[0])
-        self.results.append({'episode': self.episode, 'seed': self.seed + self.episode,
-                             'status': STATUS_NAMES[status], 'steps': steps,
-                             'mean_speed_mps': self.speed_sum / max(steps, 1),
-                             'x_m': float(st.ego[0, EGO_X]),
-                             'missed_path_steps': self.missed_steps,
-                             'final_ego': st.ego[0].tolist(),
-                             'final_vehicles': st.vehicles[0].tolist()})
-        self.get_logger().info(f'episode {self.episode}: {STATUS_NAMES[status]} after {steps} '
-                               f'steps')
+        result = episode_result(self.episode, self.seed + self.episode, STATUS_NAMES[status],
+                                self.sim.state, self.speed_sum, self.missed_steps)
+        self.results.append(result)
+        self.get_logger().info(f"episode {self.episode}: {result['status']} after "
+                               f"{result['steps']} steps")
         if self.frames:
             path = pathlib.Path(self.filmstrip_path)
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -375,30 +361,12 @@ class HighwaySimNode(Node):
             f"{summary['collision_pct']:.0f} % collisions, real-time factor "
             f"{summary['realtime_factor']:.1f}")
         # Give the last tick's messages a moment to leave before the node goes away.
-        self.step_timer.cancel() if self.step_timer is not None else None
+        if self.step_timer is not None:
+            self.step_timer.cancel()
         self.create_timer(0.2, self._set_done)
 
     def _set_done(self):
         self.done = True
-
-
-def summarize(results, wall_s, sim_s, latencies_s):
-    """Run summary: counts and percentages of the episodes, speed, real-time factor."""
-    n = len(results)
-
-    def pct(status):
-        return 100.0 * sum(r['status'] == status for r in results) / max(n, 1)
-
-    lat = np.asarray(latencies_s) * 1e3
-    return {'episodes': n, 'completion_pct': pct('completed'),
-            'collision_pct': pct('collision') + pct('off_road'), 'timeout_pct': pct('timeout'),
-            'mean_speed_mps': float(np.mean([r['mean_speed_mps'] for r in results])) if n
-            else 0.0,
-            'wall_s': wall_s, 'sim_s': sim_s,
-            'realtime_factor': sim_s / wall_s if wall_s > 0 else float('inf'),
-            'tick_latency_ms': {'p50': float(np.percentile(lat, 50)) if lat.size else None,
-                                'p99': float(np.percentile(lat, 99)) if lat.size else None},
-            'results': results}
 
 
 def main(args=None):

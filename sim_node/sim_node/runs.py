@@ -1,0 +1,62 @@
+"""The simulator node's run without ROS: the paths it accepts, its episode records, its summary.
+
+The node (``highway_sim_node``) converts messages and keeps the clock; what it decides about a
+path from the planner, what it records at the end of an episode and the summary it writes at
+the end of the run are these functions of plain values.
+"""
+
+import numpy as np
+
+from highway_common.world import EGO_X, EGO_Y
+
+MAX_PATH_OFFSET_M = 0.5
+"""A path must pass this close to the ego's lateral position at its x [m]."""
+
+
+def path_leaves_road(path, params):
+    """Whether a path (batch of one) is not finite or leaves the road somewhere.
+
+    The ego follows its path exactly, so a path must stay within half a lane of the road's
+    edges (``params`` is the ``ScenarioParams``) at 32 samples along it.
+    """
+    _, y = path.sample(32)
+    low, high = -0.5 * params.lane_width_m, (params.n_lanes + 0.5) * params.lane_width_m
+    return not np.all(np.isfinite(path.coeffs)) or np.any(y < low) or np.any(y > high)
+
+
+def path_offset_m(path, ego):
+    """Lateral distance [m] of a path (batch of one) from the ego (a row of ``WorldState.ego``)."""
+    y_ego, _, _ = path.evaluate(np.array([ego[EGO_X]]))
+    return abs(float(np.ravel(y_ego)[0]) - ego[EGO_Y])
+
+
+def episode_result(episode, seed, status_name, state, speed_sum, missed_steps):
+    """The record of a finished episode of environment 0 of ``state`` (a ``WorldState``).
+
+    ``speed_sum`` is the sum of the ego's speed over the steps [m/s]; ``missed_steps`` the
+    steps that had no path from the planner.
+    """
+    steps = int(state.step[0])
+    return {'episode': episode, 'seed': seed, 'status': status_name, 'steps': steps,
+            'mean_speed_mps': speed_sum / max(steps, 1), 'x_m': float(state.ego[0, EGO_X]),
+            'missed_path_steps': missed_steps, 'final_ego': state.ego[0].tolist(),
+            'final_vehicles': state.vehicles[0].tolist()}
+
+
+def summarize(results, wall_s, sim_s, latencies_s):
+    """Run summary: counts and percentages of the episodes, speed, real-time factor."""
+    n = len(results)
+
+    def pct(status):
+        return 100.0 * sum(r['status'] == status for r in results) / max(n, 1)
+
+    lat = np.asarray(latencies_s) * 1e3
+    return {'episodes': n, 'completion_pct': pct('completed'),
+            'collision_pct': pct('collision') + pct('off_road'), 'timeout_pct': pct('timeout'),
+            'mean_speed_mps': float(np.mean([r['mean_speed_mps'] for r in results])) if n
+            else 0.0,
+            'wall_s': wall_s, 'sim_s': sim_s,
+            'realtime_factor': sim_s / wall_s if wall_s > 0 else float('inf'),
+            'tick_latency_ms': {'p50': float(np.percentile(lat, 50)) if lat.size else None,
+                                'p99': float(np.percentile(lat, 99)) if lat.size else None},
+            'results': results}
