@@ -5,6 +5,7 @@ from raises :class:`MessageError`, whose text names the field. Frames follow REP
 ``map`` (x along the road, y lateral), the ego's twist in ``base_link``.
 """
 
+from dataclasses import dataclass
 import functools
 import math
 
@@ -22,6 +23,54 @@ EGO_FRAME = 'base_link'
 
 class MessageError(ValueError):
     """A message that the node must not compute anything from; the text names the field."""
+
+
+@dataclass(frozen=True)
+class MessageBounds:
+    """Plausibility bounds of the world messages (``docs/interfaces.md``): beyond, rejected.
+
+    Finite is not enough: a position of 1e300 m is finite and turns every observation and
+    Q-value into NaN. The bounds are far from anything a highway run produces, so that no
+    genuine message is ever refused.
+    """
+
+    road_width_m: float = 7.0
+    """Width of the road [m] (n_lanes * lane_width_m of the scenario)."""
+
+    lateral_margin_m: float = 10.0
+    """How far beside the road a position may lie [m]."""
+
+    max_abs_x_m: float = 1.0e6
+    """Largest |x| of any position [m] (the road is straight; runs are tens of km at most)."""
+
+    max_speed_mps: float = 100.0
+    """Largest |speed| of any vehicle [m/s] (360 km/h)."""
+
+    max_vehicle_length_m: float = 30.0
+    """Largest vehicle length [m]."""
+
+    max_vehicle_width_m: float = 5.0
+    """Largest vehicle width [m]."""
+
+    @classmethod
+    def for_scenario(cls, scenario):
+        """The bounds of a :class:`~highway_common.scenarios.ScenarioParams`' road."""
+        return cls(road_width_m=float(scenario.road_width_m))
+
+    def check_position(self, x, y, field):
+        """Raise MessageError naming ``field`` unless (x, y) [m] is plausible."""
+        if abs(x) > self.max_abs_x_m:
+            raise MessageError(f'{field}.x is implausible ({x:g} m; |x| <= '
+                               f'{self.max_abs_x_m:g} m)')
+        if not -self.lateral_margin_m <= y <= self.road_width_m + self.lateral_margin_m:
+            raise MessageError(f'{field}.y is implausible ({y:g} m; the road is 0 to '
+                               f'{self.road_width_m:g} m wide)')
+
+    def check_speed(self, v, field):
+        """Raise MessageError naming ``field`` unless |v| [m/s] is plausible."""
+        if abs(v) > self.max_speed_mps:
+            raise MessageError(f'{field} is implausible ({v:g} m/s; |v| <= '
+                               f'{self.max_speed_mps:g} m/s)')
 
 
 def _finite(value, field):
@@ -54,8 +103,11 @@ def odometry_msg(stamp_ns, x_m, y_m, vx_mps, vy_mps):
     return msg
 
 
-def ego_of_odometry(msg):
-    """Return (x, y, vx, vy) in ``map`` of an ego odometry message, validated."""
+def ego_of_odometry(msg, bounds=None):
+    """Return (x, y, vx, vy) in ``map`` of an ego odometry message, validated.
+
+    With ``bounds`` (a :class:`MessageBounds`) the position and speed must be plausible too.
+    """
     check_frame(msg.header, MAP_FRAME, 'ego/odometry')
     if msg.child_frame_id != EGO_FRAME:
         raise MessageError(f'ego/odometry: child_frame_id is {msg.child_frame_id!r}, '
@@ -71,6 +123,9 @@ def ego_of_odometry(msg):
     c, s = (qw * qw - qz * qz) / norm, 2.0 * qw * qz / norm
     vbx = _finite(v.x, 'ego/odometry: twist.linear.x')
     vby = _finite(v.y, 'ego/odometry: twist.linear.y')
+    if bounds is not None:
+        bounds.check_position(x, y, 'ego/odometry: pose.position')
+        bounds.check_speed(math.hypot(vbx, vby), 'ego/odometry: twist.linear')
     return x, y, c * vbx - s * vby, s * vbx + c * vby
 
 

@@ -8,7 +8,9 @@ class Health:
 
     Counts the ticks handled and the messages rejected (with the last reason), and carries a
     level and a message set by the node (for example a watchdog's fallback). The timer runs
-    on the steady clock, so the report comes even when sim time stands still.
+    on the steady clock, so the report comes even when sim time stands still, and every
+    node stamps its report with the system (wall) clock: diagnostics describe the processes,
+    not the simulated world, and a report before the first ``/clock`` has a real stamp too.
     """
 
     def __init__(self, node, period_s=1.0):
@@ -22,6 +24,7 @@ class Health:
         self.message = 'ok'
         self.values = {}
         self._array = DiagnosticArray
+        self._wall = Clock(clock_type=ClockType.SYSTEM_TIME)
         self.pub = node.create_publisher(DiagnosticArray, '/diagnostics', QOS)
         node.create_timer(period_s, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -30,6 +33,11 @@ class Health:
         self.rejected += 1
         self.last_reject = str(reason)
         self.node.get_logger().warn(f'rejected: {reason}', throttle_duration_sec=1.0)
+
+    def count(self, key, reason):
+        """Count an event under ``values[key]`` (not a rejection) and log it, throttled."""
+        self.values[key] = self.values.get(key, 0) + 1
+        self.node.get_logger().warn(f'{key}: {reason}', throttle_duration_sec=1.0)
 
     def set(self, level, message):
         """Set the reported level (0 OK, 1 WARN, 2 ERROR) and message."""
@@ -45,7 +53,7 @@ class Health:
                                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 
     def publish(self):
-        """Publish the status (steady-clock timer callback)."""
+        """Publish the status (steady-clock timer callback), stamped with the wall clock."""
         msg = self._array(status=[self.status()])
-        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.header.stamp = self._wall.now().to_msg()
         self.pub.publish(msg)

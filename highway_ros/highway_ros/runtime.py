@@ -1,10 +1,12 @@
 """How a node process runs: its environment, its executor and the Jazzy ``main()`` idiom."""
 
 import os
+import signal
 import sys
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
 
 def default_environment():
@@ -28,44 +30,63 @@ def make_executor():
     return SingleThreadedExecutor()
 
 
+class _StopRequest:
+    """SIGINT/SIGTERM as a request that the spin loop answers between callbacks.
+
+    rclpy's own handlers shut the context down at once, in the middle of whatever callback
+    runs (a timer that publishes then raises "publisher's context is invalid", and the
+    executor's wait fails with a conversion error). Here a signal only sets a flag; the loop
+    stops after the callback in progress and the node is destroyed in order.
+    """
+
+    def __init__(self):
+        self.requested = False
+
+    def __call__(self, signum, frame):
+        self.requested = True
+
+    def install(self):
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, self)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main_of(node_class, args=None):
     """The Jazzy ``main()`` idiom: init, spin until Ctrl-C or the node is done, clean up.
 
     A node signals the end of its work by setting ``node.done`` (and ``node.exit_code``). A
     parameter error (ValueError while constructing the node) is printed as one line and the
-    process exits with status 2. An error raised by a callback after SIGINT or SIGTERM shut
-    the context down (a publisher whose context is gone) is part of the shutdown, not a failure.
+    process exits with status 2. SIGINT and SIGTERM end the process with status 0 in every
+    state: while the node is built (numba may be compiling), while it waits for messages
+    that do not come, or in the middle of a tick (the loop stops after that callback).
     """
     default_environment()
-    rclpy.init(args=args if args is not None else sys.argv)
+    signal.signal(signal.SIGTERM, _interrupt)       # like Ctrl-C while the node is built
+    rclpy.init(args=args if args is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = node_class()
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except KeyboardInterrupt:
         rclpy.try_shutdown()
         return 0
-    except Exception as exc:
-        if not rclpy.ok():              # SIGINT while the node was being built
-            rclpy.try_shutdown()
-            return 0
-        if not isinstance(exc, ValueError):
-            raise
+    except ValueError as exc:
         print(f'{node_class.__name__}: {exc}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    stop = _StopRequest()
+    stop.install()
     executor = make_executor()
-    status = 0
     try:
         executor.add_node(node)
-        while rclpy.ok() and not getattr(node, 'done', False):
+        while not stop.requested and rclpy.ok() and not getattr(node, 'done', False):
             executor.spin_once(timeout_sec=0.1)
-        status = getattr(node, 'exit_code', 0)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
+        return 0 if stop.requested else getattr(node, 'exit_code', 0)
+    except ExternalShutdownException:
+        return 0
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
-    return status

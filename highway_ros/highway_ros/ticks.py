@@ -1,15 +1,69 @@
-"""Tick sync: the messages of one tick, matched across topics by exact stamp."""
+"""Tick acceptance and tick sync: which messages a node takes, and how a tick's are matched.
 
+The rule (``docs/interfaces.md``, "Tick acceptance"): a message is validated, and its stamp
+checked, when it arrives, and only a valid message with an acceptable stamp is ever stored.
+A stamp is acceptable when it lies on the tick grid (a whole multiple of the decision step)
+and inside the window around the current tick: from ``behind_ticks`` ticks before the latest
+``/clock`` to ``ahead_ticks`` after it (the messages of tick k may overtake ``/clock`` k on
+their way). So no publisher can fill a node's buffers, move its last-answered stamp into the
+future or make it ignore the genuine ticks: whatever it sends is rejected and counted on
+``/diagnostics``, or lies in the window that the genuine graph fills as well. Where two valid
+messages of one topic carry the same stamp, the first one received is kept and the second is
+counted as a duplicate (unless it is the same message again: the lockstep simulator repeats a
+tick it got no answer to).
+"""
+
+from .conversions import MessageError
 from .stamps import ns_of_stamp
+
+
+class TickWindow:
+    """The stamps a node accepts now: on the tick grid, near the latest ``/clock``.
+
+    ``clock_ns`` is a function that returns the node's sim time [ns] (the latest ``/clock``,
+    0 before the first); ``None`` (a node without sim time) checks the grid only.
+    """
+
+    def __init__(self, dt_ns, clock_ns=None, ahead_ticks=1, behind_ticks=2):
+        """Accept stamps k * dt_ns within [now - behind, now + ahead] ticks."""
+        if dt_ns <= 0 or ahead_ticks < 1 or behind_ticks < 0:
+            raise ValueError('TickWindow needs dt_ns > 0, ahead_ticks >= 1, behind_ticks >= 0')
+        self.dt_ns = int(dt_ns)
+        self.clock_ns = clock_ns
+        self.ahead_ticks = int(ahead_ticks)
+        self.behind_ticks = int(behind_ticks)
+
+    @property
+    def capacity(self):
+        """How many distinct stamps the window can hold at once."""
+        return self.ahead_ticks + self.behind_ticks + 1
+
+    def bounds(self):
+        """(lowest, highest) acceptable stamp now [ns]; None where unbounded."""
+        if self.clock_ns is None:
+            return None, None
+        now = self.clock_ns() // self.dt_ns * self.dt_ns
+        return now - self.behind_ticks * self.dt_ns, now + self.ahead_ticks * self.dt_ns
+
+    def check(self, topic, stamp_ns):
+        """Raise MessageError naming ``topic`` unless ``stamp_ns`` is acceptable now."""
+        if stamp_ns % self.dt_ns:
+            raise MessageError(f'{topic}: stamp {stamp_ns} ns is not on the tick grid '
+                               f'(multiples of {self.dt_ns} ns)')
+        low, high = self.bounds()
+        if low is not None and not low <= stamp_ns <= high:
+            raise MessageError(f'{topic}: stamp {stamp_ns} ns is outside the accepted window '
+                               f'[{low}, {high}] ns around the current tick')
 
 
 class TickSync:
     """Match the messages of one tick across topics by exact stamp (like ExactTime sync).
 
-    ``add`` returns ``{topic: message}`` once every topic has a message with the stamp just
-    added, else None. Complete ticks and anything older are forgotten, so a tick that is sent
-    again (the lockstep simulator repeats a tick after a timeout) completes again and the node
-    can answer it with its cached output.
+    ``add`` returns ``{topic: value}`` once every topic has a value with the stamp just added,
+    else None. Complete ticks and anything older are forgotten, so a tick that is sent again
+    (the lockstep simulator repeats a tick after a timeout) completes again and the node can
+    answer it with its cached output. At most ``depth`` stamps are kept per topic (the
+    window's capacity, so that a genuine tick is never evicted by anything acceptable).
     """
 
     def __init__(self, topics, depth=8):
@@ -17,10 +71,18 @@ class TickSync:
         self.depth = depth
         self._pending = {t: {} for t in self.topics}
 
-    def add(self, topic, stamp_ns, msg):
-        """Store ``msg``; return the complete set of tick ``stamp_ns`` if it is complete."""
+    def add(self, topic, stamp_ns, value, same=None):
+        """Store ``value``; return the complete set of tick ``stamp_ns`` if it is complete.
+
+        A second value for a (topic, stamp) already held is not stored: if ``same(old, new)``
+        says it is the same message, the tick is checked again as if it had come anew (a
+        repeated tick); otherwise ``add`` raises :class:`DuplicateStamp`.
+        """
         pending = self._pending[topic]
-        pending[stamp_ns] = msg
+        if stamp_ns in pending and not (same is not None and same(pending[stamp_ns], value)):
+            raise DuplicateStamp(f'{topic}: a second, different message stamped {stamp_ns} ns '
+                                 'was ignored (the first one received is kept)')
+        pending.setdefault(stamp_ns, value)
         if len(pending) > self.depth:
             del pending[min(pending)]
         if not all(stamp_ns in self._pending[t] for t in self.topics):
@@ -35,6 +97,10 @@ class TickSync:
         """Forget everything pending."""
         for pending in self._pending.values():
             pending.clear()
+
+
+class DuplicateStamp(MessageError):
+    """A second, different message of one topic and stamp (the first one is kept)."""
 
 
 def answered_before(node, stamp, publisher):
@@ -55,21 +121,52 @@ def answered_before(node, stamp, publisher):
 class TickInputs:
     """Mixin of the nodes that act once a tick's messages are all in (matched by stamp).
 
-    The node provides ``self.sync`` (a :class:`TickSync`), ``self.health`` (a
-    :class:`Health`) and ``on_tick(stamp_ns, {topic: message})``.
+    The node provides ``self.sync`` (a :class:`TickSync`), ``self.window`` (a
+    :class:`TickWindow`), ``self.health`` (a :class:`~highway_ros.health.Health`),
+    ``self.decoders`` ({topic: function(msg) -> value, raising MessageError naming the field})
+    and ``on_tick(stamp_ns, {topic: value})``. Every message is checked and decoded when it
+    arrives; what fails is counted as rejected and never stored.
     """
 
     def on_episode(self, msg):
         """sim/episode has no header: its stamp is a value."""
         stamp = next((kv.value for kv in msg.values if kv.key == 'stamp_ns'), None)
         try:
-            self.on_msg('episode', msg, int(stamp))
+            stamp = int(stamp)
         except (TypeError, ValueError):
             self.health.reject('sim/episode: no integer stamp_ns value')
+            return
+        self.on_msg('episode', msg, stamp)
 
     def on_msg(self, topic, msg, stamp):
-        """Collect a tick's message; call ``on_tick`` when the tick is complete."""
+        """Check, decode and collect a tick's message; call ``on_tick`` when it is complete."""
         stamp = stamp if isinstance(stamp, int) else ns_of_stamp(stamp)
-        tick = self.sync.add(topic, stamp, msg)
+        try:
+            if getattr(self, 'window', None) is not None:   # TODO(integration): required
+                self.window.check(topic, stamp)
+            decode = getattr(self, 'decoders', {}).get(topic)
+            value = msg if decode is None else decode(msg)
+            tick = self.sync.add(topic, stamp, value, same=_same_value)
+        except DuplicateStamp as exc:
+            self.health.count('duplicates', exc)
+            return
+        except MessageError as exc:
+            self.health.reject(exc)
+            return
         if tick is not None:
             self.on_tick(stamp, tick)
+
+
+def _same_value(old, new):
+    """Whether two decoded values are equal (numbers, tuples, dicts and numpy arrays)."""
+    import numpy as np
+    if isinstance(old, (tuple, list)) and isinstance(new, (tuple, list)):
+        return len(old) == len(new) and all(_same_value(a, b) for a, b in zip(old, new))
+    if isinstance(old, dict) and isinstance(new, dict):
+        return old.keys() == new.keys() and all(_same_value(old[k], new[k]) for k in old)
+    if isinstance(old, np.ndarray) or isinstance(new, np.ndarray):
+        return np.array_equal(old, new)
+    try:
+        return bool(old == new)
+    except (TypeError, ValueError):
+        return False

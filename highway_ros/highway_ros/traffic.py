@@ -5,6 +5,8 @@ The formats are fixed in ``docs/interfaces.md``. The decision and controller nod
 with :func:`world_of`, so that they run the same observation and controller code as training.
 """
 
+import math
+
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
@@ -70,55 +72,25 @@ def cloud_msg(stamp_ns, vehicles, present):
     return msg
 
 
-def vehicles_of_cloud(msg, n_slots):
+def vehicles_of_cloud(msg, n_slots, bounds=None):
     """Return (vehicles (N, 6), present (N,)) of a ``traffic/objects`` cloud, validated.
 
     Raises MessageError naming the field for a wrong frame, missing or non-float64 fields,
-    sizes that do not add up, non-finite values, ids that are not slot numbers 0..N-1 or that
-    repeat.
+    sizes that do not add up (``row_step`` included), more points than ``n_slots`` (checked
+    before the data is read: a cloud of 10^5 points costs nothing), non-finite values, ids
+    that are not slot numbers 0..N-1 or that repeat, and, with ``bounds`` (a
+    :class:`~highway_ros.conversions.MessageBounds`), implausible positions, speeds or sizes.
     """
-    check_frame(msg.header, MAP_FRAME, 'traffic/objects')
-    if msg.is_bigendian:
-        raise MessageError('traffic/objects: is_bigendian must be false')
-    offsets = {}
-    for field in msg.fields:
-        if field.name in REQUIRED_FIELDS:
-            if field.datatype != PointField.FLOAT64 or field.count != 1:
-                raise MessageError(f'traffic/objects: field {field.name!r} must be one FLOAT64')
-            offsets[field.name] = field.offset
-    missing = [name for name in REQUIRED_FIELDS if name not in offsets]
-    if missing:
-        raise MessageError(f'traffic/objects: fields {missing} are missing')
-    count = msg.width * msg.height
-    step = msg.point_step
-    if step < 8 or max(offsets.values()) + 8 > step:
-        raise MessageError(f'traffic/objects: point_step {step} is too small for the fields')
-    if msg.height > 1 and msg.row_step != step * msg.width:
-        raise MessageError('traffic/objects: row_step does not equal point_step * width')
-    data = bytes(msg.data)
-    if len(data) != count * step:
-        raise MessageError(f'traffic/objects: data has {len(data)} bytes, expected '
-                           f'{count} points x {step}')
-    if count > n_slots:
-        raise MessageError(f'traffic/objects: {count} points, at most {n_slots} vehicles')
-    raw = np.frombuffer(data, dtype=np.uint8).reshape(count, step)
+    offsets, count = _cloud_layout(msg, n_slots)
+    raw = np.frombuffer(msg.data, dtype=np.uint8).reshape(count, msg.point_step)
 
     def column(name):
         off = offsets[name]
         return raw[:, off:off + 8].copy().view('<f8')[:, 0]
 
     cols = {name: column(name) for name in REQUIRED_FIELDS}
-    for name, values in cols.items():
-        if not np.all(np.isfinite(values)):
-            raise MessageError(f'traffic/objects: field {name!r} has non-finite values')
-    ids = cols['id']
-    if np.any(ids != np.round(ids)) or np.any(ids < 0) or np.any(ids >= n_slots):
-        raise MessageError(f"traffic/objects: field 'id' must hold slot numbers 0..{n_slots - 1}")
-    slots = ids.astype(np.int64)
-    if len(np.unique(slots)) != len(slots):
-        raise MessageError("traffic/objects: field 'id' repeats a vehicle id")
-    if np.any(cols['length'] <= 0) or np.any(cols['width'] <= 0):
-        raise MessageError('traffic/objects: fields length and width must be > 0')
+    _check_columns(cols, n_slots, bounds)
+    slots = cols['id'].astype(np.int64)
     vehicles = np.zeros((n_slots, 6))
     present = np.zeros(n_slots, dtype=bool)
     vehicles[slots, VEH_X] = cols['x']
@@ -129,6 +101,60 @@ def vehicles_of_cloud(msg, n_slots):
     vehicles[slots, VEH_WIDTH] = cols['width']
     present[slots] = True
     return vehicles, present
+
+
+def _cloud_layout(msg, n_slots):
+    """({field: byte offset}, number of points) of a cloud whose sizes add up, or raise."""
+    check_frame(msg.header, MAP_FRAME, 'traffic/objects')
+    if msg.is_bigendian:
+        raise MessageError('traffic/objects: is_bigendian must be false')
+    count = msg.width * msg.height
+    if count > n_slots:
+        raise MessageError(f'traffic/objects: {count} points, at most {n_slots} vehicles')
+    offsets = {}
+    for field in msg.fields:
+        if field.name in REQUIRED_FIELDS:
+            if field.datatype != PointField.FLOAT64 or field.count != 1:
+                raise MessageError(f'traffic/objects: field {field.name!r} must be one FLOAT64')
+            offsets[field.name] = field.offset
+    missing = [name for name in REQUIRED_FIELDS if name not in offsets]
+    if missing:
+        raise MessageError(f'traffic/objects: fields {missing} are missing')
+    step = msg.point_step
+    if step < 8 or max(offsets.values()) + 8 > step:
+        raise MessageError(f'traffic/objects: point_step {step} is too small for the fields')
+    if msg.row_step != step * msg.width:
+        raise MessageError(f'traffic/objects: row_step {msg.row_step} does not equal '
+                           f'point_step * width ({step} * {msg.width})')
+    if len(msg.data) != count * step:
+        raise MessageError(f'traffic/objects: data has {len(msg.data)} bytes, expected '
+                           f'{count} points x {step}')
+    return offsets, count
+
+
+def _check_columns(cols, n_slots, bounds):
+    """Raise MessageError naming the field unless the decoded columns make a world."""
+    for name, values in cols.items():
+        if not np.all(np.isfinite(values)):
+            raise MessageError(f'traffic/objects: field {name!r} has non-finite values')
+    ids = cols['id']
+    if np.any(ids != np.round(ids)) or np.any(ids < 0) or np.any(ids >= n_slots):
+        raise MessageError(f"traffic/objects: field 'id' must hold slot numbers 0..{n_slots - 1}")
+    if len(np.unique(ids)) != len(ids):
+        raise MessageError("traffic/objects: field 'id' repeats a vehicle id")
+    if np.any(cols['length'] <= 0) or np.any(cols['width'] <= 0):
+        raise MessageError('traffic/objects: fields length and width must be > 0')
+    if bounds is None:
+        return
+    for k in range(len(ids)):
+        bounds.check_position(cols['x'][k], cols['y'][k], f'traffic/objects: point {k}')
+        bounds.check_speed(math.hypot(cols['vx'][k], cols['vy'][k]),
+                           f'traffic/objects: point {k} (vx, vy)')
+    if (np.any(cols['length'] > bounds.max_vehicle_length_m)
+            or np.any(cols['width'] > bounds.max_vehicle_width_m)):
+        limit = f'{bounds.max_vehicle_length_m:g} m x {bounds.max_vehicle_width_m:g} m'
+        raise MessageError(f'traffic/objects: fields length/width are implausible (at most '
+                           f'{limit})')
 
 
 def world_of(ego, vehicles, present, target_xy, length_m, width_m, step=0):
