@@ -1,6 +1,12 @@
 """A node's health on ``/diagnostics``: ticks handled, messages rejected, level and message."""
 
+import re
+
 from .qos import QOS
+
+MAX_LOGGED_KINDS = 200
+"""Distinct kinds of rejection logged unthrottled (bounded: a publisher may invent kinds)."""
+_NUMBERS = re.compile(r'[-+]?(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?|nan|inf', re.I)
 
 
 class Health:
@@ -23,16 +29,27 @@ class Health:
         self.level = 0
         self.message = 'ok'
         self.values = {}
+        self._kinds = set()
         self._array = DiagnosticArray
         self._wall = Clock(clock_type=ClockType.SYSTEM_TIME)
         self.pub = node.create_publisher(DiagnosticArray, '/diagnostics', QOS)
         node.create_timer(period_s, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def reject(self, reason):
-        """Count a rejected message and log the reason, throttled."""
+        """Count a rejected message and log the reason.
+
+        The first rejection of each kind (the reason with its numbers taken out) is logged at
+        once, so that every kind of bad input leaves a line naming its field; repeats of a
+        kind are logged at most once a second.
+        """
         self.rejected += 1
         self.last_reject = str(reason)
-        self.node.get_logger().warn(f'rejected: {reason}', throttle_duration_sec=1.0)
+        kind = _NUMBERS.sub('#', self.last_reject)
+        if kind not in self._kinds and len(self._kinds) < MAX_LOGGED_KINDS:
+            self._kinds.add(kind)
+            self.node.get_logger().warn(f'rejected: {reason}')
+        else:
+            self.node.get_logger().warn(f'rejected: {reason}', throttle_duration_sec=1.0)
 
     def count(self, key, reason):
         """Count an event under ``values[key]`` (not a rejection) and log it, throttled."""

@@ -95,6 +95,10 @@ def _bound_u(length_m, v_mps, params):
     return scale * params.lat_accel_max_mps2 * length_m**2 / v_safe**2
 
 
+OSQP_RHO = 0.1
+"""OSQP's initial step size (its default), set again before every solve."""
+
+
 class OsqpQuinticPlanner:
     """The quintic QP solved with OSQP, built once and updated per call (one problem)."""
 
@@ -116,8 +120,9 @@ class OsqpQuinticPlanner:
         a = sparse.csc_matrix(a_dense @ self._basis)
         n_rows = a_dense.shape[0]
         self._solver = osqp.OSQP()
+        self._zero_x, self._zero_y = np.zeros(N_COEFFS), np.zeros(n_rows)
         self._solver.setup(
-            P=p, q=np.zeros(N_COEFFS), A=a, l=-np.ones(n_rows), u=np.ones(n_rows),
+            P=p, q=np.zeros(N_COEFFS), A=a, l=-np.ones(n_rows), u=np.ones(n_rows), rho=OSQP_RHO,
             eps_abs=params.osqp_eps_abs, eps_rel=params.osqp_eps_rel,
             max_iter=params.osqp_max_iter, polishing=params.osqp_polish, verbose=False)
 
@@ -150,6 +155,12 @@ class OsqpQuinticPlanner:
         upper = np.concatenate([b_eq, np.full(k, u_bound), np.full(k - 2, q_hi)])
 
         start = time.perf_counter()
+        # Start every solve as a fresh solver would: OSQP adapts rho while it solves and warm
+        # starts from the last solution, and a solver that kept both across replans ran a few
+        # feasible problems to max_iter (2 of 5,000 driven replans; tests/planner/
+        # test_osqp_reuse.py). Resetting costs about 30 us a solve, far less than a new setup.
+        self._solver.warm_start(x=self._zero_x, y=self._zero_y)
+        self._solver.update_settings(rho=OSQP_RHO)
         self._solver.update(l=lower, u=upper)
         # Statuses are handled below, so OSQP must not raise on infeasibility.
         res = self._solver.solve(raise_error=False)
