@@ -71,8 +71,36 @@ class DqnPolicyNode(TickInputs, Node):
         self.stale_ticks = declare_value(self, 'stale_after_ticks', 2,
                                          'An observation older than this many ticks of sim '
                                          'time is stale: no new target from it.')
-        policy_name = policy_name or best_shipped(self.scenario.name,
-                                                  shield=self.shield_params.enabled)
+        # 2. The core: the policy and its observation, the action codec, the shield.
+        self.setup_policy(policy_name or best_shipped(self.scenario.name,
+                                                      shield=self.shield_params.enabled), d_max)
+        self.warm_up()
+        self.get_logger().info('safety shield ' + ('on' if self.shield else 'off'))
+        # 3. State (the last answer, for a repeated tick).
+        self.last_stamp = -1
+        self.last_msg = None
+        self.use_sim_time = self.get_parameter('use_sim_time').value
+        self.paths = {}                # stamp -> (path, end point) of planning/trajectory
+        self.pending = None            # (stamp, tick) waiting for the previous tick's path
+        self.wait_timer = None
+        self.masked = 0
+        self.health = Health(self)
+        # 4. Topics.
+        self.sync = TickSync(('odometry', 'objects', 'episode'))
+        self.pub_target = self.create_publisher(PointStamped, 'decision/target', QOS)
+        self.create_subscription(Odometry, 'ego/odometry',
+                                 lambda m: self.on_msg('odometry', m, m.header.stamp), QOS)
+        self.create_subscription(PointCloud2, 'traffic/objects',
+                                 lambda m: self.on_msg('objects', m, m.header.stamp), QOS)
+        self.create_subscription(DiagnosticStatus, 'sim/episode', self.on_episode, QOS)
+        if self.shield is not None:
+            self.create_subscription(Path, 'planning/trajectory', self.on_path, QOS)
+
+    def setup_policy(self, policy_name, d_max):
+        """Load the policy; declare its observation's parameters; build the codec and shield.
+
+        Raises ValueError when the policy cannot be loaded or does not fit the scenario.
+        """
         torch.set_num_threads(1)          # one small forward pass per tick
         try:
             self.policy, _, kind = load_policy(policy_name)
@@ -96,33 +124,16 @@ class DqnPolicyNode(TickInputs, Node):
         order = ', oncoming cars listed last' if self.obs_params.oncoming_last else ''
         self.get_logger().info(f'policy {policy_name} ({self.obs_params.kind} observation'
                                f'{order})')
-        s = self.scenario                            # compile (load) the kernels before a tick
+
+    def warm_up(self):
+        """Run the policy and the shield once, so that no tick waits for numba or torch."""
+        s = self.scenario
         world = world_of((0.0, 1.75, 30.0, 0.0), np.zeros((s.n_vehicles, 6)),
                          np.zeros(s.n_vehicles, bool), (1.0, 1.75), s.vehicle_length_m,
                          s.vehicle_width_m)
         self.policy.act(observe(world, self.obs_params, s.n_lanes, s.lane_width_m, s.ego_lane))
         if self.shield is not None:
             self.shield.mask(world, QuinticPath.straight(0.0, 1.75))
-        self.get_logger().info('safety shield ' + ('on' if self.shield else 'off'))
-        # 2. State (the last answer, for a repeated tick).
-        self.last_stamp = -1
-        self.last_msg = None
-        self.use_sim_time = self.get_parameter('use_sim_time').value
-        self.paths = {}                # stamp -> (path, end point) of planning/trajectory
-        self.pending = None            # (stamp, tick) waiting for the previous tick's path
-        self.wait_timer = None
-        self.masked = 0
-        self.health = Health(self)
-        # 3. Topics.
-        self.sync = TickSync(('odometry', 'objects', 'episode'))
-        self.pub_target = self.create_publisher(PointStamped, 'decision/target', QOS)
-        self.create_subscription(Odometry, 'ego/odometry',
-                                 lambda m: self.on_msg('odometry', m, m.header.stamp), QOS)
-        self.create_subscription(PointCloud2, 'traffic/objects',
-                                 lambda m: self.on_msg('objects', m, m.header.stamp), QOS)
-        self.create_subscription(DiagnosticStatus, 'sim/episode', self.on_episode, QOS)
-        if self.shield is not None:
-            self.create_subscription(Path, 'planning/trajectory', self.on_path, QOS)
 
     # -- inputs -------------------------------------------------------------------------
 
@@ -151,34 +162,67 @@ class DqnPolicyNode(TickInputs, Node):
             self.pending = None
             self.on_tick(stamp, tick, waited=True)
 
-    def current_path(self, stamp, step, ego, end):
-        """The path the ego follows at this tick, for the shield, or None to wait for it."""
-        if step == 0:
-            return QuinticPath.straight(ego[0], ego[1])   # as the simulator's reset
-        previous = self.paths.get(stamp - DT_NS)
-        if previous is not None and previous[1] == end:
-            return previous[0]
-        return None
-
     # -- the tick -----------------------------------------------------------------------
 
     def on_tick(self, stamp, tick, waited=False):
-        """1. validate, 2. current target, 3. observe, shield and act, 4. publish."""
+        """1. validate, 2. shield, 3. observe and act, 4. publish."""
         if answered_before(self, stamp, self.pub_target):
             return
         if self.pending is not None and self.pending[0] < stamp:
             self.resume()                                 # a newer tick: stop waiting
-        # Sim time (use_sim_time): the latest /clock; without it there is no common clock.
+        # 1. Take the inputs and validate them; a stale tick gets no target. The current
+        #    target is the end of the path the ego follows.
+        if self.is_stale(stamp):
+            return
+        inputs = self.read_tick(tick)
+        if inputs is None:
+            return
+        episode, ego, current, world = inputs
+        # 2. The shield's mask on the path being followed (wait for that path if need be).
+        valid = None
+        if self.shield is not None:
+            path = self.shield_path(stamp, episode['step'], ego, current, waited)
+            if path is None:
+                self.wait_for_path(stamp, tick)           # decided when the path comes
+                return
+            valid = self.shield.mask(world, path)
+        # 3. Observe and act (the greedy action within the mask).
+        decided = self.act(world, valid)
+        if decided is None:
+            return
+        greedy, action = decided
+        # 4. Report and publish.
+        self.masked += action != greedy
+        self.health.values['shield_overrides'] = self.masked
+        if not waited:
+            self.health.set(0, 'ok')
+        self.health.ticks += 1
+        self.health.values['last_action'] = action
+        self.publish_target(stamp, episode, ego, current, action, greedy)
+
+    def is_stale(self, stamp):
+        """Whether the tick is older than ``stale_after_ticks`` of sim time (then reported).
+
+        Sim time (use_sim_time) is the latest /clock; without it there is no common clock and
+        no tick is stale.
+        """
         now = self.get_clock().now().nanoseconds if self.use_sim_time else 0
         if now and now - stamp > self.stale_ticks * DT_NS:
             self.health.set(1, f'observation stale (> {self.stale_ticks} ticks): no target')
             self.health.values['stale_ticks'] = self.health.values.get('stale_ticks', 0) + 1
-            return
+            return True
+        return False
+
+    def read_tick(self, tick):
+        """Decode and validate a tick: (episode values, ego, current target, world).
+
+        None when a message is rejected (reported) or the episode is not running.
+        """
         s = self.scenario
         try:
             episode = episode_of_msg(tick['episode'])
             if episode['status'] != EpisodeStatus.RUNNING:
-                return
+                return None
             ego = ego_of_odometry(tick['odometry'])
             vehicles, present = vehicles_of_cloud(tick['objects'], s.n_vehicles)
             current = (float(episode['path_end_x_m']), float(episode['path_end_y_m']))
@@ -186,44 +230,58 @@ class DqnPolicyNode(TickInputs, Node):
                 raise MessageError('sim/episode: path_end_x_m/path_end_y_m are not finite')
         except KeyError as exc:
             self.health.reject(f'sim/episode: value {exc.args[0]!r} is missing')
-            return
+            return None
         except (MessageError, TypeError, ValueError) as exc:
             self.health.reject(exc)
-            return
-        valid = None
+            return None
         world = world_of(ego, vehicles, present, current, s.vehicle_length_m,
                          s.vehicle_width_m, episode['step'])
-        if self.shield is not None:
-            path = self.current_path(stamp, episode['step'], ego, current)
-            if path is None and not waited:
-                self.pending = (stamp, tick)              # decided when the path comes
-                self.wait_timer = self.create_timer(
-                    self.path_wait_s, self.resume, clock=Clock(clock_type=ClockType.STEADY_TIME))
-                return
-            if path is None:
-                ends = [v for k, v in sorted(self.paths.items()) if v[1] == current]
-                path = ends[-1][0] if ends else QuinticPath.straight(ego[0], ego[1])
-                self.health.set(1, 'the path of the previous tick is missing; shield on the '
-                                   'latest matching one')
-            valid = self.shield.mask(world, path)
+        return episode, ego, current, world
+
+    def shield_path(self, stamp, step, ego, current, waited):
+        """The path the ego follows at this tick, for the shield; None: wait for it first.
+
+        That is the path of the previous tick when it ends at the current target. After the
+        wait (``waited``) the latest received path that ends there stands in (or a straight
+        path at the ego), and the node reports it.
+        """
+        if step == 0:
+            return QuinticPath.straight(ego[0], ego[1])   # as the simulator's reset
+        previous = self.paths.get(stamp - DT_NS)
+        if previous is not None and previous[1] == current:
+            return previous[0]
+        if not waited:
+            return None
+        ends = [v for k, v in sorted(self.paths.items()) if v[1] == current]
+        self.health.set(1, 'the path of the previous tick is missing; shield on the latest '
+                           'matching one')
+        return ends[-1][0] if ends else QuinticPath.straight(ego[0], ego[1])
+
+    def wait_for_path(self, stamp, tick):
+        """Keep the tick until the previous tick's path comes, at most ``path_wait_s``."""
+        self.pending = (stamp, tick)
+        self.wait_timer = self.create_timer(
+            self.path_wait_s, self.resume, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def act(self, world, valid):
+        """(greedy action, action taken within ``valid``) for a world; None: inputs absurd."""
+        s = self.scenario
         obs = observe(world, self.obs_params, s.n_lanes, s.lane_width_m, s.ego_lane)
         if not np.all(np.abs(obs) < MAX_OBSERVATION):
             # Finite but absurd inputs (positions of 1e300 m) would make the Q-values NaN.
             self.health.reject(f'observation out of range (|value| >= {MAX_OBSERVATION:g}); '
                                'no target')
-            return
+            return None
         greedy = int(self.policy.act(obs)[0])
         action = greedy if valid is None else int(self.policy.act(obs, valid=valid)[0])
-        self.masked += action != greedy
-        self.health.values['shield_overrides'] = self.masked
-        if not waited:
-            self.health.set(0, 'ok')
-        self.health.ticks += 1
-        self.health.values['last_action'] = action
+        return greedy, action
+
+    def publish_target(self, stamp, episode, ego, current, action, greedy):
+        """Publish the target point of ``action`` (keep: the current one); log the decision."""
         if action == self.codec.keep_action:
             target = current
         else:
-            x_t, y_t, _ = self.codec.target(action, ego[0], ego[2], s.lane_width_m)
+            x_t, y_t, _ = self.codec.target(action, ego[0], ego[2], self.scenario.lane_width_m)
             target = (float(x_t), float(y_t))
         self.last_stamp = stamp
         self.last_msg = target_msg(stamp, *target)
