@@ -26,15 +26,16 @@ from highway_ros.parameters import declare_dataclass, declare_scenario, declare_
 from highway_ros.qos import QOS
 from highway_ros.runtime import main_of
 from highway_ros.stamps import ns_of_stamp, stamp_of_ns
-from highway_ros.ticks import TickSync, answered_before
+from highway_ros.ticks import TickInputs, TickSync, answered_before
 from highway_ros.traffic import vehicles_of_cloud, world_of
 
 from .longitudinal import ControllerParams, LongitudinalController
+from .watchdog import PathSource, lane_targets
 
 DT_NS = 200_000_000
 
 
-class LongitudinalControllerNode(Node):
+class LongitudinalControllerNode(TickInputs, Node):
     """The controller as a node; see the module docstring."""
 
     def __init__(self):
@@ -64,22 +65,11 @@ class LongitudinalControllerNode(Node):
         # 3. Topics.
         self.sync = TickSync(('odometry', 'objects'))
         self.pub_cmd = self.create_publisher(AccelStamped, 'control/command', QOS)
-        self.create_subscription(Odometry, 'ego/odometry', self._collector('odometry'), QOS)
-        self.create_subscription(PointCloud2, 'traffic/objects', self._collector('objects'),
-                                 QOS)
+        self.create_subscription(Odometry, 'ego/odometry',
+                                 lambda m: self.on_msg('odometry', m, m.header.stamp), QOS)
+        self.create_subscription(PointCloud2, 'traffic/objects',
+                                 lambda m: self.on_msg('objects', m, m.header.stamp), QOS)
         self.create_subscription(Path, 'planning/trajectory', self.on_path, QOS)
-
-    def _collector(self, name):
-        def callback(msg):
-            try:
-                stamp = ns_of_stamp(msg.header.stamp)
-            except (TypeError, ValueError) as exc:
-                self.health.reject(f'{name}: bad stamp ({exc})')
-                return
-            tick = self.sync.add(name, stamp, msg)
-            if tick is not None:
-                self.on_tick(stamp, tick)
-        return callback
 
     def on_path(self, msg):
         """Keep the end point of each valid path; complete a tick waiting for it."""
@@ -110,14 +100,12 @@ class LongitudinalControllerNode(Node):
 
     def complete(self):
         """1. validate, 2. pick the path (or the fallback), 3. eq. 10, 4. publish."""
-        if self.timer is not None:
-            self.timer.cancel()
-            self.destroy_timer(self.timer)
-            self.timer = None
+        self.cancel_wait()
         if self.pending is None:
             return
         stamp, tick = self.pending
         self.pending = None
+        # 1. Take the tick's messages and validate them.
         s = self.scenario
         try:
             ego = ego_of_odometry(tick['odometry'])
@@ -125,31 +113,39 @@ class LongitudinalControllerNode(Node):
         except MessageError as exc:
             self.health.reject(exc)
             return
-        recent = [t for t in self.paths if stamp - self.stale_ticks * DT_NS < t <= stamp]
-        fallback = False
-        if stamp in self.paths:
-            targets = [self.paths[stamp]]
-            self.health.set(0, 'ok')
-        elif recent:
-            targets = [self.paths[max(recent)]]
-            self.health.set(1, 'trajectory late: using the latest one')
-        else:
-            # Fallback: keep to the lane the ego is in, and to the last path's lane if any.
-            w = s.lane_width_m
-            lane = min(max(math.floor(ego[1] / w), 0), s.n_lanes - 1)
-            targets = [(ego[0], (lane + 0.5) * w)]
-            older = [t for t in self.paths if t <= stamp]
-            if older:
-                targets.append(self.paths[max(older)])
-            self.fallbacks += 1
-            fallback = True
-            self.health.set(1, f'trajectory stale ({self.stale_ticks} ticks): lane keeping')
+        # 2. The lane targets: the tick's path, the latest recent one, or the fallback.
+        targets, source = lane_targets(self.paths, stamp, self.stale_ticks * DT_NS, ego[0],
+                                       ego[1], s.lane_width_m, s.n_lanes)
+        self.report(source)
+        # 3. Eq. 10 towards each target; the smallest command wins.
         accel = min(self.command(ego, vehicles, present, target) for target in targets)
-        if fallback:
+        if source is PathSource.STALE:
             accel = min(accel, 0.0)         # fallback: follow, but never speed up blind
         if not math.isfinite(accel):           # extreme inputs: never send a non-finite command
             self.health.reject(f'eq. 10 gave {accel} for this tick; braking instead')
             accel = -self.params.decel_max_mps2
+        # 4. Publish.
+        self.publish_command(stamp, accel)
+
+    def cancel_wait(self):
+        """Stop waiting for the path of the pending tick."""
+        if self.timer is not None:
+            self.timer.cancel()
+            self.destroy_timer(self.timer)
+            self.timer = None
+
+    def report(self, source):
+        """Set the health from where the tick's targets come (a ``PathSource``)."""
+        if source is PathSource.TICK:
+            self.health.set(0, 'ok')
+        elif source is PathSource.LATE:
+            self.health.set(1, 'trajectory late: using the latest one')
+        else:
+            self.fallbacks += 1
+            self.health.set(1, f'trajectory stale ({self.stale_ticks} ticks): lane keeping')
+
+    def publish_command(self, stamp, accel):
+        """Publish the command of a tick (and keep it, for a repeated tick)."""
         msg = AccelStamped()
         msg.header.stamp = stamp_of_ns(stamp)
         msg.header.frame_id = EGO_FRAME
