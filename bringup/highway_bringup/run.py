@@ -200,98 +200,138 @@ def recorder_available():
     return importlib.util.find_spec(RECORDER_MODULE) is not None
 
 
+def run_files(out):
+    """Create the output folder; return the paths of what a run writes there, by role.
+
+    What a previous run left there that this one writes again is removed first (the bag is
+    removed when the recorder starts).
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    files = {'summary': out / 'summary.json', 'ready': (out / 'recorder.ready').resolve(),
+             'decisions': out / 'decisions.jsonl', 'bag': out / 'bag',
+             'filmstrip': (out / 'episode0.png').resolve()}
+    for role in ('summary', 'ready', 'decisions'):
+        files[role].unlink(missing_ok=True)
+    return files
+
+
+def node_overrides(args, files, record):
+    """The parameters each node gets on its command line, by node, in the order of starting."""
+    common = {'scenario.name': args.scenario}
+    sim = {**common, 'episodes': args.episodes, 'seed': args.seed,
+           'start_file': str(files['ready']) if record else '',
+           'clock_mode': args.clock_mode, 'realtime_factor': args.realtime_factor,
+           'summary_path': str(files['summary'].resolve()),
+           'min_subscribers': 4 if record else 3,
+           'filmstrip_path': str(files['filmstrip']) if args.filmstrip else ''}
+    policy = {**common, 'policy': args.policy, 'decision_log': str(files['decisions'].resolve()),
+              'shield.enabled': args.shield}
+    return {'dqn_policy': policy, 'trajectory_planner': {'solver': args.solver},
+            'longitudinal_controller': common, 'highway_sim': sim}
+
+
+def start_graph(graph, params, overrides, files, record):
+    """Start the recorder (if ``record``), then the nodes; write ``pids.json``."""
+    if record:
+        if files['bag'].exists():
+            import shutil
+            shutil.rmtree(files['bag'])
+        graph.start('recorder', [sys.executable, '-m', RECORDER_MODULE, '-o', str(files['bag']),
+                                 '--ready-file', str(files['ready'])])
+    for name, values in overrides.items():
+        graph.start(name, node_command(name, params, values))
+    graph.write_pids()
+
+
+def supervise(graph, timeout_s, max_respawns, respawns):
+    """Wait until the simulator exits; restart another node that dies, ``max_respawns`` times.
+
+    ``respawns`` (node -> restarts) is updated in place. Returns the nodes that died and were
+    not restarted (node -> exit status), or {} once the simulator has exited or the
+    ``timeout_s`` passed.
+    """
+    failed = {}
+    deadline = time.monotonic() + timeout_s
+    while graph.procs['highway_sim'].poll() is None:
+        failed = graph.dead(exclude=('highway_sim',))
+        for name in list(failed):
+            if respawns.get(name, 0) < max_respawns:
+                respawns[name] = respawns.get(name, 0) + 1
+                print(f'highway-run: node {name} exited with status {failed.pop(name)}; '
+                      f'restarting it ({respawns[name]} of {max_respawns})', file=sys.stderr)
+                graph.restart(name)
+        if failed or time.monotonic() > deadline:
+            break
+        graph.sample_cpu()
+        time.sleep(0.05)
+    return failed
+
+
+def report_failure(graph, failed, sim_code, timeout_s):
+    """Print why a run gave no summary: the nodes that died, with their logs' ends."""
+    died = failed or {'highway_sim': sim_code}
+    for name, code in died.items():
+        print(f'highway-run: node {name} exited with status {code}; its log ends:\n'
+              f'{graph.log_tail(name)}', file=sys.stderr)
+    if not died or all(code == 0 for code in died.values()):
+        print(f'highway-run: no summary after {timeout_s:.0f} s', file=sys.stderr)
+
+
+def complete_summary(files, graph, respawns, shield, record):
+    """Add the runner's figures (CPU, respawns, shield, bag) to the summary file; return it."""
+    summary = json.loads(files['summary'].read_text())
+    summary['cpu_s'] = graph.cpu
+    summary['respawns'] = respawns
+    summary['shield'] = shield
+    summary['cpu_pct'] = graph.cpu_percent(summary.get('started_unix_s', 0.0),
+                                           summary.get('ended_unix_s', 0.0))
+    if record:
+        summary['bag'] = str(files['bag'])
+    files['summary'].write_text(json.dumps(summary, indent=2) + '\n')
+    return summary
+
+
 def main(argv=None):
     """Entry point of ``highway-run``."""
+    # 1. Arguments, the output folder, the nodes' parameters.
     args = parse_args(argv)
     params = args.params_file or params_file()
     if not pathlib.Path(params).is_file():
         print(f'highway-run: params file {params} not found', file=sys.stderr)
         return 2
-    out = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    summary_path = out / 'summary.json'
-    summary_path.unlink(missing_ok=True)
+    files = run_files(args.out)
     env = graph_environment(args.domain_id)
-    graph = Graph(out, env)
+    graph = Graph(args.out, env)
     record = args.record and recorder_available()
-    bag_dir = out / 'bag'
-    common = {'scenario.name': args.scenario}
-    ready_file = (out / 'recorder.ready').resolve()
-    ready_file.unlink(missing_ok=True)
-    sim = {**common, 'episodes': args.episodes, 'seed': args.seed,
-           'start_file': str(ready_file) if record else '',
-           'clock_mode': args.clock_mode, 'realtime_factor': args.realtime_factor,
-           'summary_path': str(summary_path.resolve()),
-           'min_subscribers': 4 if record else 3,
-           'filmstrip_path': str((out / 'episode0.png').resolve()) if args.filmstrip else ''}
-    decisions = out / 'decisions.jsonl'
-    decisions.unlink(missing_ok=True)
-    policy = {**common, 'policy': args.policy, 'decision_log': str(decisions.resolve()),
-              'shield.enabled': args.shield}
+    overrides = node_overrides(args, files, record)
     print(f"highway-run: {args.episodes} episode(s) of {args.scenario!r}, {args.clock_mode}, "
           f"shield {'on' if args.shield else 'off'}, "
           f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, logs in {graph.log_dir}")
+    # 2. Start the graph and watch it until the simulator is done; then stop every node.
     interrupted = False
     failed = {}
     respawns = {}
     try:
-        if record:
-            if bag_dir.exists():
-                import shutil
-                shutil.rmtree(bag_dir)
-            graph.start('recorder', [sys.executable, '-m', RECORDER_MODULE, '-o', str(bag_dir),
-                                     '--ready-file', str(ready_file)])
-        graph.start('dqn_policy', node_command('dqn_policy', params, policy))
-        graph.start('trajectory_planner', node_command('trajectory_planner', params,
-                                                       {'solver': args.solver}))
-        graph.start('longitudinal_controller',
-                    node_command('longitudinal_controller', params, common))
-        graph.start('highway_sim', node_command('highway_sim', params, sim))
-        graph.write_pids()
-        deadline = time.monotonic() + args.timeout
-        while graph.procs['highway_sim'].poll() is None:
-            failed = graph.dead(exclude=('highway_sim',))
-            for name in list(failed):
-                if respawns.get(name, 0) < args.respawn:
-                    respawns[name] = respawns.get(name, 0) + 1
-                    print(f'highway-run: node {name} exited with status {failed.pop(name)}; '
-                          f'restarting it ({respawns[name]} of {args.respawn})',
-                          file=sys.stderr)
-                    graph.restart(name)
-            if failed or time.monotonic() > deadline:
-                break
-            graph.sample_cpu()
-            time.sleep(0.05)
+        start_graph(graph, params, overrides, files, record)
+        failed = supervise(graph, args.timeout, args.respawn, respawns)
     except KeyboardInterrupt:
         interrupted = True
     finally:
         graph.sample_cpu()
         graph.stop()
+    # 3. The outcome: the summary, or why there is none.
     sim_code = graph.procs['highway_sim'].returncode
     if interrupted:
         print('highway-run: interrupted; nodes stopped', file=sys.stderr)
         return 130
-    if failed or sim_code != 0 or not summary_path.exists():
-        died = failed or {'highway_sim': sim_code}
-        for name, code in died.items():
-            print(f'highway-run: node {name} exited with status {code}; its log ends:\n'
-                  f'{graph.log_tail(name)}', file=sys.stderr)
-        if not died or all(code == 0 for code in died.values()):
-            print(f'highway-run: no summary after {args.timeout:.0f} s', file=sys.stderr)
+    if failed or sim_code != 0 or not files['summary'].exists():
+        report_failure(graph, failed, sim_code, args.timeout)
         return 1
-    summary = json.loads(summary_path.read_text())
-    summary['cpu_s'] = graph.cpu
-    summary['respawns'] = respawns
-    summary['shield'] = args.shield
-    summary['cpu_pct'] = graph.cpu_percent(summary.get('started_unix_s', 0.0),
-                                           summary.get('ended_unix_s', 0.0))
-    if record:
-        summary['bag'] = str(bag_dir)
-    summary_path.write_text(json.dumps(summary, indent=2) + '\n')
+    summary = complete_summary(files, graph, respawns, args.shield, record)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        print_summary(summary, out)
+        print_summary(summary, args.out)
     return 0
 
 
