@@ -29,7 +29,8 @@ def main(argv=None):
     parser.add_argument('--seed', type=int, default=0)
     args = parser.parse_args(argv)
 
-    from decision_node.train import config_from_args, train
+    from decision_node.config import config_from_args
+    from decision_node.train import train
 
     out = pathlib.Path(tempfile.mkdtemp(prefix='train_bench_'))
     config = config_from_args(['--preset', 'fast', '--scenario', args.scenario,

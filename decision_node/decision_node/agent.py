@@ -1,11 +1,11 @@
 """The Q-network and the greedy policy: what the trainer learns and the node runs.
 
-Inference lives here, learning in ``train.py``. A :class:`QNetwork` is built from a
-:class:`NetworkSpec` (observation shape, number of actions, layer sizes): an MLP of
-``hidden_layers`` x ``hidden_units`` (Table II: 3 x 50) for vector observations, a small CNN
-in front of it for the grid. The head is dueling (sec. II.B, Wang et al.):
-``Q(s, a) = V(s) + A(s, a) - mean_a A(s, a)``, which separates how good a state is from how
-much the action matters.
+Inference lives here, learning in ``train.py`` (its TD update in ``td.py``). A
+:class:`QNetwork` is built from a :class:`NetworkSpec` (observation shape, number of actions,
+layer sizes): an MLP of ``hidden_layers`` x ``hidden_units`` (Table II: 3 x 50) for vector
+observations, a small CNN in front of it for the grid. The head is dueling (sec. II.B, Wang
+et al.): ``Q(s, a) = V(s) + A(s, a) - mean_a A(s, a)``, which separates how good a state is
+from how much the action matters.
 
 Checkpoints are safetensors files: the weights, and in the metadata the network spec and the
 training configuration as JSON, so a checkpoint rebuilds its own network and loading runs no

@@ -23,7 +23,7 @@ OBSERVATIONS = ('full', 'limited', 'grid')
 SEEDS = (0, 1, 2)
 
 SCENARIO_PRESET = {'overtake': 'fast', 'oncoming': 'oncoming'}
-"""The ``highway-train --preset`` of each scenario's runs (``PRESETS`` in ``train.py``)."""
+"""The ``highway-train --preset`` of each scenario's runs (``PRESETS`` in ``config.py``)."""
 
 
 PAPER_TABLE_III = {  # overtake: completion %, avg reward, avg velocity m/s; best (mean)

@@ -6,17 +6,10 @@ import pytest
 import torch
 
 from decision_node.agent import NetworkSpec, Policy, QNetwork, load_checkpoint
-from decision_node.train import (
-    NStepAccumulator,
-    ReplayBuffer,
-    TrainConfig,
-    config_from_args,
-    epsilon_at,
-    learning_rate_at,
-    make_envs,
-    td_target,
-    train,
-)
+from decision_node.buffers import NStepAccumulator, ReplayBuffer
+from decision_node.config import TrainConfig, config_from_args
+from decision_node.td import td_target
+from decision_node.train import epsilon_at, learning_rate_at, make_envs, train
 
 
 class Fixed(torch.nn.Module):

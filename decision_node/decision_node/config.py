@@ -1,0 +1,165 @@
+"""The configuration of a training run: :class:`TrainConfig`, its presets and its CLI.
+
+:class:`TrainConfig` is one run (defaults: the paper's Table II), with a help text per field
+that is also the field's ``--flag`` help in :func:`config_from_args`. ``PRESETS`` are named
+sets of overrides (``highway-train --preset oncoming``). A checkpoint carries
+:meth:`TrainConfig.as_dict`, so a run's folder says how it was trained.
+"""
+
+import argparse
+import dataclasses
+from dataclasses import dataclass, field
+import pathlib
+
+import yaml
+
+from highway_gym import ENV_IDS
+
+
+def _f(default, help_text):
+    """A field with its help text, which is also its ``--flag`` help."""
+    return field(default=default, metadata={'help': help_text})
+
+
+@dataclass
+class TrainConfig:
+    """One training run. Defaults follow the paper's Table II where it gives a value."""
+
+    scenario: str = _f('overtake', "scenario: 'overtake' or 'oncoming'")
+    observation: str = _f('limited', "observation: 'full', 'limited' or 'grid'")
+    oncoming_last: bool = _f(False, 'list observations: the oncoming cars after the '
+                                    'same-direction ones (ObservationParams.oncoming_last)')
+    env_id: str = _f('', 'any Gymnasium env id (Box obs, Discrete actions) instead of the '
+                         'highway scenario')
+    seed: int = _f(0, 'run seed: networks, exploration and training episodes')
+    total_steps: int = _f(1_000_000, 'environment steps to train for (summed over envs)')
+    num_envs: int = _f(16, 'environments stepped together')
+    learning_rate: float = _f(1e-3, 'Adam learning rate (Table II)')
+    learning_rate_end: float = _f(0.0, 'learning rate reached linearly at total_steps '
+                                       '(0: constant learning_rate, as in Table II)')
+    gamma: float = _f(0.99, 'discount factor (Table II)')
+    n_step: int = _f(1, 'steps summed in the TD target before bootstrapping (1: the '
+                        "paper's one-step target)")
+    epsilon_start: float = _f(1.0, 'initial exploration rate (Table II: 1)')
+    epsilon_end: float = _f(0.1, 'final exploration rate (Table II: 0.1)')
+    epsilon_steps: int = _f(150_000, 'env steps of the linear epsilon decay (Table II)')
+    target_update_steps: int = _f(20_000, 'env steps between target network syncs (Table II)')
+    batch_size: int = _f(32, 'minibatch size (Table II)')
+    buffer_size: int = _f(100_000, 'replay buffer capacity in transitions (Table II)')
+    learning_starts: int = _f(5_000, 'env steps collected before the first update')
+    train_every: int = _f(16, 'env steps per gradient step (16 envs: one update per step)')
+    hidden_units: int = _f(50, 'units per hidden layer (Table II)')
+    hidden_layers: int = _f(3, 'hidden layers (Table II)')
+    dueling: bool = _f(True, 'dueling head V + A - mean(A)')
+    double: bool = _f(True, 'double DQN target (online net picks, target net evaluates)')
+    reward_scale: float = _f(0.01, 'rewards are multiplied by this before learning')
+    collision_penalty: float = _f(5000.0, 'reward subtracted in training on a collision or '
+                                          'leaving the road (RewardParams; evaluations '
+                                          'report the default reward)')
+    max_grad_norm: float = _f(10.0, 'gradient norm clip')
+    eval_every: int = _f(25_000, 'env steps between greedy evaluations')
+    eval_episodes: int = _f(100, 'episodes per evaluation (fixed seeds, as in the paper)')
+    checkpoint_every: int = _f(100_000, 'env steps between resumable checkpoints')
+    out_dir: str = _f('', 'run folder (default runs/<scenario>-<observation>-s<seed>)')
+    torch_threads: int = _f(1, 'torch CPU threads (small networks run best on one)')
+    progress: bool = _f(True, 'show a progress bar')
+    shield: bool = _f(False, 'safety shield (not in the paper): mask unsafe actions in the '
+                             'epsilon-greedy choice, the double-DQN target and the evaluations')
+
+    def __post_init__(self):
+        if not self.env_id and self.scenario not in ENV_IDS:
+            raise ValueError(f'TrainConfig.scenario must be one of {sorted(ENV_IDS)}, '
+                             f'got {self.scenario!r}')
+        if self.observation not in ('full', 'limited', 'grid'):
+            raise ValueError(f"TrainConfig.observation must be 'full', 'limited' or 'grid', "
+                             f'got {self.observation!r}')
+        for name in ('total_steps', 'num_envs', 'n_step', 'epsilon_steps',
+                     'target_update_steps', 'batch_size', 'buffer_size', 'train_every',
+                     'eval_every', 'eval_episodes', 'checkpoint_every', 'torch_threads'):
+            if getattr(self, name) < 1:
+                raise ValueError(f'TrainConfig.{name} must be >= 1, got {getattr(self, name)}')
+        for name in ('epsilon_start', 'epsilon_end'):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f'TrainConfig.{name} must be in [0, 1]')
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f'TrainConfig.gamma must be in (0, 1], got {self.gamma}')
+        if self.learning_rate_end < 0:
+            raise ValueError('TrainConfig.learning_rate_end must be >= 0, got '
+                             f'{self.learning_rate_end}')
+        if self.learning_rate <= 0 or self.reward_scale <= 0 or self.max_grad_norm <= 0:
+            raise ValueError('TrainConfig.learning_rate, reward_scale and max_grad_norm '
+                             'must be > 0')
+        if not 0.0 <= self.collision_penalty < float('inf'):
+            raise ValueError('TrainConfig.collision_penalty must be finite and >= 0, got '
+                             f'{self.collision_penalty}')
+        if self.shield and self.env_id:
+            raise ValueError('TrainConfig.shield needs a highway scenario, not env_id')
+        if not self.out_dir:
+            name = self.env_id.replace('/', '_') if self.env_id else self.scenario
+            self.out_dir = f'runs/{name}-{self.observation}-s{self.seed}'
+
+    def as_dict(self):
+        """The configuration as a plain dict (what checkpoints carry)."""
+        return dataclasses.asdict(self)
+
+
+_FAST = {'target_update_steps': 2_000, 'eval_every': 10_000}
+
+PRESETS = {
+    'paper': {},
+    'fast': _FAST,
+    'oncoming': {**_FAST, 'n_step': 10, 'learning_rate_end': 1e-5, 'collision_penalty': 20_000.0,
+                 'reward_scale': 0.0005, 'oncoming_last': True, 'eval_episodes': 200},
+}
+"""Named sets of TrainConfig overrides. ``paper`` is Table II. ``fast`` syncs the target network
+every 2,000 instead of 20,000 env steps: with 16 environments and one update per 16 env steps,
+Table II's interval leaves too few syncs for the completion bonus, ~150 steps away, to reach
+the decision to overtake within a few minutes of training. ``oncoming`` (the oncoming runs of
+``make reproduce``) adds 10-step returns (the crash that follows a late pull-out reaches that
+decision in one update), a learning rate decaying linearly to 1e-5 (the evaluations stop
+swinging between never overtaking and crashing), a training collision penalty of 20,000 (with
+5,000, saving 10 s behind a car at 20 m/s, about 1,300 of reward, is worth a pull-out with a
+20 % risk of crashing), rewards scaled by 0.0005 (the penalty is -10 in the loss), list
+observations with the oncoming cars after the same-direction ones, and 200 evaluation episodes
+(100 cannot tell 1 % collisions from none). docs/paper_conformance.md has the measurements."""
+
+
+def config_from_args(argv=None, prog='highway-train', description=None):
+    """Build a :class:`TrainConfig` from the command line (and an optional YAML file).
+
+    Every TrainConfig field is a flag (``--total-steps``; booleans also as ``--no-...``). The
+    values are layered: the ``--preset``, then the ``--config`` YAML, then the flags given.
+    ``description`` is the ``--help`` text above the flags (``highway-train`` passes its own
+    module docstring).
+    """
+    parser = argparse.ArgumentParser(prog=prog, description=description,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--config', type=pathlib.Path,
+                        help='YAML file of TrainConfig fields (command-line flags win)')
+    parser.add_argument('--preset', choices=sorted(PRESETS), default='paper',
+                        help='named overrides applied before --config and the flags: '
+                             + '; '.join(f'{k}: {v or "Table II"}' for k, v in PRESETS.items()))
+    for f in dataclasses.fields(TrainConfig):
+        flag = '--' + f.name.replace('_', '-')
+        kind = type(f.default)
+        if kind is bool:
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
+                                help=f"{f.metadata['help']} (default: {f.default})")
+        else:
+            parser.add_argument(flag, type=kind, default=None,
+                                help=f"{f.metadata['help']} (default: {f.default!r})")
+    args = parser.parse_args(argv)
+    values = dict(PRESETS[args.preset])
+    if args.config is not None:
+        loaded = yaml.safe_load(args.config.read_text()) or {}
+        known = {f.name for f in dataclasses.fields(TrainConfig)}
+        unknown = sorted(set(loaded) - known)
+        if unknown:
+            parser.error(f'{args.config}: unknown TrainConfig fields {unknown}')
+        values.update(loaded)
+    values.update({k: v for k, v in vars(args).items()
+                   if v is not None and k not in ('config', 'preset')})
+    try:
+        return TrainConfig(**values)
+    except (TypeError, ValueError) as exc:
+        parser.error(str(exc))
