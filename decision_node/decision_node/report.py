@@ -260,23 +260,8 @@ def _oncoming_summary(args, best):
 
 
 def _markdown(args, results, best, curves, paper_iii, paper_iv):
-    def agg(scenario, obs, key):
-        vals = [results[(scenario, obs, s)]['test'][key] for s in args.seeds
-                if (scenario, obs, s) in results]
-        return best[(scenario, obs)]['test'][key], float(np.mean(vals))
-
-    lines = ['# Results', '',
-             'Produced by `make reproduce` (`highway-reproduce run`, then `report`). Every agent '
-             'is the best checkpoint of its run, selected on fixed evaluation episodes (100, '
-             'and 200 for the oncoming runs) during training (completions minus collisions, '
-             'then collisions, speed, reward; '
-             'the overtake runs were selected with an earlier key, completion first), then '
-             'tested on 100 '
-             f'fresh episodes (seeds {TEST_SEED_BASE} + 0..99) that no run saw. In the tables '
-             'the first figure is the best of the 3 seeds, the mean across seeds is in '
-             "brackets, as in the paper. Ours and the paper's are not the same simulator or "
-             'reward scale (see `docs/paper_conformance.md`): compare the shape, not the '
-             'digits of the reward.', '']
+    """The text of docs/results.md (but the sections kept from the old file)."""
+    lines = _intro()
     for scenario, title, paper, cols in (
             ('overtake', 'Table III: overtake scenario', paper_iii,
              ('completion_pct', 'mean_return', 'mean_speed_mps')),
@@ -284,29 +269,60 @@ def _markdown(args, results, best, curves, paper_iii, paper_iv):
              ('completion_pct', 'collision_pct', 'mean_speed_mps'))):
         if scenario not in args.scenarios:
             continue
-        head = ('Completion %', 'Avg. reward', 'Avg. velo in m/s') if scenario == 'overtake' \
-            else ('Completion %', 'Collision %', 'Avg. velo in m/s')
-        lines += [f'## {title}', '',
-                  '| Observation | ' + ' | '.join(f'{h} (ours)' for h in head) + ' | '
-                  + ' | '.join(f'{h} (paper)' for h in head) + ' |',
-                  '|---|' + '---:|' * 6]
-        for obs in args.observations:
-            if (scenario, obs) not in best:
-                continue
-            ours = []
-            for key in cols:
-                b, m = agg(scenario, obs, key)
-                ours.append(_fmt(b, m, 0 if key == 'mean_return' else
-                                 (1 if key.endswith('pct') else 2)))
-            lines.append(f'| {OBS_LABEL[obs]} | ' + ' | '.join(ours) + ' | '
-                         + ' | '.join(paper[obs]) + ' |')
+        lines += _paper_table(args, results, best, scenario, title, paper, cols)
         lines += ['', f'![training, {scenario}](figures/training_{scenario}.png)', '']
         if scenario == 'oncoming':
             lines += _oncoming_summary(args, best)
-    lines += ['## Every agent on the test episodes', '',
-              '| scenario | observation | seed | env steps trained | completion % | '
-              'collision % | timeout % | avg. reward | avg. velocity m/s | selected at step |',
-              '|---|---|---:|---:|---:|---:|---:|---:|---:|---:|']
+    lines += _every_agent(results)
+    lines += _first_solved(args, curves)
+    lines += _figures_section(('oncoming', 'limited') in best)
+    return '\n'.join(lines) + '\n'
+
+
+def _intro():
+    """The opening paragraph: how the agents were selected and tested."""
+    return ['# Results', '',
+            'Produced by `make reproduce` (`highway-reproduce run`, then `report`). Every agent '
+            'is the best checkpoint of its run, selected on fixed evaluation episodes (100, '
+            'and 200 for the oncoming runs) during training (completions minus collisions, '
+            'then collisions, speed, reward; '
+            'the overtake runs were selected with an earlier key, completion first), then '
+            'tested on 100 '
+            f'fresh episodes (seeds {TEST_SEED_BASE} + 0..99) that no run saw. In the tables '
+            'the first figure is the best of the 3 seeds, the mean across seeds is in '
+            "brackets, as in the paper. Ours and the paper's are not the same simulator or "
+            'reward scale (see `docs/paper_conformance.md`): compare the shape, not the '
+            'digits of the reward.', '']
+
+
+def _paper_table(args, results, best, scenario, title, paper, cols):
+    """Table III or IV: ours (best seed, mean across seeds) next to the paper's figures."""
+    head = ('Completion %', 'Avg. reward', 'Avg. velo in m/s') if scenario == 'overtake' \
+        else ('Completion %', 'Collision %', 'Avg. velo in m/s')
+    lines = [f'## {title}', '',
+             '| Observation | ' + ' | '.join(f'{h} (ours)' for h in head) + ' | '
+             + ' | '.join(f'{h} (paper)' for h in head) + ' |',
+             '|---|' + '---:|' * 6]
+    for obs in args.observations:
+        if (scenario, obs) not in best:
+            continue
+        ours = []
+        for key in cols:
+            vals = [results[(scenario, obs, s)]['test'][key] for s in args.seeds
+                    if (scenario, obs, s) in results]
+            ours.append(_fmt(best[(scenario, obs)]['test'][key], float(np.mean(vals)),
+                             0 if key == 'mean_return' else (1 if key.endswith('pct') else 2)))
+        lines.append(f'| {OBS_LABEL[obs]} | ' + ' | '.join(ours) + ' | '
+                     + ' | '.join(paper[obs]) + ' |')
+    return lines
+
+
+def _every_agent(results):
+    """One row per run: its test figures, training length and selection step."""
+    lines = ['## Every agent on the test episodes', '',
+             '| scenario | observation | seed | env steps trained | completion % | '
+             'collision % | timeout % | avg. reward | avg. velocity m/s | selected at step |',
+             '|---|---|---:|---:|---:|---:|---:|---:|---:|---:|']
     for (scenario, obs, seed), r in sorted(results.items()):
         t = r['test']
         step = (r['train_eval'] or {}).get('step', '')
@@ -315,6 +331,11 @@ def _markdown(args, results, best, curves, paper_iii, paper_iv):
         lines.append(f'| {scenario} | {obs} | {seed} | {trained:,} | {t["completion_pct"]:.0f} | '
                      f'{t["collision_pct"]:.0f} | {t["timeout_pct"]:.0f} | '
                      f'{t["mean_return"]:.0f} | {t["mean_speed_mps"]:.2f} | {step} |')
+    return lines
+
+
+def _first_solved(args, curves):
+    """When each overtake/limited run first completed every evaluation episode."""
     first = []
     for seed in args.seeds:
         runs = curves.get('overtake', {}).get('limited', [])
@@ -322,26 +343,29 @@ def _markdown(args, results, best, curves, paper_iii, paper_iv):
             hit = np.flatnonzero(runs[seed]['eval/completion_pct'] >= 100.0)
             if hit.size:
                 first.append((seed, runs[seed]['step'][hit[0]], runs[seed]['wall_s'][hit[0]]))
-    lines += ['', '## Time to the first evaluation at 100 % completion (overtake, limited view)',
-              '']
-    if first:
-        lines += ['| seed | env steps | wall time of the run [s] |', '|---:|---:|---:|']
-        lines += [f'| {s} | {int(st):,} | {w:.0f} |' for s, st, w in first]
-        lines += ['', 'Two runs trained at a time on the 2-core machine, so each had about one '
-                  'core; the wall time includes the periodic evaluations.']
-    else:
-        lines += ['No overtake/limited run reached 100 % on the evaluation episodes.']
-    lines += ['', '## Figures', '',
-              '![trajectories per distance factor](figures/trajectories_distance_factor.png)', '',
-              'Fig. 3 counterpart: the planned lane change from lane keeping at 120 km/h for '
-              'each distance factor d, and its lateral acceleration. d = 1 needs ~20 m/s^2 and '
-              'is rejected by the planner (dotted: the unconstrained optimum).', '',
-              '![agent trajectories](figures/agent_trajectories.png)', '',
-              'Fig. 6 counterpart: the ego path of the best agent of each observation on the '
-              'same test episode.', '']
-    if ('oncoming', 'limited') in best:
+    lines = ['', '## Time to the first evaluation at 100 % completion (overtake, limited view)',
+             '']
+    if not first:
+        return lines + ['No overtake/limited run reached 100 % on the evaluation episodes.']
+    lines += ['| seed | env steps | wall time of the run [s] |', '|---:|---:|---:|']
+    lines += [f'| {s} | {int(st):,} | {w:.0f} |' for s, st, w in first]
+    return lines + ['', 'Two runs trained at a time on the 2-core machine, so each had about '
+                    'one core; the wall time includes the periodic evaluations.']
+
+
+def _figures_section(with_overtake_frames):
+    """The figures and their captions (the filmstrip only where its agent was trained)."""
+    lines = ['', '## Figures', '',
+             '![trajectories per distance factor](figures/trajectories_distance_factor.png)', '',
+             'Fig. 3 counterpart: the planned lane change from lane keeping at 120 km/h for '
+             'each distance factor d, and its lateral acceleration. d = 1 needs ~20 m/s^2 and '
+             'is rejected by the planner (dotted: the unconstrained optimum).', '',
+             '![agent trajectories](figures/agent_trajectories.png)', '',
+             'Fig. 6 counterpart: the ego path of the best agent of each observation on the '
+             'same test episode.', '']
+    if with_overtake_frames:
         lines += ['![overtake](figures/overtake_oncoming_limited.png)', '',
                   'Fig. 7 counterpart: the best limited-view agent in the oncoming scenario, '
                   'one frame every 3 s (red: ego, blue: slower cars, orange: oncoming, yellow: '
                   'planned path).', '']
-    return '\n'.join(lines) + '\n'
+    return lines
