@@ -27,6 +27,31 @@ from .registry import load_policy
 
 def main(argv=None):
     """Entry point of ``highway-evaluate``."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error('--episodes must be >= 1')
+    overrides = _scenario_overrides(parser, args.scenario_config)
+    rows = []
+    for name in args.policies:
+        try:
+            policy, scenario, observation = _load(name, args.scenario)
+        except CheckpointError as exc:
+            print(f'highway-evaluate: {exc}', file=sys.stderr)
+            return 2
+        try:
+            rows.append(_test(name, policy, scenario, observation, args, overrides))
+        except (TypeError, ValueError) as exc:
+            print(f'highway-evaluate: {exc}', file=sys.stderr)
+            return 2
+    _print_table(rows)
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+def _parser():
+    """The command line of ``highway-evaluate``."""
     parser = argparse.ArgumentParser(prog='highway-evaluate', description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('policies', nargs='+', metavar='POLICY',
@@ -45,52 +70,65 @@ def main(argv=None):
     parser.add_argument('--shield', action='store_true',
                         help='drive with the safety shield (highway_gym.shield, default '
                              'ShieldParams): the greedy choice among the safe actions')
-    args = parser.parse_args(argv)
-    if args.episodes < 1:
-        parser.error('--episodes must be >= 1')
-    overrides = None
-    if args.scenario_config is not None:
-        try:
-            overrides = yaml.safe_load(args.scenario_config.read_text()) or {}
-        except (OSError, yaml.YAMLError) as exc:
-            parser.error(f'{args.scenario_config}: {exc}')
-        if not isinstance(overrides, dict):
-            parser.error(f'{args.scenario_config}: expected a mapping of ScenarioParams fields')
-    rows = []
-    for name in args.policies:
-        try:
-            policy, scenario, observation = load_policy(name)
-        except CheckpointError as exc:
-            print(f'highway-evaluate: {exc}', file=sys.stderr)
-            return 2
-        scenario = args.scenario or scenario
-        if scenario is None or observation is None:
-            print(f'highway-evaluate: {name}: the checkpoint names no scenario/observation; '
-                  'pass --scenario', file=sys.stderr)
-            return 2
-        try:
-            shield = ShieldParams() if args.shield else None
-            env_kwargs = {}
-            if args.params_file is not None:
-                params = load_params_file(args.params_file, args.scenario, observation)
-                if overrides:
-                    params['scenario'] = replace(params['scenario'], **overrides)
-                    overrides = None
-                shield = params['shield'] if params['shield'].enabled else None
-                # The list order is the policy's, like the kind (not a deployment setting).
-                own = observation_params_of(policy, observation)
-                env_kwargs = {'scenario_params': params['scenario'],
-                              'planner_params': params['planner'],
-                              'controller_params': params['controller'],
-                              'observation_params': replace(
-                                  params['observation'], oncoming_last=own.oncoming_last)}
-            result, _ = evaluate_policy(policy, scenario, observation, args.episodes,
-                                        TEST_SEED_BASE, overrides, shield, **env_kwargs)
-        except (TypeError, ValueError) as exc:
-            print(f'highway-evaluate: {exc}', file=sys.stderr)
-            return 2
-        rows.append({'policy': str(name), 'scenario': scenario, 'observation': observation,
-                     'shield': shield is not None, **result.as_dict()})
+    return parser
+
+
+def _scenario_overrides(parser, path):
+    """The ScenarioParams fields of ``--scenario-config`` (None without it); exits if bad."""
+    if path is None:
+        return None
+    try:
+        overrides = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        parser.error(f'{path}: {exc}')
+    if not isinstance(overrides, dict):
+        parser.error(f'{path}: expected a mapping of ScenarioParams fields')
+    return overrides
+
+
+def _load(name, scenario=None):
+    """``(policy, scenario, observation)`` of a policy; ``scenario`` overrides its own."""
+    policy, own_scenario, observation = load_policy(name)
+    scenario = scenario or own_scenario
+    if scenario is None or observation is None:
+        raise CheckpointError(f'{name}: the checkpoint names no scenario/observation; '
+                              'pass --scenario')
+    return policy, scenario, observation
+
+
+def _test(name, policy, scenario, observation, args, overrides):
+    """Drive ``policy`` on the test seeds; returns its row of the table (a dict)."""
+    shield, env_kwargs = (ShieldParams() if args.shield else None), {}
+    if args.params_file is not None:
+        shield, env_kwargs = _node_settings(args.params_file, args.scenario, policy,
+                                            observation, overrides)
+        overrides = None                     # already in env_kwargs['scenario_params']
+    result, _ = evaluate_policy(policy, scenario, observation, args.episodes, TEST_SEED_BASE,
+                                overrides, shield, **env_kwargs)
+    return {'policy': str(name), 'scenario': scenario, 'observation': observation,
+            'shield': shield is not None, **result.as_dict()}
+
+
+def _node_settings(path, scenario, policy, observation, overrides):
+    """``(shield, env_kwargs)`` as the nodes run with the params file at ``path``.
+
+    ``overrides`` (ScenarioParams fields, or None) change the file's scenario parameters.
+    """
+    params = load_params_file(path, scenario, observation)
+    if overrides:
+        params['scenario'] = replace(params['scenario'], **overrides)
+    shield = params['shield'] if params['shield'].enabled else None
+    # The list order is the policy's, like the kind (not a deployment setting).
+    own = observation_params_of(policy, observation)
+    return shield, {'scenario_params': params['scenario'],
+                    'planner_params': params['planner'],
+                    'controller_params': params['controller'],
+                    'observation_params': replace(params['observation'],
+                                                  oncoming_last=own.oncoming_last)}
+
+
+def _print_table(rows):
+    """The figures of each policy, and their mean when there are several."""
     print(f"{'policy':40s} {'scenario':9s} {'obs':8s} {'done %':>7s} {'crash %':>8s} "
           f"{'reward':>9s} {'v m/s':>6s}")
     for r in rows:
@@ -103,9 +141,6 @@ def main(argv=None):
         print(f"{'mean across policies':40s} {'':9s} {'':8s} {mean['completion_pct']:7.1f} "
               f"{mean['collision_pct']:8.1f} {mean['mean_return']:9.1f} "
               f"{mean['mean_speed_mps']:6.2f}")
-    if args.json is not None:
-        args.json.write_text(json.dumps(rows, indent=2))
-    return 0
 
 
 if __name__ == '__main__':

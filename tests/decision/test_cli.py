@@ -2,6 +2,7 @@
 
 import json
 import os
+import pathlib
 import subprocess
 import sys
 
@@ -60,6 +61,19 @@ def test_evaluate_scenario_overrides(tmp_path):
     (tmp_path / 'wrong.yaml').write_text('lanes: 3\n')
     result = run('highway-evaluate', path, '--scenario-config', tmp_path / 'wrong.yaml')
     assert result.returncode == 2 and "unknown ScenarioParams field 'lanes'" in result.stderr
+
+
+def test_evaluate_scenario_overrides_with_a_params_file_reach_every_policy(tmp_path):
+    # --scenario-config changes the params file's scenario for each policy, not the first only.
+    params = pathlib.Path(__file__).resolve().parents[2] / 'bringup' / 'config' / 'highway.yaml'
+    (tmp_path / 'variant.yaml').write_text('max_duration_s: 4.0\n')
+    result = run('highway-evaluate', 'oncoming-full', 'oncoming-limited', '--episodes', 2,
+                 '--params-file', params, '--scenario-config', tmp_path / 'variant.yaml',
+                 '--json', tmp_path / 'r.json')
+    assert result.returncode == 0, result.stderr
+    rows = json.loads((tmp_path / 'r.json').read_text())
+    assert [r['policy'] for r in rows] == ['oncoming-full', 'oncoming-limited']
+    assert all(r['mean_length_steps'] <= 20 for r in rows), rows
 
 
 def test_demo_writes_a_filmstrip(tmp_path):
