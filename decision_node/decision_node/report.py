@@ -327,8 +327,9 @@ def _every_agent(results):
         t = r['test']
         step = (r['train_eval'] or {}).get('step', '')
         done = r['folder'] / 'done'
-        trained = json.loads(done.read_text())['total_steps'] if done.exists() else ''
-        lines.append(f'| {scenario} | {obs} | {seed} | {trained:,} | {t["completion_pct"]:.0f} | '
+        # A run without its done file (stopped, or still running) has no final step count.
+        trained = f"{json.loads(done.read_text())['total_steps']:,}" if done.exists() else '-'
+        lines.append(f'| {scenario} | {obs} | {seed} | {trained} | {t["completion_pct"]:.0f} | '
                      f'{t["collision_pct"]:.0f} | {t["timeout_pct"]:.0f} | '
                      f'{t["mean_return"]:.0f} | {t["mean_speed_mps"]:.2f} | {step} |')
     return lines

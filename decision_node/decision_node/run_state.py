@@ -11,6 +11,7 @@ stopped. :class:`StopRequest` turns Ctrl-C into a request the loop honours after
 
 from dataclasses import dataclass, field
 import json
+import shutil
 import signal
 
 import numpy as np
@@ -106,6 +107,8 @@ def save_run(path, run, learner, buffer, envs, obs, rng, nstep=None):
         # Renames only: the folder under this name is never half written (the old one moves
         # aside, the new one moves in, then the old one is deleted).
         old = path.with_name(path.name + '.old')
+        if old.exists():                  # left by a kill while it was being deleted
+            shutil.rmtree(old)
         path.replace(old)
         tmp.replace(path)
         for f in old.iterdir():
@@ -113,6 +116,18 @@ def save_run(path, run, learner, buffer, envs, obs, rng, nstep=None):
         old.rmdir()
     else:
         tmp.replace(path)
+
+
+def recover_run(path):
+    """Bring back the last complete checkpoint of a run killed in the middle of a save.
+
+    Between :func:`save_run`'s two renames only ``<path>.old`` (complete) and ``<path>.tmp``
+    exist; the old one is moved back. Returns whether ``path`` holds a checkpoint.
+    """
+    old = path.with_name(path.name + '.old')
+    if not path.exists() and (old / 'state.json').exists():
+        old.replace(path)
+    return (path / 'state.json').exists()
 
 
 def load_run(path, learner, buffer, envs, rng, nstep=None):

@@ -39,7 +39,7 @@ from .buffers import NStepAccumulator, ReplayBuffer, store
 from .config import PRESETS, TrainConfig, config_from_args
 from .evaluation import EVAL_SEED_BASE, evaluate_policy, train_seeds
 from .logger import TrainLogger
-from .run_state import RunProgress, StopRequest, load_run, save_run
+from .run_state import RunProgress, StopRequest, load_run, recover_run, save_run
 from .td import make_learner, set_learning_rate, td_target, td_update
 
 # PRESETS, TrainConfig and td_target are not used here: they were defined here before
@@ -150,7 +150,7 @@ def make_envs(config):
 
 def _resume(path, obs, learner, buffer, envs, rng, nstep):
     """Restore the run saved in ``path`` if there is one: ``(RunProgress, observations)``."""
-    if not (path / 'state.json').exists():
+    if not recover_run(path):
         return RunProgress(), obs
     run, obs = load_run(path, learner, buffer, envs, rng, nstep)
     print(f'highway-train: resumed {path.parent} at step {run.step:,}')

@@ -153,6 +153,20 @@ def test_resume_continues_from_the_saved_step(tmp_path):
     assert events and events[0].stat().st_size > 0
 
 
+def test_a_kill_between_the_checkpoint_renames_resumes_from_the_previous_one(tmp_path):
+    train(small(tmp_path, 'split', total_steps=1_200))
+    ckpt = tmp_path / 'split' / 'checkpoint'
+    # What a kill between save_run's two renames leaves: the old folder aside, a new one
+    # half written, no folder under the name.
+    ckpt.replace(ckpt.with_name('checkpoint.old'))
+    ckpt.with_name('checkpoint.tmp').mkdir()
+    (ckpt.with_name('checkpoint.tmp') / 'learner.pt').write_bytes(b'half')
+    train(small(tmp_path, 'split'))
+    log = (tmp_path / 'split' / 'progress.csv').read_text().splitlines()
+    assert [row.split(',')[0] for row in log[1:]] == ['1200', '2400']      # resumed at 1,200
+    assert not ckpt.with_name('checkpoint.old').exists()
+
+
 def test_n_step_run_resumes_bit_identically(tmp_path):
     train(small(tmp_path, 'whole', n_step=3))
     train(small(tmp_path, 'split', n_step=3, total_steps=1_200))
