@@ -56,7 +56,8 @@ def main(argv=None):
     import torch
 
     from decision_node.agent import NetworkSpec, Policy, QNetwork
-    from planner_node.quintic import OsqpQuinticPlanner, plan_batch
+    from planner_node.osqp_planner import OsqpQuinticPlanner
+    from planner_node.quintic import plan_batch
 
     problems = planner_problems(args.calls)
     planner = OsqpQuinticPlanner()
