@@ -7,11 +7,11 @@ included; ``--all`` also subscribes to every other topic that appears in the gra
 topic's publishers offer (reliable unless one of them is best effort, transient local only if
 all of them are), or the interface QoS (reliable, volatile, keep-last) when none is known
 yet. A message's log time is its reception time (wall clock, ns since the epoch), its publish
-time the sender's source time stamp. The bag is written by :mod:`highway_bringup.rosbag`;
-the open chunk is handed to the OS every ``flush_interval_s``, so a killed recorder loses at
-most that much (see the module docstring there). SIGINT or SIGTERM: the recorder takes the
-messages already delivered to it, finishes the bag (summary, footer, ``metadata.yaml``) and
-exits 0.
+time the sender's source time stamp. The bag is written by
+:mod:`highway_bringup.rosbag.writer`; the open chunk is handed to the OS every
+``flush_interval_s``, so a killed recorder loses at most that much (see the module docstring
+there). SIGINT or SIGTERM: the recorder takes the messages already delivered to it, finishes
+the bag (summary, footer, ``metadata.yaml``) and exits 0.
 
 Entry points: ``highway-record -o DIR [--topics ...] [--compression none|zstd|lz4]
 [--duration S]`` (:func:`main`) and the ROS executable ``bag_recorder`` (:func:`node_main`,
@@ -20,12 +20,12 @@ the functions so that importing this module stays free of ROS.
 """
 
 import argparse
-import importlib
 import os
 import pathlib
 import sys
 import time
 
+from highway_bringup.ros_tool import DEFAULT_QOS_DEPTH, ToolNode, matching_qos, message_class
 from highway_bringup.rosbag import COMPRESSIONS, INFINITE_NS, BagError, BagWriter, qos_profile
 
 GRAPH_TOPICS = {
@@ -45,9 +45,6 @@ namespace)."""
 IGNORED_TOPICS = ('/rosout', '/parameter_events')
 """Topics that ``--all`` leaves out unless they are named."""
 
-DEFAULT_QOS_DEPTH = 100
-"""Keep-last depth of the recorder's subscriptions: room to absorb a burst without a drop."""
-
 FLUSH_INTERVAL_S = 1.0
 """Wall time between chunk flushes [s]: the most a killed recorder loses."""
 
@@ -56,16 +53,6 @@ DRAIN_LIMIT_S = 2.0
 
 DISCOVERY_PERIOD_S = 0.25
 """Wall time between two looks at the ROS graph [s] (new topics, publishers' QoS)."""
-
-
-def message_class(type_name):
-    """Return the Python class of ``pkg/msg/Type``; BagError if it is not installed."""
-    parts = type_name.split('/')
-    pkg, name = parts[0], parts[-1]
-    try:
-        return getattr(importlib.import_module(f'{pkg}.msg'), name)
-    except (ImportError, AttributeError):
-        raise BagError(f'message type {type_name} is not installed') from None
 
 
 def profile_dict(qos):
@@ -80,19 +67,6 @@ def profile_dict(qos):
                        liveliness=qos.liveliness.name,
                        liveliness_lease_duration_ns=ns(qos.liveliness_lease_duration),
                        avoid_ros_namespace_conventions=qos.avoid_ros_namespace_conventions)
-
-
-def subscription_qos(offered, depth):
-    """The QoS that matches every offered profile (list of dicts), as rosbag2 adapts it."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    reliable = all(p['reliability'] != 'best_effort' for p in offered)
-    transient = bool(offered) and all(p['durability'] == 'transient_local' for p in offered)
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=(DurabilityPolicy.TRANSIENT_LOCAL if transient
-                    else DurabilityPolicy.VOLATILE))
 
 
 class Recorder:
@@ -141,7 +115,7 @@ class Recorder:
     def _subscribe(self, name, type_name, offered=()):
         msg_type = message_class(type_name)
         resolved = self._resolve(name)
-        qos = subscription_qos(list(offered), self.qos_depth)
+        qos = matching_qos(list(offered), self.qos_depth)
 
         if self.message_info:
             def callback(data, info, topic=resolved):
@@ -284,11 +258,8 @@ def run(args, ros_args=None):
     """
     import signal
 
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if args.duration is not None and args.duration <= 0:
         print('highway-record: --duration must be > 0', file=sys.stderr)
         return 2
@@ -300,40 +271,43 @@ def run(args, ros_args=None):
     stop = []
     previous = {sig: signal.signal(sig, lambda signum, frame: stop.append(signum))
                 for sig in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
-    node = recorder = None
+    recorder = None
     try:
-        node = rclpy.create_node('bag_recorder')
-        executor = make_executor()
-        recorder = Recorder(node, writer, topics=args.topics, all_topics=args.all_topics,
-                            qos_depth=args.qos_depth, flush_interval_s=args.flush_interval,
-                            stop_after_s=args.duration,
-                            message_info=not is_events_executor(executor))
-        executor.add_node(node)
-        print(f'highway-record: recording to {writer.path}', file=sys.stderr, flush=True)
-        ready = args.ready_file is None
-        while rclpy.ok() and not recorder.done and not stop:
-            executor.spin_once(timeout_sec=0.02 if not ready else 0.1)
-            if not ready and recorder.subscriptions and all(
-                    sub.get_publisher_count() > 0 for sub in recorder.subscriptions.values()):
-                pathlib.Path(args.ready_file).write_text('ready\n')
-                ready = True
-        recorder.drain(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except BagError as exc:
-        print(f'highway-record: {exc}', file=sys.stderr)
-        return 2
+        with ToolNode('highway-record', 'bag_recorder', ros_args, on_exit=[writer.close],
+                      signal_handler_options=SignalHandlerOptions.NO) as tool:
+            executor = make_executor()
+            recorder = Recorder(tool.node, writer, topics=args.topics,
+                                all_topics=args.all_topics, qos_depth=args.qos_depth,
+                                flush_interval_s=args.flush_interval,
+                                stop_after_s=args.duration,
+                                message_info=not is_events_executor(executor))
+            executor.add_node(tool.node)
+            print(f'highway-record: recording to {writer.path}', file=sys.stderr, flush=True)
+            spin_until_stopped(recorder, executor, stop, args.ready_file)
+            recorder.drain(executor)
     finally:
-        writer.close()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    if recorder is not None:
+    if recorder is not None and not tool.status:
         print(f'highway-record: {recorder.summary()}', file=sys.stderr, flush=True)
-    return 0
+    return tool.status
+
+
+def spin_until_stopped(recorder, executor, stop, ready_file=None):
+    """Spin until ``stop`` holds a signal, the recorder is done or the context shut down.
+
+    ``ready_file`` (a path) is created once every subscription has a matched publisher.
+    """
+    import rclpy
+
+    ready = ready_file is None
+    while rclpy.ok() and not recorder.done and not stop:
+        executor.spin_once(timeout_sec=0.02 if not ready else 0.1)
+        if not ready and recorder.subscriptions and all(
+                sub.get_publisher_count() > 0 for sub in recorder.subscriptions.values()
+                if sub is not None):                # None: a topic it cannot record
+            pathlib.Path(ready_file).write_text('ready\n')
+            ready = True
 
 
 def main(argv=None):
@@ -352,37 +326,24 @@ def node_main(args=None):
     interface topics), ``compression`` (none, zstd, lz4), ``all_topics`` (bool).
     """
     import rclpy
-    from rclpy.executors import ExternalShutdownException
 
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    rclpy.init(args=args)
-    node = rclpy.create_node('bag_recorder')
-    writer = recorder = None
-    try:
+    recorder = None
+    with ToolNode('bag_recorder', 'bag_recorder', args) as tool:
+        node = tool.node
         output = node.declare_parameter('output', '').value
         topics = node.declare_parameter('topics', list(GRAPH_TOPICS)).value
         compression = node.declare_parameter('compression', 'zstd').value
         all_topics = node.declare_parameter('all_topics', False).value
         if not output:
-            node.get_logger().error('parameter output (the bag directory) is required')
-            return 2
+            raise BagError('parameter output (the bag directory) is required')
         writer = BagWriter(output, compression=compression)
+        tool.on_exit.append(writer.close)
         recorder = Recorder(node, writer, topics=topics, all_topics=all_topics)
         node.get_logger().info(f'recording to {writer.path}')
         rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except BagError as exc:
-        node.get_logger().error(str(exc))
-        return 2
-    finally:
-        if writer is not None:
-            writer.close()
-        if recorder is not None:
-            print(f'bag_recorder: {recorder.summary()}', file=sys.stderr)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    if recorder is not None:
+        print(f'bag_recorder: {recorder.summary()}', file=sys.stderr)
+    return tool.status
 
 
 if __name__ == '__main__':

@@ -19,30 +19,14 @@ rclpy is imported inside the functions so that importing this module stays free 
 """
 
 import argparse
-import os
 import sys
 import time
 
-from highway_bringup.record import DEFAULT_QOS_DEPTH, message_class
+from highway_bringup.ros_tool import DEFAULT_QOS_DEPTH, ToolNode, matching_qos, message_class
 from highway_bringup.rosbag import BagError, BagReader, normalize_topic
 
 CLOCK_TOPIC = '/clock'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
-
-
-def publisher_qos(offered, depth):
-    """QoS of a player's publisher: the recorded publishers' reliability and durability."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    best_effort = any(p.get('reliability') == 'best_effort' for p in offered)
-    transient = bool(offered) and all(p.get('durability') == 'transient_local'
-                                      for p in offered)
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
-        reliability=ReliabilityPolicy.BEST_EFFORT if best_effort
-        else ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if transient
-        else DurabilityPolicy.VOLATILE)
 
 
 def clock_bytes(stamp_ns):
@@ -50,9 +34,9 @@ def clock_bytes(stamp_ns):
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
 
-    msg = Clock()
-    msg.clock.sec, msg.clock.nanosec = divmod(int(stamp_ns), 1_000_000_000)
-    return serialize_message(msg)
+    from highway_ros.stamps import stamp_of_ns
+
+    return serialize_message(Clock(clock=stamp_of_ns(stamp_ns)))
 
 
 class Player:
@@ -77,10 +61,10 @@ class Player:
             info = reader.topics[name]
             self.publishers[name] = node.create_publisher(
                 message_class(info.type), name,
-                publisher_qos(info.offered_qos_profiles, qos_depth))
+                matching_qos(info.offered_qos_profiles, qos_depth))
         if self.synthetic_clock:
             self.publishers[CLOCK_TOPIC] = node.create_publisher(
-                message_class(CLOCK_TYPE), CLOCK_TOPIC, publisher_qos([], qos_depth))
+                message_class(CLOCK_TYPE), CLOCK_TOPIC, matching_qos([], qos_depth))
         self.published = 0
 
     def missing_subscribers(self):
@@ -153,12 +137,10 @@ def build_parser():
 def main(argv=None):
     """``highway-replay``: play a bag; exit 0 at its end, 2 on a bad bag or argument."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException
     import rclpy.utilities
 
     argv = sys.argv if argv is None else [sys.argv[0]] + list(argv)
     args = build_parser().parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     topics = [normalize_topic(t) for t in args.topics] if args.topics else None
     try:
         reader = BagReader(args.bag)
@@ -168,11 +150,9 @@ def main(argv=None):
     except BagError as exc:
         print(f'highway-replay: {exc}', file=sys.stderr)
         return 2
-    rclpy.init(args=argv)
-    node = rclpy.create_node('bag_player')
     player = None
-    try:
-        player = Player(node, reader, topics=topics, rate=args.rate, clock=args.clock,
+    with ToolNode('highway-replay', 'bag_player', argv) as tool:
+        player = Player(tool.node, reader, topics=topics, rate=args.rate, clock=args.clock,
                         qos_depth=args.qos_depth)
         if args.wait_for_subscribers and not player.wait_for_subscribers(args.wait_timeout):
             raise BagError(f'no subscriber after {args.wait_timeout:g} s on: '
@@ -183,17 +163,9 @@ def main(argv=None):
                 break
         if args.wait_for_all_acked:
             player.wait_for_acks(args.wait_for_all_acked)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except BagError as exc:
-        print(f'highway-replay: {exc}', file=sys.stderr)
-        return 2
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    if player is not None:
+    if player is not None and not tool.status:
         print(f'highway-replay: published {player.published} messages', file=sys.stderr)
-    return 0
+    return tool.status
 
 
 if __name__ == '__main__':

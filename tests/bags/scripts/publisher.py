@@ -5,7 +5,6 @@ subscriber on every topic, publishes, waits until the messages are acknowledged,
 'published N' and exits 0 (3: no subscriber in time).
 """
 
-import json
 import sys
 import time
 
@@ -17,6 +16,7 @@ from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
+from script_io import finish
 from sensor_msgs.msg import PointCloud2, PointField
 
 
@@ -95,12 +95,7 @@ def main():
         time.sleep(period)
     for pub in pubs.values():
         pub.wait_for_all_acked(Duration(seconds=10))
-    with open(out, 'w') as f:
-        json.dump(sent, f)
-    print(f'published {len(sent)}', flush=True)
-    node.destroy_node()
-    rclpy.try_shutdown()
-    return 0
+    return finish(node, out, sent, f'published {len(sent)}')
 
 
 if __name__ == '__main__':

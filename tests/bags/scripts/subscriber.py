@@ -5,13 +5,12 @@ EXPECTED messages arrived (or 30 s passed), writes [topic, hex, source_timestamp
 """
 
 import importlib
-import json
-import os
 import sys
 import time
 
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from script_io import finish
 
 
 def main():
@@ -33,13 +32,7 @@ def main():
     deadline = time.monotonic() + 30.0
     while len(got) < expected and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.05)
-    with open(out + '.part', 'w') as f:
-        json.dump(got, f)
-    os.replace(out + '.part', out)          # appears complete: the test may read it at once
-    print(f'received {len(got)}', flush=True)
-    node.destroy_node()
-    rclpy.try_shutdown()
-    return 0
+    return finish(node, out, got, f'received {len(got)}')
 
 
 if __name__ == '__main__':
