@@ -1,5 +1,7 @@
 """The rosbag2 MCAP writer and reader: round trips through independent readers, errors."""
 
+import json
+import struct
 import subprocess
 import sys
 
@@ -12,7 +14,15 @@ from sensor_msgs.msg import PointCloud2, PointField
 import yaml
 
 from highway_bringup import rosbag
-from highway_bringup.rosbag import BagError, BagReader, BagWriter, message_definition
+from highway_bringup.record import GRAPH_TOPICS
+from highway_bringup.rosbag import (
+    BagError,
+    BagReader,
+    BagWriter,
+    message_definition,
+    msgdefs,
+    type_description_hash,
+)
 
 
 def odometry(i):
@@ -148,19 +158,96 @@ def test_metadata_yaml_counts_qos_and_channel_metadata(tmp_path):
     assert yaml.safe_load(meta['rosbag2']['serialized_metadata'])['message_count'] == 28
 
 
-def test_schema_is_the_msg_files_with_dependencies():
+def test_schema_is_the_typestore_definition_with_each_dependency_once():
+    from rosbags.typesys import Stores, get_typestore
+
     text = message_definition('nav_msgs/msg/Odometry')
+    store = get_typestore(Stores.ROS2_JAZZY)
+    assert text == store.generate_msgdef('nav_msgs/msg/Odometry', ros_version=2)[0]
     parts = text.split('=' * 80 + '\n')
     assert 'geometry_msgs/PoseWithCovariance pose' in parts[0]
     names = [p.splitlines()[0] for p in parts[1:]]
-    assert names[:3] == ['MSG: std_msgs/msg/Header', 'MSG: geometry_msgs/msg/PoseWithCovariance',
-                         'MSG: geometry_msgs/msg/TwistWithCovariance']
-    for dep in ('builtin_interfaces/msg/Time', 'geometry_msgs/msg/Pose',
-                'geometry_msgs/msg/Point', 'geometry_msgs/msg/Quaternion',
-                'geometry_msgs/msg/Vector3', 'geometry_msgs/msg/Twist'):
-        assert names.count(f'MSG: {dep}') == 1
+    assert sorted(names) == sorted(f'MSG: {dep}' for dep in (
+        'std_msgs/Header', 'builtin_interfaces/Time', 'geometry_msgs/PoseWithCovariance',
+        'geometry_msgs/Pose', 'geometry_msgs/Point', 'geometry_msgs/Quaternion',
+        'geometry_msgs/TwistWithCovariance', 'geometry_msgs/Twist', 'geometry_msgs/Vector3'))
     with pytest.raises(BagError, match='no .msg definition'):
         message_definition('nav_msgs/msg/NoSuchType')
+
+
+@pytest.mark.parametrize('type_name', sorted(set(GRAPH_TOPICS.values())))
+def test_schemas_and_hashes_of_the_graph_types(type_name):
+    """What readers need: mcap_ros2 decodes rclpy's bytes with the schema, rosbags parses it
+    to the hash of metadata.yaml, and that hash is the one rosidl installed."""
+    from mcap.records import Schema
+    from mcap_ros2.decoder import DecoderFactory
+    from rclpy.serialization import serialize_message
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from highway_bringup.ros_tool import message_class
+
+    text = message_definition(type_name)
+    schema = Schema(id=1, name=type_name, encoding='ros2msg', data=text.encode())
+    decoder = DecoderFactory().decoder_for('cdr', schema)
+    msg = message_class(type_name)()
+    assert decoder(serialize_message(msg)) is not None
+    types = {}
+    for k, part in enumerate(text.split('=' * 80 + '\n')):
+        name = type_name if k == 0 else part.splitlines()[0][len('MSG: '):]
+        types.update(get_types_from_msg(part if k == 0 else part.split('\n', 1)[1], name))
+    store = get_typestore(Stores.EMPTY)
+    store.register(types)
+    assert store.hash_rihs01(type_name) == type_description_hash(type_name) \
+        == msgdefs.installed_hash(type_name) != ''
+
+
+@pytest.fixture
+def interface_prefix(tmp_path, monkeypatch):
+    """An install prefix with .msg files of its own, first on AMENT_PREFIX_PATH."""
+    def add(type_name, text, type_hash=None):
+        pkg, _, name = type_name.split('/')
+        folder = tmp_path / 'prefix' / 'share' / pkg / 'msg'
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / f'{name}.msg').write_text(text)
+        if type_hash:
+            (folder / f'{name}.json').write_text(json.dumps(
+                {'type_hashes': [{'type_name': type_name, 'hash_string': type_hash}]}))
+
+    monkeypatch.setenv('AMENT_PREFIX_PATH', str(tmp_path / 'prefix'))
+    msgdefs._installed_store.cache_clear()
+    yield add
+    msgdefs._installed_store.cache_clear()
+
+
+def test_a_type_outside_the_typestore_comes_from_its_msg_files(tmp_path, interface_prefix):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+
+    interface_prefix('highway_test_msgs/msg/Pair', 'std_msgs/Header header  # the stamp\n'
+                     'Point first\ngeometry_msgs/Point[2] ends\nuint8 KIND=3\n')
+    interface_prefix('highway_test_msgs/msg/Point', 'float64 x\nfloat64 y 1.5\n')
+    text = message_definition('highway_test_msgs/msg/Pair')
+    assert text.startswith('uint8 KIND=3\nstd_msgs/Header header\nhighway_test_msgs/Point first\n')
+    assert 'MSG: highway_test_msgs/Point\nfloat64 x\nfloat64 y\n' in text
+    assert type_description_hash('highway_test_msgs/msg/Pair').startswith('RIHS01_')
+    data = (b'\x00\x01\x00\x00' + bytes(8) + b'\x04\x00\x00\x00map\x00' + bytes(range(16))
+            + bytes(48))
+    with BagWriter(tmp_path / 'bag', compression='none') as w:
+        w.add_topic('pairs', 'highway_test_msgs/msg/Pair')
+        w.write('pairs', data, 5)
+    with AnyReader([tmp_path / 'bag']) as reader:
+        (c, _, raw), = reader.messages()
+        assert reader.deserialize(raw, c.msgtype).header.frame_id == 'map'
+    with open(tmp_path / 'bag' / 'bag_0.mcap', 'rb') as f:
+        (*_, msg), = make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()
+    assert (msg.first.x, len(msg.ends)) == (struct.unpack('<d', bytes(range(8)))[0], 2)
+
+
+def test_an_installed_definition_that_is_not_the_typestores_wins(interface_prefix):
+    interface_prefix('std_msgs/msg/String', 'string data\nint32 extra\n', 'RIHS01_' + 64 * 'a')
+    assert message_definition('std_msgs/msg/String') == 'string data\nint32 extra\n'
+    assert type_description_hash('std_msgs/msg/String') == 'RIHS01_' + 64 * 'a'
 
 
 def test_reader_iterates_and_decodes(tmp_path):
