@@ -10,7 +10,7 @@ import pytest
 from rclpy.serialization import serialize_message
 from std_msgs.msg import String
 
-from highway_bringup import bag_tools
+from highway_bringup.bag_tools.compare import compare_bags
 from highway_bringup.rosbag import BagReader, BagWriter
 
 
@@ -96,7 +96,7 @@ def test_compare_counts_matching_and_differing_stamps(kit, tmp_path):
     r = json.loads(diff.stdout)
     assert (r['matching'], r['differing'], r['only_old'], r['only_new']) == (3, 2, 0, 1)
     assert r['first_differing_stamps_ns'] == [400_000_000, 800_000_000]
-    loose = bag_tools.compare_bags(BagReader(tmp_path / 'old'), BagReader(tmp_path / 'new'),
+    loose = compare_bags(BagReader(tmp_path / 'old'), BagReader(tmp_path / 'new'),
                                    'decision/target', tol=0.01)
     assert (loose['matching'], loose['differing']) == (4, 1)
 
@@ -140,7 +140,25 @@ def test_errors_are_one_line_and_exit_2(kit, graph_bag, tmp_path):
 
 
 def test_tools_import_no_rclpy():
-    code = ('import sys, highway_bringup.bag_tools, highway_bringup.rosbag\n'
+    code = ('import importlib, pkgutil, sys\n'
+            'import highway_bringup.bag_tools, highway_bringup.rosbag\n'
             'import highway_bringup.record, highway_bringup.replay\n'
+            'for pkg in (highway_bringup.bag_tools, highway_bringup.rosbag):\n'
+            '    for m in pkgutil.iter_modules(pkg.__path__):\n'
+            "        importlib.import_module(f'{pkg.__name__}.{m.name}')\n"
             "assert not [m for m in sys.modules if m.startswith('rclpy')]\n")
     subprocess.run([sys.executable, '-c', code], check=True, timeout=60)
+
+
+def test_commands_read_bags_without_rclpy(graph_bag):
+    bag, reference = graph_bag
+    code = ('import sys\n'
+            'from highway_bringup.bag_tools.metrics import bag_metrics\n'
+            'from highway_bringup.bag_tools.render import render_episode\n'
+            'from highway_bringup.rosbag import BagReader\n'
+            f'reader = BagReader({str(bag)!r})\n'
+            f'assert len(bag_metrics(reader)["episodes"]) == {len(reference)}\n'
+            f'render_episode(reader, 0, {str(bag.parent / "frames")!r}, stride=1000)\n'
+            "assert 'highway_ros' in sys.modules\n"
+            "assert not [m for m in sys.modules if m.startswith('rclpy')]\n")
+    subprocess.run([sys.executable, '-c', code], check=True, timeout=120)

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from highway_bringup.bag_tools import bag_metrics
+from highway_bringup.bag_tools.metrics import bag_metrics
 from highway_bringup.rosbag import BagReader
 
 
