@@ -226,7 +226,7 @@ def node_overrides(args, files, record):
            'filmstrip_path': str(files['filmstrip']) if args.filmstrip else ''}
     policy = {**common, 'policy': args.policy, 'decision_log': str(files['decisions'].resolve()),
               'shield.enabled': args.shield}
-    return {'dqn_policy': policy, 'trajectory_planner': {'solver': args.solver},
+    return {'dqn_policy': policy, 'trajectory_planner': {**common, 'solver': args.solver},
             'longitudinal_controller': common, 'highway_sim': sim}
 
 

@@ -37,7 +37,7 @@ def generate_launch_description():
              output='screen', parameters=[params, scenario,
                                           {'policy': LaunchConfiguration('policy')}]),
         Node(package='planner_node', executable='trajectory_planner',
-             name='trajectory_planner', output='screen', parameters=[params]),
+             name='trajectory_planner', output='screen', parameters=[params, scenario]),
         Node(package='controller_node', executable='longitudinal_controller',
              name='longitudinal_controller', output='screen', parameters=[params, scenario]),
     ]

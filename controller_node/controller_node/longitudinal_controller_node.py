@@ -13,26 +13,32 @@ whatever the other nodes do. Interfaces: ``docs/interfaces.md``.
 
 import math
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
-from highway_ros.conversions import EGO_FRAME, MessageError, ego_of_odometry, path_of_msg
+from highway_common.world import EpisodeStatus
+from highway_ros.conversions import (
+    EGO_FRAME,
+    MessageBounds,
+    MessageError,
+    ego_of_odometry,
+    path_of_msg,
+)
 from highway_ros.health import Health
 from highway_ros.parameters import declare_dataclass, declare_scenario, declare_value
 from highway_ros.qos import QOS
 from highway_ros.runtime import main_of
-from highway_ros.stamps import ns_of_stamp, stamp_of_ns
-from highway_ros.ticks import TickInputs, TickSync, answered_before
-from highway_ros.traffic import vehicles_of_cloud, world_of
+from highway_ros.stamps import stamp_of_ns
+from highway_ros.ticks import TickInputs, answered_before, keep_recent
+from highway_ros.timers import cancel_timer, steady_timer
+from highway_ros.traffic import episode_of_msg, vehicles_of_cloud, world_of
 
 from .longitudinal import ControllerParams, LongitudinalController
 from .watchdog import PathSource, lane_targets
-
-DT_NS = 200_000_000
 
 
 class LongitudinalControllerNode(TickInputs, Node):
@@ -62,26 +68,28 @@ class LongitudinalControllerNode(TickInputs, Node):
         self.last_msg = None
         self.fallbacks = 0
         self.health = Health(self)
-        # 3. Topics.
-        self.sync = TickSync(('odometry', 'objects'))
+        # 3. Topics: each message is checked and decoded when it arrives (highway_ros.ticks).
+        bounds = MessageBounds.for_scenario(self.scenario)
         self.pub_cmd = self.create_publisher(AccelStamped, 'control/command', QOS)
-        self.create_subscription(Odometry, 'ego/odometry',
-                                 lambda m: self.on_msg('odometry', m, m.header.stamp), QOS)
-        self.create_subscription(PointCloud2, 'traffic/objects',
-                                 lambda m: self.on_msg('objects', m, m.header.stamp), QOS)
+        self.subscribe_ticks({
+            'odometry': (Odometry, 'ego/odometry', lambda m: ego_of_odometry(m, bounds)),
+            'objects': (PointCloud2, 'traffic/objects',
+                        lambda m: vehicles_of_cloud(m, n, bounds)),
+            'episode': (DiagnosticStatus, 'sim/episode', episode_of_msg),
+        })
         self.create_subscription(Path, 'planning/trajectory', self.on_path, QOS)
 
     def on_path(self, msg):
         """Keep the end point of each valid path; complete a tick waiting for it."""
+        stamp = self.accept_stamp('planning/trajectory', msg)
+        if stamp is None:
+            return
         try:
             _, end_x, end_y = path_of_msg(msg)
         except MessageError as exc:
             self.health.reject(exc)
             return
-        stamp = ns_of_stamp(msg.header.stamp)
-        self.paths[stamp] = (end_x, end_y)
-        for old in sorted(self.paths)[:-8]:
-            del self.paths[old]
+        keep_recent(self.paths, stamp, (end_x, end_y))
         if self.pending is not None and self.pending[0] == stamp:
             self.complete()
 
@@ -89,33 +97,31 @@ class LongitudinalControllerNode(TickInputs, Node):
         """Command now if the tick's path is in, else wait for it (at most trajectory_wait_s)."""
         if answered_before(self, stamp, self.pub_cmd):
             return
+        if tick['episode']['status'] != EpisodeStatus.RUNNING:
+            return                         # an episode's last tick: nothing to command
         if self.pending is not None:
             self.complete()                              # a newer tick: do not wait longer
         self.pending = (stamp, tick)
         if stamp in self.paths:
             self.complete()
         elif self.timer is None:
-            self.timer = self.create_timer(self.wait_s, self.complete,
-                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.timer = steady_timer(self, self.wait_s, self.complete)
 
     def complete(self):
-        """1. validate, 2. pick the path (or the fallback), 3. eq. 10, 4. publish."""
+        """1. take the inputs, 2. pick the path (or the fallback), 3. eq. 10, 4. publish."""
         self.cancel_wait()
         if self.pending is None:
             return
         stamp, tick = self.pending
         self.pending = None
-        # 1. Take the tick's messages and validate them.
+        # 1. Take the tick's inputs (validated when they arrived).
         s = self.scenario
-        try:
-            ego = ego_of_odometry(tick['odometry'])
-            vehicles, present = vehicles_of_cloud(tick['objects'], s.n_vehicles)
-        except MessageError as exc:
-            self.health.reject(exc)
-            return
+        ego = tick['odometry']
+        vehicles, present = tick['objects']
         # 2. The lane targets: the tick's path, the latest recent one, or the fallback.
-        targets, source = lane_targets(self.paths, stamp, self.stale_ticks * DT_NS, ego[0],
-                                       ego[1], s.lane_width_m, s.n_lanes)
+        stale_ns = self.stale_ticks * self.window.dt_ns
+        targets, source = lane_targets(self.paths, stamp, stale_ns, ego[0], ego[1],
+                                       s.lane_width_m, s.n_lanes)
         self.report(source)
         # 3. Eq. 10 towards each target; the smallest command wins.
         accel = min(self.command(ego, vehicles, present, target) for target in targets)
@@ -129,10 +135,7 @@ class LongitudinalControllerNode(TickInputs, Node):
 
     def cancel_wait(self):
         """Stop waiting for the path of the pending tick."""
-        if self.timer is not None:
-            self.timer.cancel()
-            self.destroy_timer(self.timer)
-            self.timer = None
+        self.timer = cancel_timer(self, self.timer)
 
     def report(self, source):
         """Set the health from where the tick's targets come (a ``PathSource``)."""

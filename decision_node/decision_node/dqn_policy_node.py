@@ -20,7 +20,6 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 import torch
@@ -30,20 +29,25 @@ from highway_common.world import EpisodeStatus
 from highway_gym.actions import ActionCodec
 from highway_gym.observations import ObservationParams, observe
 from highway_gym.shield import Shield, ShieldParams
-from highway_ros.conversions import MessageError, ego_of_odometry, path_of_msg, target_msg
+from highway_ros.conversions import (
+    MessageBounds,
+    MessageError,
+    ego_of_odometry,
+    path_of_msg,
+    target_msg,
+)
 from highway_ros.health import Health
 from highway_ros.parameters import declare_dataclass, declare_scenario, declare_value
 from highway_ros.qos import QOS
 from highway_ros.runtime import main_of
-from highway_ros.stamps import ns_of_stamp
-from highway_ros.ticks import TickInputs, TickSync, answered_before
+from highway_ros.ticks import TickInputs, answered_before, keep_recent
+from highway_ros.timers import cancel_timer, steady_timer
 from highway_ros.traffic import episode_of_msg, vehicles_of_cloud, world_of
 
 from .agent import CheckpointError
 from .evaluation import observation_params_of
 from .registry import best_shipped, load_policy
 
-DT_NS = 200_000_000
 MAX_OBSERVATION = 1e6
 """Observations are normalised (O(1)); beyond this the world messages are not plausible."""
 
@@ -85,14 +89,16 @@ class DqnPolicyNode(TickInputs, Node):
         self.wait_timer = None
         self.masked = 0
         self.health = Health(self)
-        # 4. Topics.
-        self.sync = TickSync(('odometry', 'objects', 'episode'))
+        # 4. Topics: each message is checked and decoded when it arrives (highway_ros.ticks).
+        bounds = MessageBounds.for_scenario(self.scenario)
+        n = self.scenario.n_vehicles
         self.pub_target = self.create_publisher(PointStamped, 'decision/target', QOS)
-        self.create_subscription(Odometry, 'ego/odometry',
-                                 lambda m: self.on_msg('odometry', m, m.header.stamp), QOS)
-        self.create_subscription(PointCloud2, 'traffic/objects',
-                                 lambda m: self.on_msg('objects', m, m.header.stamp), QOS)
-        self.create_subscription(DiagnosticStatus, 'sim/episode', self.on_episode, QOS)
+        self.subscribe_ticks({
+            'odometry': (Odometry, 'ego/odometry', lambda m: ego_of_odometry(m, bounds)),
+            'objects': (PointCloud2, 'traffic/objects',
+                        lambda m: vehicles_of_cloud(m, n, bounds)),
+            'episode': (DiagnosticStatus, 'sim/episode', decode_episode),
+        })
         if self.shield is not None:
             self.create_subscription(Path, 'planning/trajectory', self.on_path, QOS)
 
@@ -139,24 +145,21 @@ class DqnPolicyNode(TickInputs, Node):
 
     def on_path(self, msg):
         """Keep the recent paths (the shield rolls the actions out from the current one)."""
+        stamp = self.accept_stamp('planning/trajectory', msg)
+        if stamp is None:
+            return
         try:
             path, end_x, end_y = path_of_msg(msg)
         except MessageError as exc:
             self.health.reject(exc)
             return
-        stamp = ns_of_stamp(msg.header.stamp)
-        self.paths[stamp] = (path, (end_x, end_y))
-        for old in sorted(self.paths)[:-8]:
-            del self.paths[old]
-        if self.pending is not None and self.pending[0] - DT_NS == stamp:
+        keep_recent(self.paths, stamp, (path, (end_x, end_y)))
+        if self.pending is not None and self.pending[0] - self.window.dt_ns == stamp:
             self.resume()
 
     def resume(self):
         """Decide the tick that waited for its path (the path came, or the wait is over)."""
-        if self.wait_timer is not None:
-            self.wait_timer.cancel()
-            self.destroy_timer(self.wait_timer)
-            self.wait_timer = None
+        self.wait_timer = cancel_timer(self, self.wait_timer)
         if self.pending is not None:
             stamp, tick = self.pending
             self.pending = None
@@ -207,33 +210,23 @@ class DqnPolicyNode(TickInputs, Node):
         no tick is stale.
         """
         now = self.get_clock().now().nanoseconds if self.use_sim_time else 0
-        if now and now - stamp > self.stale_ticks * DT_NS:
+        if now and now - stamp > self.stale_ticks * self.window.dt_ns:
             self.health.set(1, f'observation stale (> {self.stale_ticks} ticks): no target')
             self.health.values['stale_ticks'] = self.health.values.get('stale_ticks', 0) + 1
             return True
         return False
 
     def read_tick(self, tick):
-        """Decode and validate a tick: (episode values, ego, current target, world).
+        """A tick's inputs (validated when they arrived): (episode, ego, current target, world).
 
-        None when a message is rejected (reported) or the episode is not running.
+        None when the episode is not running.
         """
         s = self.scenario
-        try:
-            episode = episode_of_msg(tick['episode'])
-            if episode['status'] != EpisodeStatus.RUNNING:
-                return None
-            ego = ego_of_odometry(tick['odometry'])
-            vehicles, present = vehicles_of_cloud(tick['objects'], s.n_vehicles)
-            current = (float(episode['path_end_x_m']), float(episode['path_end_y_m']))
-            if not all(math.isfinite(v) for v in current):
-                raise MessageError('sim/episode: path_end_x_m/path_end_y_m are not finite')
-        except KeyError as exc:
-            self.health.reject(f'sim/episode: value {exc.args[0]!r} is missing')
+        episode, ego = tick['episode'], tick['odometry']
+        if episode['status'] != EpisodeStatus.RUNNING:
             return None
-        except (MessageError, TypeError, ValueError) as exc:
-            self.health.reject(exc)
-            return None
+        vehicles, present = tick['objects']
+        current = (episode['path_end_x_m'], episode['path_end_y_m'])
         world = world_of(ego, vehicles, present, current, s.vehicle_length_m,
                          s.vehicle_width_m, episode['step'])
         return episode, ego, current, world
@@ -247,7 +240,7 @@ class DqnPolicyNode(TickInputs, Node):
         """
         if step == 0:
             return QuinticPath.straight(ego[0], ego[1])   # as the simulator's reset
-        previous = self.paths.get(stamp - DT_NS)
+        previous = self.paths.get(stamp - self.window.dt_ns)
         if previous is not None and previous[1] == current:
             return previous[0]
         if not waited:
@@ -260,8 +253,7 @@ class DqnPolicyNode(TickInputs, Node):
     def wait_for_path(self, stamp, tick):
         """Keep the tick until the previous tick's path comes, at most ``path_wait_s``."""
         self.pending = (stamp, tick)
-        self.wait_timer = self.create_timer(
-            self.path_wait_s, self.resume, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.wait_timer = steady_timer(self, self.path_wait_s, self.resume)
 
     def act(self, world, valid):
         """(greedy action, action taken within ``valid``) for a world; None: inputs absurd."""
@@ -297,6 +289,21 @@ class DqnPolicyNode(TickInputs, Node):
         if self.log is not None:
             self.log.close()
         super().destroy_node()
+
+
+def decode_episode(msg):
+    """The values of a ``sim/episode`` message, with a finite current target, or raise."""
+    episode = episode_of_msg(msg)
+    try:
+        current = (float(episode['path_end_x_m']), float(episode['path_end_y_m']))
+    except KeyError as exc:
+        raise MessageError(f'sim/episode: value {exc.args[0]!r} is missing') from None
+    except (TypeError, ValueError):
+        raise MessageError('sim/episode: path_end_x_m/path_end_y_m are not numbers') from None
+    if not all(math.isfinite(v) for v in current):
+        raise MessageError('sim/episode: path_end_x_m/path_end_y_m are not finite')
+    episode['path_end_x_m'], episode['path_end_y_m'] = current
+    return episode
 
 
 def main(args=None):

@@ -8,6 +8,9 @@ from builtin_interfaces.msg import Time
 
 NS_PER_S = 1_000_000_000
 
+TICK_NS = 200_000_000
+"""The decision step of the paper's scenarios (0.2 s, 5 Hz) in nanoseconds."""
+
 
 def stamp_of_ns(ns):
     """builtin_interfaces/Time of ``ns`` nanoseconds."""

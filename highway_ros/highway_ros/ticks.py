@@ -13,8 +13,11 @@ counted as a duplicate (unless it is the same message again: the lockstep simula
 tick it got no answer to).
 """
 
+import functools
+
 from .conversions import MessageError
-from .stamps import ns_of_stamp
+from .qos import QOS
+from .stamps import TICK_NS, ns_of_stamp
 
 
 class TickWindow:
@@ -54,6 +57,21 @@ class TickWindow:
         if low is not None and not low <= stamp_ns <= high:
             raise MessageError(f'{topic}: stamp {stamp_ns} ns is outside the accepted window '
                                f'[{low}, {high}] ns around the current tick')
+
+
+def tick_window(node):
+    """The :class:`TickWindow` of a node: its scenario's decision step, its sim clock.
+
+    A node without ``use_sim_time`` has no common clock with the graph; it checks the grid
+    only (and says so).
+    """
+    scenario = getattr(node, 'scenario', None)
+    dt_ns = round(scenario.dt_s * 1e9) if scenario is not None else TICK_NS
+    if not node.get_parameter('use_sim_time').value:
+        node.get_logger().warn('use_sim_time is off: stamps are checked against the tick grid '
+                               'only, not against /clock')
+        return TickWindow(dt_ns)
+    return TickWindow(dt_ns, lambda: node.get_clock().now().nanoseconds)
 
 
 class TickSync:
@@ -128,6 +146,24 @@ class TickInputs:
     arrives; what fails is counted as rejected and never stored.
     """
 
+    def subscribe_ticks(self, inputs):
+        """Subscribe to the inputs of a tick and set up their window, decoders and sync.
+
+        ``inputs``: {key: (message type, topic, decoder)}; the key ``episode`` is
+        ``sim/episode``, whose stamp is a value rather than a header.
+        """
+        self.window = tick_window(self)
+        self.sync = TickSync(tuple(inputs), depth=self.window.capacity)
+        self.decoders = {key: decoder for key, (_, _, decoder) in inputs.items()}
+        self.topic_names = {key: topic for key, (_, topic, _) in inputs.items()}
+        for key, (msg_type, topic, _) in inputs.items():
+            callback = (self.on_episode if key == 'episode'
+                        else functools.partial(self._on_stamped, key))
+            self.create_subscription(msg_type, topic, callback, QOS)
+
+    def _on_stamped(self, key, msg):
+        self.on_msg(key, msg, msg.header.stamp)
+
     def on_episode(self, msg):
         """sim/episode has no header: its stamp is a value."""
         stamp = next((kv.value for kv in msg.values if kv.key == 'stamp_ns'), None)
@@ -138,15 +174,13 @@ class TickInputs:
             return
         self.on_msg('episode', msg, stamp)
 
-    def on_msg(self, topic, msg, stamp):
+    def on_msg(self, key, msg, stamp):
         """Check, decode and collect a tick's message; call ``on_tick`` when it is complete."""
         stamp = stamp if isinstance(stamp, int) else ns_of_stamp(stamp)
         try:
-            if getattr(self, 'window', None) is not None:   # TODO(integration): required
-                self.window.check(topic, stamp)
-            decode = getattr(self, 'decoders', {}).get(topic)
-            value = msg if decode is None else decode(msg)
-            tick = self.sync.add(topic, stamp, value, same=_same_value)
+            self.window.check(self.topic_names[key], stamp)
+            value = self.decoders[key](msg)
+            tick = self.sync.add(key, stamp, value, same=_same_value)
         except DuplicateStamp as exc:
             self.health.count('duplicates', exc)
             return
@@ -155,6 +189,23 @@ class TickInputs:
             return
         if tick is not None:
             self.on_tick(stamp, tick)
+
+    def accept_stamp(self, topic, msg):
+        """The stamp [ns] of a message outside the tick sync, or None (then rejected)."""
+        stamp = ns_of_stamp(msg.header.stamp)
+        try:
+            self.window.check(topic, stamp)
+        except MessageError as exc:
+            self.health.reject(exc)
+            return None
+        return stamp
+
+
+def keep_recent(mapping, stamp_ns, value, depth=8):
+    """Store ``value`` under ``stamp_ns``; forget all but the ``depth`` newest stamps."""
+    mapping[stamp_ns] = value
+    for old in sorted(mapping)[:-depth]:
+        del mapping[old]
 
 
 def _same_value(old, new):

@@ -14,17 +14,17 @@ import numpy as np
 from rclpy.node import Node
 
 from highway_common.path import QuinticPath, eval_quintic
-from highway_ros.conversions import MessageError, ego_of_odometry, path_msg, target_of_msg
+from highway_common.world import EpisodeStatus
+from highway_ros.conversions import MessageBounds, ego_of_odometry, path_msg, target_of_msg
 from highway_ros.health import Health
-from highway_ros.parameters import declare_dataclass, declare_value
+from highway_ros.parameters import declare_dataclass, declare_scenario, declare_value
 from highway_ros.qos import QOS
 from highway_ros.runtime import main_of
-from highway_ros.ticks import TickInputs, TickSync, answered_before
+from highway_ros.ticks import TickInputs, answered_before
+from highway_ros.traffic import episode_of_msg
 
 from .osqp_planner import OsqpQuinticPlanner
 from .quintic import PlannerParams, solve_quintic
-
-RUNNING = 'running'
 
 
 class TrajectoryPlannerNode(TickInputs, Node):
@@ -34,6 +34,7 @@ class TrajectoryPlannerNode(TickInputs, Node):
         super().__init__('trajectory_planner')
         # 1. Parameters.
         self.params = declare_dataclass(self, PlannerParams, 'planner')
+        self.scenario = declare_scenario(self)          # the road: plausible inputs, the tick
         self.solver = declare_value(self, 'solver', 'osqp',
                                     'osqp (the QP solved by OSQP) or closed_form (the same QP '
                                     'solved analytically, as in training).')
@@ -53,14 +54,14 @@ class TrajectoryPlannerNode(TickInputs, Node):
         self.last_stamp = -1
         self.last_msg = None
         self.health = Health(self)
-        # 3. Topics.
-        self.sync = TickSync(('target', 'odometry', 'episode'))
+        # 3. Topics: each message is checked and decoded when it arrives (highway_ros.ticks).
+        bounds = MessageBounds.for_scenario(self.scenario)
         self.pub_path = self.create_publisher(Path, 'planning/trajectory', QOS)
-        self.create_subscription(PointStamped, 'decision/target',
-                                 lambda m: self.on_msg('target', m, m.header.stamp), QOS)
-        self.create_subscription(Odometry, 'ego/odometry',
-                                 lambda m: self.on_msg('odometry', m, m.header.stamp), QOS)
-        self.create_subscription(DiagnosticStatus, 'sim/episode', self.on_episode, QOS)
+        self.subscribe_ticks({
+            'target': (PointStamped, 'decision/target', target_of_msg),
+            'odometry': (Odometry, 'ego/odometry', lambda m: ego_of_odometry(m, bounds)),
+            'episode': (DiagnosticStatus, 'sim/episode', episode_of_msg),
+        })
 
     def warm_up(self):
         """Run every compiled function once, so that no tick waits for numba to load it."""
@@ -70,19 +71,15 @@ class TrajectoryPlannerNode(TickInputs, Node):
         path_msg(0, self.path, self.n_samples)
 
     def on_tick(self, stamp, tick):
-        """1. validate, 2. reset on a new episode, 3. keep or plan, 4. publish."""
+        """1. take the inputs, 2. reset on a new episode, 3. keep or plan, 4. publish."""
         if answered_before(self, stamp, self.pub_path):
             return
-        values = {kv.key: kv.value for kv in tick['episode'].values}
-        if values.get('status') != RUNNING:
+        # 1. The inputs (validated when they arrived); nothing to plan on a last tick.
+        if tick['episode']['status'] != EpisodeStatus.RUNNING:
             return
-        try:
-            x, y, vx, vy = ego_of_odometry(tick['odometry'])
-            tx, ty = target_of_msg(tick['target'])
-            step = int(values['step'])
-        except (MessageError, KeyError, ValueError) as exc:
-            self.health.reject(exc)
-            return
+        x, y, vx, vy = tick['odometry']
+        tx, ty = tick['target']
+        step = tick['episode']['step']
         rejoined = False
         if step == 0 or self.path is None:
             self.path = QuinticPath.straight(x, y)

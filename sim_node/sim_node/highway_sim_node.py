@@ -16,6 +16,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path
+import numpy as np
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
@@ -172,7 +173,10 @@ class HighwaySimNode(Node):
 
     def on_path(self, msg):
         """Keep the path of a tick (lockstep) or the latest path (real time)."""
-        # 1. Take the path and check that the ego can follow it from where it is.
+        # 1. Take the path of this tick and check that the ego can follow it from where it is.
+        stamp = self.accepted_stamp('planning/trajectory', msg)
+        if stamp is None:
+            return
         try:
             path, end_x, end_y = path_of_msg(msg)
             self.check_path(path)
@@ -180,12 +184,10 @@ class HighwaySimNode(Node):
             self.health.reject(exc)
             return
         # 2. Keep it; in lockstep it may complete the current tick.
-        stamp = ns_of_stamp(msg.header.stamp)
         self.first_path_seen = True
         path = (path, (end_x, end_y))
-        self.latest_path = path
-        if self.clock_mode == 'lockstep' and stamp == self.stamp_ns:
-            self.paths[stamp] = path
+        if self.keep_first('planning/trajectory', self.paths, stamp, path, _same_path):
+            self.latest_path = path
             self.try_advance()
 
     def check_path(self, path):
@@ -207,11 +209,36 @@ class HighwaySimNode(Node):
             self.health.reject('control/command: frame_id must be base_link and '
                                f'|accel.linear.x| <= {MAX_ACCEL_MPS2} m/s^2')
             return
-        stamp = ns_of_stamp(msg.header.stamp)
-        self.latest_accel = float(accel)
-        if self.clock_mode == 'lockstep' and stamp == self.stamp_ns:
-            self.commands[stamp] = float(accel)
+        stamp = self.accepted_stamp('control/command', msg)
+        if stamp is not None and self.keep_first('control/command', self.commands, stamp,
+                                                 float(accel), lambda a, b: a == b):
+            self.latest_accel = float(accel)
             self.try_advance()
+
+    def accepted_stamp(self, topic, msg):
+        """The stamp of an answer to the current tick, else None (rejected or a late repeat).
+
+        Only the tick just published is answered. An answer to the tick before it is a node's
+        late repeat of what it sent already (the tick was published again): ignored, not
+        counted. Anything else (the future, the past, off the tick grid) is rejected.
+        """
+        stamp = ns_of_stamp(msg.header.stamp)
+        if stamp == self.stamp_ns and self.started is not None:
+            return stamp
+        if stamp != self.stamp_ns - DT_NS:
+            self.health.reject(f'{topic}: stamp {stamp} ns is not the current tick '
+                               f'({self.stamp_ns} ns)')
+        return None
+
+    def keep_first(self, topic, held, stamp, value, same):
+        """Hold the first answer of the tick; count a different second one as a duplicate."""
+        if stamp in held:
+            if not same(held[stamp], value):
+                self.health.count('duplicates', f'{topic}: a second, different message '
+                                  f'stamped {stamp} ns was ignored (the first one is kept)')
+            return False
+        held[stamp] = value
+        return True
 
     # -- ticks --------------------------------------------------------------------------
 
@@ -228,7 +255,8 @@ class HighwaySimNode(Node):
         (at start-up an endpoint may not be matched yet, which is not an outage).
         """
         stamp = self.stamp_ns
-        if self.started is None or self.done or self.ending or stamp not in self.commands:
+        if (self.clock_mode != 'lockstep' or self.started is None or self.done or self.ending
+                or stamp not in self.commands):
             return                     # (before the first tick nothing is answered)
         if give_up_on_path and stamp not in self.paths and not self.first_path_seen:
             self.cancel_grace()
@@ -249,8 +277,6 @@ class HighwaySimNode(Node):
         else:
             self.health.set(0, 'ok')
         self.advance(self.paths.pop(stamp, None), self.commands.pop(stamp))
-        self.paths.clear()
-        self.commands.clear()
         if self.step_timer is not None:
             self.step_timer.reset()
 
@@ -278,6 +304,8 @@ class HighwaySimNode(Node):
 
         ``path`` is (QuinticPath, end point as received) or None to keep the current path.
         """
+        self.paths.clear()                      # what came for the tick that ends now
+        self.commands.clear()
         if path is not None:
             self.sim.set_paths([0], path[0])
             self.path_end = path[1]
@@ -367,6 +395,11 @@ class HighwaySimNode(Node):
 
     def _set_done(self):
         self.done = True
+
+
+def _same_path(a, b):
+    """Whether two received paths ((QuinticPath, end point)) are the same message's."""
+    return a[1] == b[1] and bool(np.array_equal(a[0].coeffs, b[0].coeffs))
 
 
 def main(args=None):

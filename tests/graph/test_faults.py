@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
@@ -16,9 +17,10 @@ from sensor_msgs.msg import PointCloud2
 from controller_node.longitudinal import LongitudinalController
 from highway_common.path import QuinticPath
 from highway_common.scenarios import get_scenario
+from highway_common.world import EpisodeStatus
 from highway_ros.conversions import odometry_msg, path_msg
 from highway_ros.stamps import ns_of_stamp
-from highway_ros.traffic import cloud_msg, world_of
+from highway_ros.traffic import cloud_msg, episode_msg, world_of
 
 DT = 200_000_000
 SCENARIO = get_scenario('oncoming')
@@ -61,11 +63,12 @@ def test_stale_trajectory_fallback_engages_within_two_ticks(peer, nodes):
     proc = nodes.start('controller_node.longitudinal_controller_node')
     pubs = [peer.publisher(Odometry, 'ego/odometry'),
             peer.publisher(PointCloud2, 'traffic/objects'),
-            peer.publisher(Path, 'planning/trajectory')]
+            peer.publisher(Path, 'planning/trajectory'),
+            peer.publisher(DiagnosticStatus, 'sim/episode')]
     sub = peer.subscribe(AccelStamped, 'control/command')
     peer.wait_for(lambda: all(p.get_subscription_count() for p in pubs)
                   and sub.get_publisher_count(), what='the controller', procs=[proc])
-    odom, objects, path_pub = pubs
+    odom, objects, path_pub, episodes = pubs
     n = SCENARIO.n_vehicles
     vehicles, present = np.zeros((n, 6)), np.zeros(n, dtype=bool)
     ego = (0.0, 1.75, 25.0, 0.0)                    # below the speed limit, free road
@@ -81,6 +84,8 @@ def test_stale_trajectory_fallback_engages_within_two_ticks(peer, nodes):
             path_pub.publish(path_msg(stamp, QuinticPath.straight(0.0, 1.75)))
         odom.publish(odometry_msg(stamp, *ego))
         objects.publish(cloud_msg(stamp, vehicles, present))
+        episodes.publish(episode_msg(stamp, 'oncoming', {'episode': 0, 'step': k},
+                                     EpisodeStatus.RUNNING))
         peer.wait_for(lambda: len(peer.messages('control/command')) > k,
                       what=f'the command of tick {k}', procs=[proc])
         msg = peer.messages('control/command')[k]

@@ -206,8 +206,6 @@ def feed(node, msgs):
             node.on_episode(msg)
         elif kind == 'path' and hasattr(node, 'on_path'):
             node.on_path(msg)
-        elif hasattr(node, '_collector'):
-            node._collector(kind)(msg)
         else:
             node.on_msg(kind, msg, msg.header.stamp)
 
@@ -243,7 +241,7 @@ def test_planner_survives_any_messages(nodes_in_process, msgs):
 
 
 @SETTINGS
-@given(fuzz_lists(odometry=odometries(), objects=clouds(), path=paths()))
+@given(fuzz_lists(odometry=odometries(), objects=clouds(), episode=episodes(), path=paths()))
 def test_controller_survives_any_messages(nodes_in_process, msgs):
     made, sent = nodes_in_process
     node = made['controller']

@@ -102,10 +102,11 @@ def test_controller_brakes_behind_a_slow_car_and_matches_the_core(peer, nodes):
     proc = nodes.start('controller_node.longitudinal_controller_node')
     pubs = [peer.publisher(Odometry, 'ego/odometry'),
             peer.publisher(PointCloud2, 'traffic/objects'),
-            peer.publisher(Path, 'planning/trajectory')]
+            peer.publisher(Path, 'planning/trajectory'),
+            peer.publisher(DiagnosticStatus, 'sim/episode')]
     subs = [peer.subscribe(AccelStamped, 'control/command')]
     connect(peer, pubs, subs, [proc])
-    odom, objects, path = pubs
+    odom, objects, path, episodes = pubs
     vehicles = np.zeros((SCENARIO.n_vehicles, 6))
     present = np.zeros(SCENARIO.n_vehicles, dtype=bool)
     vehicles[0, [VEH_X, VEH_Y, VEH_VX, VEH_VDES, VEH_LENGTH, VEH_WIDTH]] = 25, 1.75, 15, 15, 5, 2
@@ -116,6 +117,7 @@ def test_controller_brakes_behind_a_slow_car_and_matches_the_core(peer, nodes):
         odom.publish(odometry_msg(stamp, 0.0, 1.75, 30.0, 0.0))
         objects.publish(cloud_msg(stamp, vehicles, present))
         path.publish(path_msg(stamp, QuinticPath.straight(0.0, 1.75)))
+        episodes.publish(episode(stamp, k))
         peer.wait_for(lambda: len(peer.messages('control/command')) > k,
                       what=f'the command of tick {k}', procs=[proc])
         msg = peer.messages('control/command')[k]
