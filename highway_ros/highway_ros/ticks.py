@@ -50,6 +50,8 @@ class TickWindow:
 
     def check(self, topic, stamp_ns):
         """Raise MessageError naming ``topic`` unless ``stamp_ns`` is acceptable now."""
+        if stamp_ns < 0:
+            raise MessageError(f'{topic}: stamp {stamp_ns} ns is negative (sim time starts at 0)')
         if stamp_ns % self.dt_ns:
             raise MessageError(f'{topic}: stamp {stamp_ns} ns is not on the tick grid '
                                f'(multiples of {self.dt_ns} ns)')

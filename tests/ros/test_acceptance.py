@@ -36,6 +36,8 @@ def test_before_the_first_clock_only_the_first_ticks_are_taken():
     window.check('traffic/objects', DT)
     with pytest.raises(MessageError):
         window.check('traffic/objects', 2145916800 * 10**9)       # 2038
+    with pytest.raises(MessageError, match='negative'):
+        window.check('traffic/objects', -DT)                      # inside [-2, +1] ticks
 
 
 def test_without_sim_time_the_grid_is_still_checked():

@@ -1,9 +1,9 @@
 """A foreign publisher on the graph's world topics: imports rclpy and messages, nothing else.
 
-Usage: ``injector.py OUT.json MODE [COUNT]``. It waits for the graph's first ``/clock``,
-then publishes COUNT messages of every kind of the mode on ``ego/odometry`` and
-``traffic/objects`` (100 a second, round robin), waits until every node's ``/diagnostics``
-shows them, and keeps listening until SIGINT or SIGTERM; then it writes OUT.json:
+Usage: ``injector.py OUT.json MODE [COUNT]``. It waits for the graph's first ``/clock`` and
+for its publishers to match the graph's readers, then publishes COUNT messages of every kind of the mode on ``ego/odometry`` and
+``traffic/objects`` (round robin, about 20 a second, slow enough for the readers' queues),
+and keeps listening to ``/diagnostics`` until SIGINT or SIGTERM; then it writes OUT.json:
 ``{'sent': {kind: {topic: n}}, 'diagnostics': {node: {key: value}}}``.
 
 Modes: ``malformed`` (every kind below that a node must reject), ``competing`` (valid-
@@ -34,6 +34,8 @@ QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 DT_NS = 200_000_000
 FUTURE_NS = 2_145_916_800 * 10**9                     # 2038-01-01
 FIELDS = ('id', 'x', 'y', 'vx', 'vy', 'length', 'width')
+BIG = [(float(k), 100.0 + k, 1.75, 20.0, 0.0, 5.0, 2.0) for k in range(100_000)]
+"""A cloud of 10^5 points (5.6 MB)."""
 
 
 def stamp(ns):
@@ -82,8 +84,7 @@ def malformed_kinds(now):
         'huge': lambda i: [('ego/odometry', odometry(tick, x=1e300)),
                            ('traffic/objects', cloud(tick, [car(x=1e300)]))],
         'bad_row_step': lambda i: [('traffic/objects', cloud(tick, many, row_step=7))],
-        'too_many_points': lambda i: [('traffic/objects',
-                                       cloud(tick, [car(x=float(k)) for k in range(100_000)]))],
+        'too_many_points': lambda i: [('traffic/objects', cloud(tick, BIG))],
         'off_grid_unpaired': lambda i: [('ego/odometry', odometry(tick + 1))],
     }
 
@@ -124,7 +125,11 @@ class Injector:
                 self.diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
 
     def run(self, stop):
-        while self.clock_ns is None and not stop.is_set():
+        # Send nothing before every reader of the graph is matched (else it is lost unseen).
+        readers = {'ego/odometry': 3, 'traffic/objects': 2}
+        while not stop.is_set() and (
+                self.clock_ns is None
+                or any(self.pubs[t].get_subscription_count() < n for t, n in readers.items())):
             time.sleep(0.005)
         kinds = (malformed_kinds if self.mode == 'malformed' else competing_kinds)(0)
         for i in range(self.count):
@@ -139,7 +144,7 @@ class Injector:
                     self.pubs[topic].publish(msg)
                     counts = self.sent.setdefault(kind, {})
                     counts[topic] = counts.get(topic, 0) + 1
-                time.sleep(0.01)
+                time.sleep(0.05)
 
     def write(self, path):
         with self.lock:
