@@ -16,7 +16,6 @@ import time
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import AccelStamped
 from nav_msgs.msg import Odometry, Path
-import numpy as np
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
@@ -38,9 +37,11 @@ from .idm import IDMParams
 from .render import filmstrip, label, render_frame, save_png
 from .runs import (
     MAX_PATH_OFFSET_M,
+    TickAnswers,
     episode_result,
     path_leaves_road,
     path_offset_m,
+    same_path,
     summarize,
 )
 from .simulator import HighwaySim
@@ -104,8 +105,6 @@ class HighwaySimNode(Node):
         self.tick = 0
         self.speed_sum = 0.0
         self.results = []
-        self.paths = {}                  # stamp -> path (lockstep: the one of this tick)
-        self.commands = {}
         self.latest_path = None
         self.latest_accel = 0.0
         self.started = None
@@ -119,6 +118,8 @@ class HighwaySimNode(Node):
         self.paths_missed = 0
         self.missed_steps = []        # steps of this episode that had no path from the planner
         self.health = Health(self)
+        self.answers = TickAnswers(self.health, DT_NS)       # the tick's path and command
+        self.paths, self.commands = self.answers.paths, self.answers.commands
 
         # 3. Topics.
         self.frames = []
@@ -174,8 +175,8 @@ class HighwaySimNode(Node):
     def on_path(self, msg):
         """Keep the path of a tick (lockstep) or the latest path (real time)."""
         # 1. Take the path of this tick and check that the ego can follow it from where it is.
-        stamp = self.accepted_stamp('planning/trajectory', msg)
-        if stamp is None:
+        stamp = ns_of_stamp(msg.header.stamp)
+        if not self.answers.is_current('planning/trajectory', stamp, self.current_stamp()):
             return
         try:
             path, end_x, end_y = path_of_msg(msg)
@@ -186,7 +187,7 @@ class HighwaySimNode(Node):
         # 2. Keep it; in lockstep it may complete the current tick.
         self.first_path_seen = True
         path = (path, (end_x, end_y))
-        if self.keep_first('planning/trajectory', self.paths, stamp, path, _same_path):
+        if self.answers.take('planning/trajectory', self.paths, stamp, path, same_path):
             self.latest_path = path
             self.try_advance()
 
@@ -209,36 +210,11 @@ class HighwaySimNode(Node):
             self.health.reject('control/command: frame_id must be base_link and '
                                f'|accel.linear.x| <= {MAX_ACCEL_MPS2} m/s^2')
             return
-        stamp = self.accepted_stamp('control/command', msg)
-        if stamp is not None and self.keep_first('control/command', self.commands, stamp,
-                                                 float(accel), lambda a, b: a == b):
+        stamp = ns_of_stamp(msg.header.stamp)
+        if (self.answers.is_current('control/command', stamp, self.current_stamp())
+                and self.answers.take('control/command', self.commands, stamp, float(accel))):
             self.latest_accel = float(accel)
             self.try_advance()
-
-    def accepted_stamp(self, topic, msg):
-        """The stamp of an answer to the current tick, else None (rejected or a late repeat).
-
-        Only the tick just published is answered. An answer to the tick before it is a node's
-        late repeat of what it sent already (the tick was published again): ignored, not
-        counted. Anything else (the future, the past, off the tick grid) is rejected.
-        """
-        stamp = ns_of_stamp(msg.header.stamp)
-        if stamp == self.stamp_ns and self.started is not None:
-            return stamp
-        if stamp != self.stamp_ns - DT_NS:
-            self.health.reject(f'{topic}: stamp {stamp} ns is not the current tick '
-                               f'({self.stamp_ns} ns)')
-        return None
-
-    def keep_first(self, topic, held, stamp, value, same):
-        """Hold the first answer of the tick; count a different second one as a duplicate."""
-        if stamp in held:
-            if not same(held[stamp], value):
-                self.health.count('duplicates', f'{topic}: a second, different message '
-                                  f'stamped {stamp} ns was ignored (the first one is kept)')
-            return False
-        held[stamp] = value
-        return True
 
     # -- ticks --------------------------------------------------------------------------
 
@@ -246,6 +222,10 @@ class HighwaySimNode(Node):
     def stamp_ns(self):
         """Stamp of the current tick."""
         return self.tick * DT_NS
+
+    def current_stamp(self):
+        """Stamp of the tick that answers are for: the current one, None before the first."""
+        return self.stamp_ns if self.started is not None else None
 
     def try_advance(self, give_up_on_path=False):
         """Lockstep: advance once both the path and the command of this tick are in.
@@ -304,8 +284,7 @@ class HighwaySimNode(Node):
 
         ``path`` is (QuinticPath, end point as received) or None to keep the current path.
         """
-        self.paths.clear()                      # what came for the tick that ends now
-        self.commands.clear()
+        self.answers.clear()                    # what came for the tick that ends now
         if path is not None:
             self.sim.set_paths([0], path[0])
             self.path_end = path[1]
@@ -395,11 +374,6 @@ class HighwaySimNode(Node):
 
     def _set_done(self):
         self.done = True
-
-
-def _same_path(a, b):
-    """Whether two received paths ((QuinticPath, end point)) are the same message's."""
-    return a[1] == b[1] and bool(np.array_equal(a[0].coeffs, b[0].coeffs))
 
 
 def main(args=None):

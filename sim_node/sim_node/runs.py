@@ -30,6 +30,52 @@ def path_offset_m(path, ego):
     return abs(float(np.ravel(y_ego)[0]) - ego[EGO_Y])
 
 
+class TickAnswers:
+    """The answers (path, command) the simulator holds for the tick it published.
+
+    Only the tick just published is answered. An answer to the tick before it is a node's
+    late repeat of what it sent already (the tick was published again): ignored, not
+    counted. Anything else (the future, the past, off the tick grid) is rejected on
+    ``health``. Of two answers of one topic and stamp the first is kept and a different
+    second one counted as a duplicate.
+    """
+
+    def __init__(self, health, dt_ns):
+        self.health = health
+        self.dt_ns = dt_ns
+        self.paths = {}                  # stamp -> (QuinticPath, end point)
+        self.commands = {}               # stamp -> acceleration [m/s^2]
+
+    def is_current(self, topic, stamp_ns, current_ns):
+        """Whether ``stamp_ns`` answers the tick ``current_ns`` (None: before the first)."""
+        if current_ns is not None and stamp_ns == current_ns:
+            return True
+        if current_ns is None or stamp_ns != current_ns - self.dt_ns:
+            self.health.reject(f'{topic}: stamp {stamp_ns} ns is not the current tick '
+                               f'({current_ns} ns)')
+        return False
+
+    def take(self, topic, held, stamp_ns, value, same=lambda a, b: a == b):
+        """Hold ``value`` as the answer of ``held`` (paths or commands); False if one was."""
+        if stamp_ns in held:
+            if not same(held[stamp_ns], value):
+                self.health.count('duplicates', f'{topic}: a second, different message '
+                                  f'stamped {stamp_ns} ns was ignored (the first one is kept)')
+            return False
+        held[stamp_ns] = value
+        return True
+
+    def clear(self):
+        """Forget the answers of the tick that ends."""
+        self.paths.clear()
+        self.commands.clear()
+
+
+def same_path(a, b):
+    """Whether two received paths, (QuinticPath, end point) each, are the same message's."""
+    return a[1] == b[1] and bool(np.array_equal(a[0].coeffs, b[0].coeffs))
+
+
 def episode_result(episode, seed, status_name, state, speed_sum, missed_steps):
     """The record of a finished episode of environment 0 of ``state`` (a ``WorldState``).
 

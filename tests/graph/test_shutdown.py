@@ -1,0 +1,97 @@
+"""SIGINT ends every node cleanly, whether the graph runs or stalls: exit 0, no traceback."""
+
+import signal
+import subprocess
+import time
+
+import pytest
+
+from highway_bringup import params_file
+from highway_bringup.run import NODES, graph_environment, node_command
+
+BAD_LINES = ('Traceback', 'context is invalid', 'Unable to convert', 'Error')
+
+
+def start(names, tmp_path, domain_id, **overrides):
+    """Start the named nodes of the graph as highway-run does; their logs go to tmp_path."""
+    procs = {}
+    for name in names:
+        log = open(tmp_path / f'{name}.log', 'wb')        # noqa: SIM115 (closed by the OS)
+        command = node_command(name, params_file(), overrides.get(name, {}))
+        procs[name] = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
+                                       env=graph_environment(domain_id))
+    return procs
+
+
+def interrupt_all(procs, tmp_path):
+    """SIGINT every node at once; return {name: exit status} and {name: log text}."""
+    for proc in procs.values():
+        proc.send_signal(signal.SIGINT)
+    codes = {}
+    for name, proc in procs.items():
+        try:
+            codes[name] = proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            codes[name] = 'hung'
+    return codes, {name: (tmp_path / f'{name}.log').read_text() for name in procs}
+
+
+def wait_for(predicate, procs, timeout_s=90.0):
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        dead = {n: p.returncode for n, p in procs.items() if p.poll() is not None}
+        assert not dead and time.monotonic() < deadline, f'nodes gone or too slow: {dead}'
+        time.sleep(0.05)
+
+
+def assert_clean(codes, logs):
+    assert codes == {name: 0 for name in codes}, codes
+    for name, text in logs.items():
+        bad = [line for line in text.splitlines() if any(b in line for b in BAD_LINES)]
+        assert not bad, (name, bad)
+
+
+def test_sigint_to_a_running_graph(tmp_path, domain_id):
+    decisions = tmp_path / 'decisions.jsonl'
+    procs = start(NODES, tmp_path, domain_id,
+                  highway_sim={'episodes': 0},                   # run until stopped
+                  dqn_policy={'decision_log': str(decisions)})
+    try:
+        wait_for(lambda: decisions.exists() and decisions.read_text().count('\n') > 30, procs)
+        codes, logs = interrupt_all(procs, tmp_path)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+    assert_clean(codes, logs)
+
+
+@pytest.mark.parametrize('missing', ['longitudinal_controller', 'highway_sim'])
+def test_sigint_to_a_stalled_graph(tmp_path, domain_id, missing):
+    """Without the controller the simulator repeats tick 0 forever; without the simulator
+    the others wait for a first message that never comes."""
+    names = [n for n in NODES if n != missing]
+    procs = start(names, tmp_path, domain_id,
+                  highway_sim={'tick_timeout_s': 0.3, 'start_timeout_s': 0.5})
+    try:
+        # Every node up and waiting (their start-up lines logged), the stall going on.
+        wait_for(lambda: all((tmp_path / f'{n}.log').stat().st_size > 0 for n in names)
+                 and time.sleep(2.0) is None, procs)
+        codes, logs = interrupt_all(procs, tmp_path)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+    assert_clean(codes, logs)
+    if missing != 'highway_sim':
+        assert 'repeating it' in logs['highway_sim']             # it was stalled
+
+
+def test_sigint_while_a_node_is_being_built(tmp_path, domain_id):
+    procs = start(['dqn_policy'], tmp_path, domain_id)
+    log = tmp_path / 'dqn_policy.log'
+    # The policy is loaded; the node is warming up its kernels and has not spun yet.
+    wait_for(lambda: 'policy oncoming' in log.read_text(), procs)
+    codes, logs = interrupt_all(procs, tmp_path)
+    assert_clean(codes, logs)
