@@ -50,34 +50,30 @@ class _StopRequest:
             signal.signal(signum, self)
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def main_of(node_class, args=None):
     """The Jazzy ``main()`` idiom: init, spin until Ctrl-C or the node is done, clean up.
 
     A node signals the end of its work by setting ``node.done`` (and ``node.exit_code``). A
     parameter error (ValueError while constructing the node) is printed as one line and the
     process exits with status 2. SIGINT and SIGTERM end the process with status 0 in every
-    state: while the node is built (numba may be compiling), while it waits for messages
-    that do not come, or in the middle of a tick (the loop stops after that callback).
+    state: while the node is built (numba may be compiling: it stops once built), while it
+    waits for messages that do not come, or in the middle of a tick (the loop stops after
+    that callback).
     """
     default_environment()
-    signal.signal(signal.SIGTERM, _interrupt)       # like Ctrl-C while the node is built
+    # From here on a signal only sets the flag: raised as KeyboardInterrupt while the node is
+    # built, it would land in whatever runs then (numba's compiler callbacks print it and go
+    # on). A node asked to stop while it is built stops once it is built.
+    stop = _StopRequest()
+    stop.install()
     rclpy.init(args=args if args is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = node_class()
-    except KeyboardInterrupt:
-        rclpy.try_shutdown()
-        return 0
     except ValueError as exc:
         print(f'{node_class.__name__}: {exc}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    stop = _StopRequest()
-    stop.install()
     executor = make_executor()
     try:
         executor.add_node(node)

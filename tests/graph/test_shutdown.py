@@ -74,10 +74,12 @@ def test_sigint_to_a_stalled_graph(tmp_path, domain_id, missing):
     names = [n for n in NODES if n != missing]
     procs = start(names, tmp_path, domain_id,
                   highway_sim={'tick_timeout_s': 0.3, 'start_timeout_s': 0.5})
+    up = ('highway_sim', 'repeating it') if missing != 'highway_sim' else (
+        'dqn_policy', 'safety shield')
     try:
-        # Every node up and waiting (their start-up lines logged), the stall going on.
-        wait_for(lambda: all((tmp_path / f'{n}.log').stat().st_size > 0 for n in names)
-                 and time.sleep(2.0) is None, procs)
+        # The nodes up and waiting (the start-up line logged), the stall going on.
+        wait_for(lambda: up[1] in (tmp_path / f'{up[0]}.log').read_text(), procs)
+        time.sleep(1.5)
         codes, logs = interrupt_all(procs, tmp_path)
     finally:
         for proc in procs.values():

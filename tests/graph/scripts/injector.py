@@ -1,9 +1,10 @@
 """A foreign publisher on the graph's world topics: imports rclpy and messages, nothing else.
 
 Usage: ``injector.py OUT.json MODE [COUNT]``. It waits for the graph's first ``/clock`` and
-for its publishers to match the graph's readers, then publishes COUNT messages of every kind of the mode on ``ego/odometry`` and
-``traffic/objects`` (round robin, about 20 a second, slow enough for the readers' queues),
-and keeps listening to ``/diagnostics`` until SIGINT or SIGTERM; then it writes OUT.json:
+for its publishers to match the graph's readers, then publishes COUNT messages of every kind
+of the mode on ``ego/odometry`` and ``traffic/objects`` (round robin, about 20 a second, slow
+enough for the readers' queues), and keeps listening to ``/diagnostics`` until SIGINT or
+SIGTERM; then it writes OUT.json:
 ``{'sent': {kind: {topic: n}}, 'diagnostics': {node: {key: value}}}``.
 
 Modes: ``malformed`` (every kind below that a node must reject), ``competing`` (valid-
