@@ -42,6 +42,9 @@ GRAPH_TOPICS = {
 """The topics of docs/interfaces.md and their types (relative names resolve in the node's
 namespace)."""
 
+TICK_TOPICS = tuple(t for t in GRAPH_TOPICS if t != '/diagnostics')
+"""The graph's topics that carry a message every tick (``--ack-file`` waits for each)."""
+
 IGNORED_TOPICS = ('/rosout', '/parameter_events')
 """Topics that ``--all`` leaves out unless they are named."""
 
@@ -82,8 +85,11 @@ class Recorder:
 
     def __init__(self, node, writer, topics=None, all_topics=False,
                  qos_depth=DEFAULT_QOS_DEPTH, flush_interval_s=FLUSH_INTERVAL_S,
-                 stop_after_s=None, message_info=True):
+                 stop_after_s=None, message_info=True, skip_repeats=False):
         self.node = node
+        self.skip_repeats = skip_repeats
+        self.last_data = {}              # topic -> bytes of its last message (skip_repeats)
+        self.repeats = 0
         self.message_info = message_info
         self.writer = writer
         self.all_topics = all_topics
@@ -146,6 +152,13 @@ class Recorder:
 
     def on_message(self, topic, data, info):
         """Write one raw message (the subscription callback)."""
+        if self.skip_repeats:
+            # The lockstep simulator publishes a tick again when an answer is missing, and the
+            # nodes repeat their answers byte for byte: one copy per tick goes into the bag.
+            if self.last_data.get(topic) == bytes(data):
+                self.repeats += 1
+                return
+            self.last_data[topic] = bytes(data)
         if topic not in self.registered:
             self.writer.add_topic(topic, self.types[topic], self.offered_profiles(topic))
             self.registered.add(topic)
@@ -197,8 +210,9 @@ class Recorder:
     def summary(self):
         """One line: messages and topics written, bag path."""
         counts = self.writer.topics
+        repeats = f' ({self.repeats} repeats left out)' if self.repeats else ''
         return (f'{self.writer.message_count} messages on {len(counts)} topics '
-                f'in {self.writer.path}')
+                f'in {self.writer.path}{repeats}')
 
 
 def make_executor():
@@ -243,6 +257,13 @@ def build_parser():
     p.add_argument('--ready-file', metavar='PATH',
                    help='create PATH once every recorded topic has a matched publisher (a '
                         'launcher can hold the first tick back until then)')
+    p.add_argument('--ack-file', metavar='PATH',
+                   help='create PATH once a message of every per-tick topic of the graph is in '
+                        'the bag (the simulator holds its first tick until then, so that the '
+                        'bag is complete from tick 0)')
+    p.add_argument('--skip-repeats', action='store_true',
+                   help="leave out a message identical to its topic's previous one (a tick "
+                        'the lockstep simulator published again, and the answers repeated)')
     p.add_argument('--flush-interval', type=float, default=FLUSH_INTERVAL_S, metavar='S',
                    help='close the open chunk every S seconds (default 1): the most a killed '
                         'recorder loses')
@@ -280,10 +301,11 @@ def run(args, ros_args=None):
                                 all_topics=args.all_topics, qos_depth=args.qos_depth,
                                 flush_interval_s=args.flush_interval,
                                 stop_after_s=args.duration,
-                                message_info=not is_events_executor(executor))
+                                message_info=not is_events_executor(executor),
+                                skip_repeats=args.skip_repeats)
             executor.add_node(tool.node)
             print(f'highway-record: recording to {writer.path}', file=sys.stderr, flush=True)
-            spin_until_stopped(recorder, executor, stop, args.ready_file)
+            spin_until_stopped(recorder, executor, stop, args.ready_file, args.ack_file)
             recorder.drain(executor)
     finally:
         for sig, handler in previous.items():
@@ -293,21 +315,27 @@ def run(args, ros_args=None):
     return tool.status
 
 
-def spin_until_stopped(recorder, executor, stop, ready_file=None):
+def spin_until_stopped(recorder, executor, stop, ready_file=None, ack_file=None):
     """Spin until ``stop`` holds a signal, the recorder is done or the context shut down.
 
-    ``ready_file`` (a path) is created once every subscription has a matched publisher.
+    ``ready_file`` (a path) is created once every subscription has a matched publisher;
+    ``ack_file`` once a message of every topic of :data:`TICK_TOPICS` is in the bag: only
+    then have all their publishers matched the recorder, which the simulator cannot see.
     """
     import rclpy
 
-    ready = ready_file is None
+    ready, acked = ready_file is None, ack_file is None
+    ticks = {recorder._resolve(t) for t in TICK_TOPICS}
     while rclpy.ok() and not recorder.done and not stop:
-        executor.spin_once(timeout_sec=0.02 if not ready else 0.1)
+        executor.spin_once(timeout_sec=0.1 if ready and acked else 0.01)
         if not ready and recorder.subscriptions and all(
                 sub.get_publisher_count() > 0 for sub in recorder.subscriptions.values()
                 if sub is not None):                # None: a topic it cannot record
             pathlib.Path(ready_file).write_text('ready\n')
             ready = True
+        if not acked and ticks <= recorder.registered:
+            pathlib.Path(ack_file).write_text('recorded\n')
+            acked = True
 
 
 def main(argv=None):

@@ -31,6 +31,8 @@ NODES = {
 """Executable name -> module of the four nodes."""
 
 RECORDER_MODULE = 'highway_bringup.record'
+LOCKSTEP_PATH_WAIT_S = 1.0
+"""How long the decision node waits for the previous tick's path in lockstep [s, wall]."""
 CLK_TCK = os.sysconf('SC_CLK_TCK')
 
 
@@ -206,11 +208,14 @@ def run_files(out):
     What a previous run left there that this one writes again is removed first (the bag is
     removed when the recorder starts).
     """
-    out.mkdir(parents=True, exist_ok=True)
-    files = {'summary': out / 'summary.json', 'ready': (out / 'recorder.ready').resolve(),
+    (out / 'logs').mkdir(parents=True, exist_ok=True)
+    # The recorder's handshake files are internal: they go with the logs.
+    files = {'summary': out / 'summary.json',
+             'ready': (out / 'logs' / 'recorder.ready').resolve(),
+             'ack': (out / 'logs' / 'recorder.ack').resolve(),
              'decisions': out / 'decisions.jsonl', 'bag': out / 'bag',
              'filmstrip': (out / 'episode0.png').resolve()}
-    for role in ('summary', 'ready', 'decisions'):
+    for role in ('summary', 'ready', 'ack', 'decisions'):
         files[role].unlink(missing_ok=True)
     return files
 
@@ -220,12 +225,17 @@ def node_overrides(args, files, record):
     common = {'scenario.name': args.scenario}
     sim = {**common, 'episodes': args.episodes, 'seed': args.seed,
            'start_file': str(files['ready']) if record else '',
+           'start_ack_file': str(files['ack']) if record else '',
            'clock_mode': args.clock_mode, 'realtime_factor': args.realtime_factor,
            'summary_path': str(files['summary'].resolve()),
            'min_subscribers': 4 if record else 3,
            'filmstrip_path': str(files['filmstrip']) if args.filmstrip else ''}
     policy = {**common, 'policy': args.policy, 'decision_log': str(files['decisions'].resolve()),
               'shield.enabled': args.shield}
+    if args.clock_mode == 'lockstep':
+        # The previous tick's path was published before this tick existed: waiting for it is
+        # bounded by its delivery, and a shorter wait would let the load decide the action.
+        policy['path_wait_s'] = LOCKSTEP_PATH_WAIT_S
     return {'dqn_policy': policy, 'trajectory_planner': {**common, 'solver': args.solver},
             'longitudinal_controller': common, 'highway_sim': sim}
 
@@ -237,7 +247,8 @@ def start_graph(graph, params, overrides, files, record):
             import shutil
             shutil.rmtree(files['bag'])
         graph.start('recorder', [sys.executable, '-m', RECORDER_MODULE, '-o', str(files['bag']),
-                                 '--ready-file', str(files['ready'])])
+                                 '--ready-file', str(files['ready']), '--ack-file',
+                                 str(files['ack']), '--skip-repeats'])
     for name, values in overrides.items():
         graph.start(name, node_command(name, params, values))
     graph.write_pids()

@@ -31,6 +31,7 @@ from highway_ros.parameters import declare_dataclass, declare_scenario, declare_
 from highway_ros.qos import QOS
 from highway_ros.runtime import main_of
 from highway_ros.stamps import ns_of_stamp
+from highway_ros.timers import cancel_timer, steady_timer
 from highway_ros.traffic import STATUS_NAMES, cloud_msg, episode_msg
 
 from .idm import IDMParams
@@ -72,6 +73,9 @@ PARAMETERS = (
     ('publish_markers', True, 'Publish viz/markers every tick.'),
     ('start_file', '', 'Also wait for this file before the first tick (a recorder creates it '
      'once it is matched); empty: no.'),
+    ('start_ack_file', '', 'Hold the first tick (published again every tick_timeout_s / 4) '
+     'until this file exists (a recorder creates it once it has a message of every topic), at '
+     'most start_timeout_s; empty: no.'),
     ('summary_path', '', 'Write the run summary (JSON) here at the end.'),
     ('filmstrip_path', '', 'Write a filmstrip PNG of the first episode here.'),
 )
@@ -113,6 +117,7 @@ class HighwaySimNode(Node):
         self.done = False
         self.exit_code = 0
         self.grace_timer = None
+        self.ack_timer = None
         self.first_path_seen = False
         self.ending = False
         self.paths_missed = 0
@@ -123,6 +128,7 @@ class HighwaySimNode(Node):
 
         # 3. Topics.
         self.frames = []
+        self.frame_ticks = set()
         self.pub_clock = self.create_publisher(Clock, '/clock', QOS)
         self.pub_odom = self.create_publisher(Odometry, 'ego/odometry', QOS)
         self.pub_objects = self.create_publisher(PointCloud2, 'traffic/objects', QOS)
@@ -236,7 +242,7 @@ class HighwaySimNode(Node):
         """
         stamp = self.stamp_ns
         if (self.clock_mode != 'lockstep' or self.started is None or self.done or self.ending
-                or stamp not in self.commands):
+                or stamp not in self.commands or self.holding_first_tick()):
             return                     # (before the first tick nothing is answered)
         if give_up_on_path and stamp not in self.paths and not self.first_path_seen:
             self.cancel_grace()
@@ -259,6 +265,28 @@ class HighwaySimNode(Node):
         self.advance(self.paths.pop(stamp, None), self.commands.pop(stamp))
         if self.step_timer is not None:
             self.step_timer.reset()
+
+    def holding_first_tick(self):
+        """Whether the run's first tick waits for the recorder's acknowledgement.
+
+        Until every publisher has matched the recorder (which the simulator cannot see), a
+        message may miss the bag; the tick is published again meanwhile and the nodes repeat
+        their answers, which the recorder takes once and for all.
+        """
+        if (self.tick != 0 or not self.start_ack_file or os.path.exists(self.start_ack_file)
+                or time.monotonic() - self.started > self.start_timeout_s):
+            self.ack_timer = cancel_timer(self, self.ack_timer)
+            return False
+        if self.ack_timer is None:
+            self.ack_timer = steady_timer(self, self.tick_timeout_s / 4, self.repeat_first_tick)
+        return True
+
+    def repeat_first_tick(self):
+        """Publish the first tick again while the recorder is not complete; then go on."""
+        if self.holding_first_tick():
+            self.publish_tick()
+        else:
+            self.try_advance()
 
     def cancel_grace(self):
         """Stop waiting for a path."""
@@ -343,8 +371,10 @@ class HighwaySimNode(Node):
         if self.publish_markers:
             px, py = self.sim.path.sample(11)
             self.pub_markers.publish(self.markers.update(stamp, world, px[0], py[0]))
-        if self.filmstrip_path and self.episode == 0 and steps % 20 == 0 or (
-                self.frames and status != EpisodeStatus.RUNNING):
+        framed = self.frame_ticks
+        if (self.filmstrip_path and self.episode == 0 and steps % 20 == 0 or (
+                self.frames and status != EpisodeStatus.RUNNING)) and stamp not in framed:
+            framed.add(stamp)                  # a tick published again is drawn once
             frame = render_frame(world, self.scenario, self.sim.path, 0)
             self.frames.append(label(frame, f'episode 0, t = {steps * self.scenario.dt_s:.1f} s'
                                      f' ({STATUS_NAMES[status]})'))
