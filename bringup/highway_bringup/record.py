@@ -155,10 +155,10 @@ class Recorder:
         if self.skip_repeats:
             # The lockstep simulator publishes a tick again when an answer is missing, and the
             # nodes repeat their answers byte for byte: one copy per tick goes into the bag.
-            if self.last_data.get(topic) == bytes(data):
+            if self.last_data.get(topic) == data:        # raw subscriptions give bytes
                 self.repeats += 1
                 return
-            self.last_data[topic] = bytes(data)
+            self.last_data[topic] = data
         if topic not in self.registered:
             self.writer.add_topic(topic, self.types[topic], self.offered_profiles(topic))
             self.registered.add(topic)

@@ -275,6 +275,8 @@ class HighwaySimNode(Node):
         """
         if (self.tick != 0 or not self.start_ack_file or os.path.exists(self.start_ack_file)
                 or time.monotonic() - self.started > self.start_timeout_s):
+            if self.ack_timer is not None:
+                self.started = time.monotonic()   # the run's wall time counts from here on
             self.ack_timer = cancel_timer(self, self.ack_timer)
             return False
         if self.ack_timer is None:
