@@ -21,19 +21,13 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
 from highway_common.world import EpisodeStatus
-from highway_ros.conversions import (
-    EGO_FRAME,
-    MessageBounds,
-    MessageError,
-    ego_of_odometry,
-    path_of_msg,
-)
+from highway_ros.conversions import EGO_FRAME, MessageBounds, ego_of_odometry
 from highway_ros.health import Health
 from highway_ros.parameters import declare_dataclass, declare_scenario, declare_value
 from highway_ros.qos import QOS
 from highway_ros.runtime import main_of
 from highway_ros.stamps import stamp_of_ns
-from highway_ros.ticks import TickInputs, answered_before, keep_recent
+from highway_ros.ticks import TickInputs, answered_before
 from highway_ros.timers import cancel_timer, steady_timer
 from highway_ros.traffic import episode_of_msg, vehicles_of_cloud, world_of
 
@@ -61,7 +55,7 @@ class LongitudinalControllerNode(TickInputs, Node):
         self.core = LongitudinalController(self.params)
         n = self.scenario.n_vehicles                 # compile (load) the kernels before a tick
         self.command((0.0, 1.75, 30.0, 0.0), np.zeros((n, 6)), np.zeros(n, bool), (1.0, 1.75))
-        self.paths = {}               # stamp -> end point of a valid path
+        self.paths = {}               # stamp -> (path, end point) of a valid path
         self.pending = None           # (stamp, tick) waiting for its path
         self.timer = None
         self.last_stamp = -1
@@ -80,17 +74,9 @@ class LongitudinalControllerNode(TickInputs, Node):
         self.create_subscription(Path, 'planning/trajectory', self.on_path, QOS)
 
     def on_path(self, msg):
-        """Keep the end point of each valid path; complete a tick waiting for it."""
-        stamp = self.accept_stamp('planning/trajectory', msg)
-        if stamp is None:
-            return
-        try:
-            _, end_x, end_y = path_of_msg(msg)
-        except MessageError as exc:
-            self.health.reject(exc)
-            return
-        keep_recent(self.paths, stamp, (end_x, end_y))
-        if self.pending is not None and self.pending[0] == stamp:
+        """Keep each valid path by stamp; complete a tick waiting for it."""
+        stamp = self.receive_path(msg)
+        if stamp is not None and self.pending is not None and self.pending[0] == stamp:
             self.complete()
 
     def on_tick(self, stamp, tick):
@@ -120,7 +106,8 @@ class LongitudinalControllerNode(TickInputs, Node):
         vehicles, present = tick['objects']
         # 2. The lane targets: the tick's path, the latest recent one, or the fallback.
         stale_ns = self.stale_ticks * self.window.dt_ns
-        targets, source = lane_targets(self.paths, stamp, stale_ns, ego[0], ego[1],
+        ends = {t: end for t, (_, end) in self.paths.items()}
+        targets, source = lane_targets(ends, stamp, stale_ns, ego[0], ego[1],
                                        s.lane_width_m, s.n_lanes)
         self.report(source)
         # 3. Eq. 10 towards each target; the smallest command wins.

@@ -29,18 +29,12 @@ from highway_common.world import EpisodeStatus
 from highway_gym.actions import ActionCodec
 from highway_gym.observations import ObservationParams, observe
 from highway_gym.shield import Shield, ShieldParams
-from highway_ros.conversions import (
-    MessageBounds,
-    MessageError,
-    ego_of_odometry,
-    path_of_msg,
-    target_msg,
-)
+from highway_ros.conversions import MessageBounds, MessageError, ego_of_odometry, target_msg
 from highway_ros.health import Health
 from highway_ros.parameters import declare_dataclass, declare_scenario, declare_value
 from highway_ros.qos import QOS
 from highway_ros.runtime import main_of
-from highway_ros.ticks import TickInputs, answered_before, keep_recent
+from highway_ros.ticks import TickInputs, answered_before
 from highway_ros.timers import cancel_timer, steady_timer
 from highway_ros.traffic import episode_of_msg, vehicles_of_cloud, world_of
 
@@ -145,16 +139,9 @@ class DqnPolicyNode(TickInputs, Node):
 
     def on_path(self, msg):
         """Keep the recent paths (the shield rolls the actions out from the current one)."""
-        stamp = self.accept_stamp('planning/trajectory', msg)
-        if stamp is None:
-            return
-        try:
-            path, end_x, end_y = path_of_msg(msg)
-        except MessageError as exc:
-            self.health.reject(exc)
-            return
-        keep_recent(self.paths, stamp, (path, (end_x, end_y)))
-        if self.pending is not None and self.pending[0] - self.window.dt_ns == stamp:
+        stamp = self.receive_path(msg)
+        if (stamp is not None and self.pending is not None
+                and self.pending[0] - self.window.dt_ns == stamp):
             self.resume()
 
     def resume(self):

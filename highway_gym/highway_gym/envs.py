@@ -30,17 +30,8 @@ from controller_node.longitudinal import ControllerParams, eq10_accel, front_veh
 from highway_common.jit import kernel
 from highway_common.path import eval_quintic
 from highway_common.scenarios import get_scenario
-from highway_common.world import (
-    EGO_LENGTH,
-    EGO_VX,
-    EGO_X,
-    EGO_Y,
-    VEH_LENGTH,
-    VEH_VX,
-    VEH_X,
-    VEH_Y,
-    EpisodeStatus,
-)
+from highway_common.world import (EGO_LENGTH, EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X,
+                                  VEH_Y, EpisodeStatus)
 from planner_node.quintic import PlannerParams, solve_quintic
 from sim_node.render import render_frame
 from sim_node.simulator import HighwaySim, step_env

@@ -56,18 +56,8 @@ import numpy as np
 from controller_node.longitudinal import ControllerParams, eq10_accel, front_vehicle
 from highway_common.jit import kernel
 from highway_common.path import eval_quintic
-from highway_common.world import (
-    EGO_LENGTH,
-    EGO_VX,
-    EGO_WIDTH,
-    EGO_X,
-    EGO_Y,
-    VEH_LENGTH,
-    VEH_VX,
-    VEH_WIDTH,
-    VEH_X,
-    VEH_Y,
-)
+from highway_common.world import (EGO_LENGTH, EGO_VX, EGO_WIDTH, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX,
+                                  VEH_WIDTH, VEH_X, VEH_Y)
 from planner_node.quintic import PlannerParams, solve_quintic
 from sim_node.idm import IDMParams, idm_accels
 

@@ -3,17 +3,8 @@
 from geometry_msgs.msg import Point
 from visualization_msgs.msg import Marker, MarkerArray
 
-from highway_common.world import (
-    EGO_LENGTH,
-    EGO_WIDTH,
-    EGO_X,
-    EGO_Y,
-    VEH_LENGTH,
-    VEH_VX,
-    VEH_WIDTH,
-    VEH_X,
-    VEH_Y,
-)
+from highway_common.world import (EGO_LENGTH, EGO_WIDTH, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX,
+                                  VEH_WIDTH, VEH_X, VEH_Y)
 
 from .conversions import MAP_FRAME
 from .stamps import stamp_of_ns

@@ -15,7 +15,7 @@ tick it got no answer to).
 
 import functools
 
-from .conversions import MessageError
+from .conversions import MessageError, path_of_msg
 from .qos import QOS
 from .stamps import TICK_NS, ns_of_stamp
 
@@ -191,6 +191,23 @@ class TickInputs:
             return
         if tick is not None:
             self.on_tick(stamp, tick)
+
+    def receive_path(self, msg):
+        """Check a ``planning/trajectory`` message and keep it in ``self.paths`` by stamp.
+
+        Returns its stamp, or None when it is rejected (reported). ``self.paths`` maps the
+        recent stamps to (QuinticPath, end point).
+        """
+        stamp = self.accept_stamp('planning/trajectory', msg)
+        if stamp is None:
+            return None
+        try:
+            path, end_x, end_y = path_of_msg(msg)
+        except MessageError as exc:
+            self.health.reject(exc)
+            return None
+        keep_recent(self.paths, stamp, (path, (end_x, end_y)))
+        return stamp
 
     def accept_stamp(self, topic, msg):
         """The stamp [ns] of a message outside the tick sync, or None (then rejected)."""

@@ -11,22 +11,9 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 
-from highway_common.world import (
-    EGO_LENGTH,
-    EGO_VX,
-    EGO_VY,
-    EGO_WIDTH,
-    EGO_X,
-    EGO_Y,
-    VEH_LENGTH,
-    VEH_VDES,
-    VEH_VX,
-    VEH_WIDTH,
-    VEH_X,
-    VEH_Y,
-    EpisodeStatus,
-    WorldState,
-)
+from highway_common.world import (EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X, EGO_Y, VEH_LENGTH,
+                                  VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y, EpisodeStatus,
+                                  WorldState)
 
 from .conversions import MAP_FRAME, MessageError, check_frame
 from .stamps import stamp_of_ns

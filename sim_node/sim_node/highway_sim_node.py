@@ -36,15 +36,8 @@ from highway_ros.traffic import STATUS_NAMES, cloud_msg, episode_msg
 
 from .idm import IDMParams
 from .render import filmstrip, label, render_frame, save_png
-from .runs import (
-    MAX_PATH_OFFSET_M,
-    TickAnswers,
-    episode_result,
-    path_leaves_road,
-    path_offset_m,
-    same_path,
-    summarize,
-)
+from .runs import (MAX_PATH_OFFSET_M, PARAMETERS, TickAnswers, episode_result, path_leaves_road,
+                   path_offset_m, same_path, summarize)
 from .simulator import HighwaySim
 
 DT_NS = 200_000_000
@@ -53,33 +46,6 @@ DT_NS = 200_000_000
 MAX_ACCEL_MPS2 = 30.0
 """Commands beyond this magnitude are not physical and are rejected [m/s^2]."""
 
-TEST_SEED_BASE = 2_000_000_000
-"""Default seed: the first test seed of ``highway-evaluate``, so runs compare with it."""
-
-PARAMETERS = (
-    ('episodes', 1, 'Episodes to run, then exit (0: run until stopped).'),
-    ('seed', TEST_SEED_BASE, 'Episode i of the run is episode 0 of seed seed + i (the protocol '
-     'of highway-evaluate).'),
-    ('clock_mode', 'lockstep', 'lockstep: wait for the command of each tick; realtime: advance '
-     'on a wall timer.'),
-    ('realtime_factor', 1.0, 'Speed of the realtime mode relative to wall time.'),
-    ('tick_timeout_s', 2.0, 'Lockstep: repeat a tick not answered in this time [s].'),
-    ('start_timeout_s', 60.0, 'Wait at most this long for the graph to connect before the first '
-     'tick [s].'),
-    ('min_subscribers', 3, 'Start once ego/odometry has this many matched subscribers '
-     '(decision, planner, controller).'),
-    ('path_grace_s', 0.05, 'Lockstep: after the command of a tick, wait this long [s, wall] for '
-     'its path, then keep the current path (the planner is down).'),
-    ('publish_markers', True, 'Publish viz/markers every tick.'),
-    ('start_file', '', 'Also wait for this file before the first tick (a recorder creates it '
-     'once it is matched); empty: no.'),
-    ('start_ack_file', '', 'Hold the first tick (published again every tick_timeout_s / 4) '
-     'until this file exists (a recorder creates it once it has a message of every topic), at '
-     'most start_timeout_s; empty: no.'),
-    ('summary_path', '', 'Write the run summary (JSON) here at the end.'),
-    ('filmstrip_path', '', 'Write a filmstrip PNG of the first episode here.'),
-)
-"""The node's own parameters, (name, default, description); each is kept as an attribute."""
 
 
 class HighwaySimNode(Node):

@@ -23,24 +23,9 @@ import numpy as np
 from highway_common.jit import kernel
 from highway_common.path import QuinticPath, eval_quintic
 from highway_common.scenarios import ScenarioParams
-from highway_common.world import (
-    EGO_AX,
-    EGO_AY,
-    EGO_LENGTH,
-    EGO_VX,
-    EGO_VY,
-    EGO_WIDTH,
-    EGO_X,
-    EGO_Y,
-    VEH_LENGTH,
-    VEH_VDES,
-    VEH_VX,
-    VEH_WIDTH,
-    VEH_X,
-    VEH_Y,
-    EpisodeStatus,
-    WorldState,
-)
+from highway_common.world import (EGO_AX, EGO_AY, EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X,
+                                  EGO_Y, VEH_LENGTH, VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y,
+                                  EpisodeStatus, WorldState)
 
 from .idm import IDMParams, idm_accels
 from .sampling import check_seed, sample_episode, sampling_args

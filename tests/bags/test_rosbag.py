@@ -15,14 +15,8 @@ import yaml
 
 from highway_bringup import rosbag
 from highway_bringup.record import GRAPH_TOPICS
-from highway_bringup.rosbag import (
-    BagError,
-    BagReader,
-    BagWriter,
-    message_definition,
-    msgdefs,
-    type_description_hash,
-)
+from highway_bringup.rosbag import (BagError, BagReader, BagWriter, message_definition, msgdefs,
+                                    type_description_hash)
 
 
 def odometry(i):

@@ -5,12 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from controller_node.longitudinal import (
-    ControllerParams,
-    LongitudinalController,
-    eq10_accel,
-    front_vehicle,
-)
+from controller_node.longitudinal import (ControllerParams, LongitudinalController, eq10_accel,
+                                          front_vehicle)
 from highway_common.scenarios import KMH, ScenarioParams
 from highway_common.world import EGO_VX, EGO_X, VEH_LENGTH, VEH_VDES, VEH_VX, VEH_X, EpisodeStatus
 from sim_node.simulator import HighwaySim

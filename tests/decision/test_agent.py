@@ -8,16 +8,8 @@ import pytest
 from safetensors.torch import save_file
 import torch
 
-from decision_node.agent import (
-    CheckpointError,
-    NetworkSpec,
-    NumpyQ,
-    Policy,
-    QNetwork,
-    epsilon_greedy,
-    load_checkpoint,
-    save_checkpoint,
-)
+from decision_node.agent import (CheckpointError, NetworkSpec, NumpyQ, Policy, QNetwork,
+                                 epsilon_greedy, load_checkpoint, save_checkpoint)
 from highway_gym.envs import HighwayEnv
 
 

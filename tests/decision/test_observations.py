@@ -3,21 +3,8 @@
 import numpy as np
 import pytest
 
-from highway_common.world import (
-    EGO_LENGTH,
-    EGO_VX,
-    EGO_VY,
-    EGO_WIDTH,
-    EGO_X,
-    EGO_Y,
-    VEH_LENGTH,
-    VEH_VDES,
-    VEH_VX,
-    VEH_WIDTH,
-    VEH_X,
-    VEH_Y,
-    WorldState,
-)
+from highway_common.world import (EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X, EGO_Y, VEH_LENGTH,
+                                  VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y, WorldState)
 from highway_gym.observations import EGO_FEATURES, VEHICLE_FEATURES, ObservationParams, observe
 
 LANE_W = 3.5

@@ -12,27 +12,12 @@ from decision_node.evaluation import observation_params_of
 from decision_node.registry import load_policy
 from highway_common.path import QuinticPath, eval_quintic
 from highway_common.scenarios import get_scenario
-from highway_common.world import (
-    EGO_VX,
-    EGO_X,
-    EGO_Y,
-    VEH_LENGTH,
-    VEH_VDES,
-    VEH_VX,
-    VEH_WIDTH,
-    VEH_X,
-    VEH_Y,
-    EpisodeStatus,
-)
+from highway_common.world import (EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VDES, VEH_VX, VEH_WIDTH,
+                                  VEH_X, VEH_Y, EpisodeStatus)
 from highway_gym.actions import ActionCodec
 from highway_gym.observations import observe
-from highway_ros.conversions import (
-    ego_of_odometry,
-    odometry_msg,
-    path_msg,
-    path_of_msg,
-    target_msg,
-)
+from highway_ros.conversions import (ego_of_odometry, odometry_msg, path_msg, path_of_msg,
+                                     target_msg)
 from highway_ros.stamps import ns_of_stamp
 from highway_ros.traffic import cloud_msg, episode_msg, vehicles_of_cloud, world_of
 from planner_node.quintic import PlannerParams, plan_batch

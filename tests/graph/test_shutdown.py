@@ -1,5 +1,6 @@
 """SIGINT ends every node cleanly, whether the graph runs or stalls: exit 0, no traceback."""
 
+import contextlib
 import signal
 import subprocess
 import time
@@ -37,6 +38,18 @@ def interrupt_all(procs, tmp_path):
     return codes, {name: (tmp_path / f'{name}.log').read_text() for name in procs}
 
 
+@contextlib.contextmanager
+def graph(names, tmp_path, domain_id, **overrides):
+    """The started nodes (see :func:`start`); whatever is still alive at the end is killed."""
+    procs = start(names, tmp_path, domain_id, **overrides)
+    try:
+        yield procs
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+
+
 def wait_for(predicate, procs, timeout_s=90.0):
     deadline = time.monotonic() + timeout_s
     while not predicate():
@@ -54,16 +67,10 @@ def assert_clean(codes, logs):
 
 def test_sigint_to_a_running_graph(tmp_path, domain_id):
     decisions = tmp_path / 'decisions.jsonl'
-    procs = start(NODES, tmp_path, domain_id,
-                  highway_sim={'episodes': 0},                   # run until stopped
-                  dqn_policy={'decision_log': str(decisions)})
-    try:
+    with graph(NODES, tmp_path, domain_id, highway_sim={'episodes': 0},   # until stopped
+               dqn_policy={'decision_log': str(decisions)}) as procs:
         wait_for(lambda: decisions.exists() and decisions.read_text().count('\n') > 30, procs)
         codes, logs = interrupt_all(procs, tmp_path)
-    finally:
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.kill()
     assert_clean(codes, logs)
 
 
@@ -72,28 +79,23 @@ def test_sigint_to_a_stalled_graph(tmp_path, domain_id, missing):
     """Without the controller the simulator repeats tick 0 forever; without the simulator
     the others wait for a first message that never comes."""
     names = [n for n in NODES if n != missing]
-    procs = start(names, tmp_path, domain_id,
-                  highway_sim={'tick_timeout_s': 0.3, 'start_timeout_s': 0.5})
     up = ('highway_sim', 'repeating it') if missing != 'highway_sim' else (
         'dqn_policy', 'safety shield')
-    try:
+    with graph(names, tmp_path, domain_id,
+               highway_sim={'tick_timeout_s': 0.3, 'start_timeout_s': 0.5}) as procs:
         # The nodes up and waiting (the start-up line logged), the stall going on.
         wait_for(lambda: up[1] in (tmp_path / f'{up[0]}.log').read_text(), procs)
         time.sleep(1.5)
         codes, logs = interrupt_all(procs, tmp_path)
-    finally:
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.kill()
     assert_clean(codes, logs)
     if missing != 'highway_sim':
         assert 'repeating it' in logs['highway_sim']             # it was stalled
 
 
 def test_sigint_while_a_node_is_being_built(tmp_path, domain_id):
-    procs = start(['dqn_policy'], tmp_path, domain_id)
     log = tmp_path / 'dqn_policy.log'
-    # The policy is loaded; the node is warming up its kernels and has not spun yet.
-    wait_for(lambda: 'policy oncoming' in log.read_text(), procs)
-    codes, logs = interrupt_all(procs, tmp_path)
+    with graph(['dqn_policy'], tmp_path, domain_id) as procs:
+        # The policy is loaded; the node is warming up its kernels and has not spun yet.
+        wait_for(lambda: 'policy oncoming' in log.read_text(), procs)
+        codes, logs = interrupt_all(procs, tmp_path)
     assert_clean(codes, logs)

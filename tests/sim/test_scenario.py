@@ -7,22 +7,9 @@ import numpy as np
 import pytest
 
 from highway_common.scenarios import KMH, SCENARIOS, ScenarioParams, get_scenario
-from highway_common.world import (
-    EGO_AX,
-    EGO_LENGTH,
-    EGO_VX,
-    EGO_VY,
-    EGO_WIDTH,
-    EGO_X,
-    EGO_Y,
-    VEH_LENGTH,
-    VEH_VDES,
-    VEH_VX,
-    VEH_WIDTH,
-    VEH_X,
-    VEH_Y,
-    EpisodeStatus,
-)
+from highway_common.world import (EGO_AX, EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X, EGO_Y,
+                                  VEH_LENGTH, VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y,
+                                  EpisodeStatus)
 from sim_node.sampling import sample_vehicles
 from sim_node.simulator import HighwaySim
 

@@ -6,19 +6,8 @@ import pytest
 from controller_node.longitudinal import LongitudinalController
 from highway_common.path import QuinticPath
 from highway_common.scenarios import KMH, ScenarioParams, get_scenario
-from highway_common.world import (
-    EGO_AX,
-    EGO_AY,
-    EGO_LENGTH,
-    EGO_VX,
-    EGO_VY,
-    EGO_X,
-    EGO_Y,
-    VEH_LENGTH,
-    VEH_VX,
-    VEH_X,
-    EpisodeStatus,
-)
+from highway_common.world import (EGO_AX, EGO_AY, EGO_LENGTH, EGO_VX, EGO_VY, EGO_X, EGO_Y,
+                                  VEH_LENGTH, VEH_VX, VEH_X, EpisodeStatus)
 from highway_gym.envs import HighwayCore, HighwayVecEnv
 from planner_node.quintic import plan_batch
 from sim_node.idm import IDMParams

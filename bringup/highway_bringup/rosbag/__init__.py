@@ -20,17 +20,8 @@ complete chunk), :mod:`.msgdefs` (schema texts and type hashes, from rosbags' ty
 modules is a :class:`BagError` whose message is one line.
 """
 
-from .common import (
-    COMPRESSIONS,
-    DEFAULT_CHUNK_SIZE_BYTES,
-    INFINITE_NS,
-    INTERFACE_QOS,
-    BagError,
-    Message,
-    TopicInfo,
-    normalize_topic,
-    qos_profile,
-)
+from .common import (COMPRESSIONS, DEFAULT_CHUNK_SIZE_BYTES, INFINITE_NS, INTERFACE_QOS, BagError,
+                     Message, TopicInfo, normalize_topic, qos_profile)
 from .msgdefs import message_definition, type_description_hash
 from .reader import BagReader
 from .writer import BagWriter, reindex

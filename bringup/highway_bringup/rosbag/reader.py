@@ -14,19 +14,8 @@ import pathlib
 
 import yaml
 
-from .common import (
-    BAG_VERSION,
-    MCAP_MAGIC,
-    MCAP_PROFILE,
-    STORAGE_ID,
-    BagError,
-    FileIndex,
-    Message,
-    TopicInfo,
-    error_text,
-    normalize_topic,
-    read_errors,
-)
+from .common import (BAG_VERSION, MCAP_MAGIC, MCAP_PROFILE, STORAGE_ID, BagError, FileIndex,
+                     Message, TopicInfo, error_text, normalize_topic, read_errors)
 from .scan import scan_file, scanned_messages
 
 _MIN_COMPLETE_BYTES = 8 + 9 + 29 + 8       # magic, header record, footer record, magic

@@ -23,20 +23,9 @@ cut anywhere, whether by a crash or by a copy that stopped early, behaves the sa
 import os
 import pathlib
 
-from .common import (
-    BAG_VERSION,
-    COMPRESSIONS,
-    DEFAULT_CHUNK_SIZE_BYTES,
-    INTERFACE_QOS,
-    LIBRARY,
-    MCAP_PROFILE,
-    ROS_DISTRO,
-    STORAGE_ID,
-    BagError,
-    TopicInfo,
-    dump_yaml,
-    normalize_topic,
-)
+from .common import (BAG_VERSION, COMPRESSIONS, DEFAULT_CHUNK_SIZE_BYTES, INTERFACE_QOS, LIBRARY,
+                     MCAP_PROFILE, ROS_DISTRO, STORAGE_ID, BagError, TopicInfo, dump_yaml,
+                     normalize_topic)
 from .msgdefs import full_type_name, message_definition, type_description_hash
 from .reader import BagReader
 
