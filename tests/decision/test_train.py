@@ -201,6 +201,7 @@ def greedy_return(policy, env_id, episodes=10):
     return total / episodes
 
 
+@pytest.mark.slow
 def test_training_improves_the_greedy_return_on_cartpole(tmp_path):
     # Any Gymnasium env with a Box observation and Discrete actions: a short run on CartPole
     # (random policy ~20) must clearly beat the untrained network.
