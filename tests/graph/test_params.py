@@ -123,3 +123,30 @@ def test_the_in_process_evaluator_reads_the_same_params_file(tmp_path, capsys):
                                                      'lat_accel_max_mps2: fast'))
     assert evaluate(['oncoming-full', '--episodes', '2', '--params-file', str(bad)]) == 2
     assert 'planner.lat_accel_max_mps2 must be float' in capsys.readouterr().err
+
+
+def test_parameters_are_read_only_at_run_time(peer, nodes):
+    """A set_parameters call (ros2 param set) is refused with a reason; use_sim_time is not."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import DescribeParameters, SetParameters
+    proc = nodes.start('planner_node.trajectory_planner_node')
+    client = peer.node.create_client(SetParameters, '/trajectory_planner/set_parameters')
+    describe = peer.node.create_client(DescribeParameters,
+                                       '/trajectory_planner/describe_parameters')
+    peer.wait_for(lambda: client.service_is_ready() and describe.service_is_ready(),
+                  what='the planner', procs=[proc])
+    value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.5)
+    request = SetParameters.Request(parameters=[
+        Parameter(name='planner.lat_accel_max_mps2', value=value),
+        Parameter(name='use_sim_time', value=ParameterValue(
+            type=ParameterType.PARAMETER_BOOL, bool_value=True))])
+    future = client.call_async(request)
+    peer.wait_for(future.done, what='the set_parameters answer', procs=[proc])
+    refused, sim_time = future.result().results
+    assert not refused.successful and 'read-only' in refused.reason, refused.reason
+    assert sim_time.successful                # declared by rclpy, settable (launch sets it)
+    future = describe.call_async(DescribeParameters.Request(
+        names=['planner.lat_accel_max_mps2', 'solver', 'scenario.name']))
+    peer.wait_for(future.done, what='the descriptors', procs=[proc])
+    for descriptor in future.result().descriptors:
+        assert descriptor.read_only and 'run time' in descriptor.additional_constraints
