@@ -11,12 +11,21 @@
   <exec_depend>highway_ros</exec_depend>
   <exec_depend>highway_gym</exec_depend>
   <exec_depend>sim_node</exec_depend>
+  <exec_depend>planner_node</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-torch-pip</exec_depend>
+  <exec_depend>python3-safetensors-pip</exec_depend>
+  <exec_depend>python3-gymnasium-pip</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- Optional: the trainer logs tb/ when present. -->
+  <exec_depend>python3-tensorboard-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

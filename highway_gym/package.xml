@@ -12,6 +12,7 @@
   <exec_depend>planner_node</exec_depend>
   <exec_depend>controller_node</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-gymnasium-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
