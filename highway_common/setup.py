@@ -10,7 +10,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
     ],
-    install_requires=['setuptools'],
+    install_requires=['setuptools', 'numpy>=1.26', 'numba>=0.60', 'pyyaml'],
     zip_safe=True,
     maintainer='Highway DQN maintainers',
     maintainer_email='maintainers@highway-dqn.dev',
