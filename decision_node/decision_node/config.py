@@ -1,7 +1,8 @@
 """The configuration of a training run: :class:`TrainConfig`, its presets and its CLI.
 
 :class:`TrainConfig` is one run (defaults: the paper's Table II), with a help text per field
-that is also the field's ``--flag`` help in :func:`config_from_args`. ``PRESETS`` are named
+that is also the field's ``--flag`` help in :func:`train_args` (plain text: it is what
+``highway-train --help`` shows). ``PRESETS`` are named
 sets of overrides (``highway-train --preset oncoming``). A checkpoint carries
 :meth:`TrainConfig.as_dict`, so a run's folder says how it was trained.
 """
@@ -28,15 +29,15 @@ class TrainConfig:
     scenario: str = _f('overtake', "scenario: 'overtake' or 'oncoming'")
     observation: str = _f('limited', "observation: 'full', 'limited' or 'grid'")
     oncoming_last: bool = _f(False, 'list observations: the oncoming cars after the '
-                                    'same-direction ones (ObservationParams.oncoming_last)')
+                                    'same-direction ones')
     env_id: str = _f('', 'any Gymnasium env id (Box obs, Discrete actions) instead of the '
                          'highway scenario')
     seed: int = _f(0, 'run seed: networks, exploration and training episodes')
     total_steps: int = _f(1_000_000, 'environment steps to train for (summed over envs)')
     num_envs: int = _f(16, 'environments stepped together')
     learning_rate: float = _f(1e-3, 'Adam learning rate (Table II)')
-    learning_rate_end: float = _f(0.0, 'learning rate reached linearly at total_steps '
-                                       '(0: constant learning_rate, as in Table II)')
+    learning_rate_end: float = _f(0.0, 'learning rate reached linearly at --total-steps '
+                                       '(0: a constant --learning-rate, as in Table II)')
     gamma: float = _f(0.99, 'discount factor (Table II)')
     n_step: int = _f(1, 'steps summed in the TD target before bootstrapping (1: the '
                         "paper's one-step target)")
@@ -54,13 +55,13 @@ class TrainConfig:
     double: bool = _f(True, 'double DQN target (online net picks, target net evaluates)')
     reward_scale: float = _f(0.01, 'rewards are multiplied by this before learning')
     collision_penalty: float = _f(5000.0, 'reward subtracted in training on a collision or '
-                                          'leaving the road (RewardParams; evaluations '
-                                          'report the default reward)')
+                                          'leaving the road (the evaluations report the '
+                                          'default reward)')
     max_grad_norm: float = _f(10.0, 'gradient norm clip')
     eval_every: int = _f(25_000, 'env steps between greedy evaluations')
     eval_episodes: int = _f(100, 'episodes per evaluation (fixed seeds, as in the paper)')
     checkpoint_every: int = _f(100_000, 'env steps between resumable checkpoints')
-    out_dir: str = _f('', 'run folder (default runs/<scenario>-<observation>-s<seed>)')
+    out_dir: str = _f('', 'run folder (default: runs/<scenario>-<observation>-s<seed>)')
     torch_threads: int = _f(1, 'torch CPU threads (small networks run best on one)')
     progress: bool = _f(True, 'show a progress bar')
     shield: bool = _f(False, 'safety shield (not in the paper): mask unsafe actions in the '
@@ -124,30 +125,88 @@ observations with the oncoming cars after the same-direction ones, and 200 evalu
 (100 cannot tell 1 % collisions from none). docs/paper_conformance.md has the measurements."""
 
 
-def config_from_args(argv=None, prog='highway-train', description=None):
-    """Build a :class:`TrainConfig` from the command line (and an optional YAML file).
+RESUME_MAY_CHANGE = ('total_steps', 'progress', 'torch_threads')
+"""The fields a resumed run may change: how far to train, the bar, the threads. Any other
+difference from the run's saved ``config.yaml`` refuses ``--resume``."""
+
+HELP = """Train a double + dueling DQN on the highway environments (in process, no ROS).
+
+Every hyperparameter is a flag below; the defaults are the paper's Table II. Values are
+layered: the --preset, then the --config YAML file, then the flags given. The run folder
+(--out-dir) gets best.safetensors (the best evaluation so far), final.safetensors,
+progress.csv, tb/ (TensorBoard) and config.yaml.
+
+The whole run is saved to <out-dir>/checkpoint/ every --checkpoint-every env steps and when
+it stops (Ctrl-C saves first). To continue it, run the same command with --resume: it
+continues only when the saved config.yaml equals the new configuration (--total-steps,
+--progress and --torch-threads may change). A folder that holds a checkpoint is refused
+without --resume; --overwrite starts again from scratch and removes the old checkpoint.
+
+Any Gymnasium environment with a Box observation and Discrete actions works too
+(--env-id CartPole-v1 --reward-scale 1).
+"""
+"""The ``--help`` text of ``highway-train`` (plain text: no markup, only flags that exist)."""
+
+
+def flag_of(name):
+    """The command-line flag of a TrainConfig field: ``total_steps`` -> ``--total-steps``."""
+    return '--' + name.replace('_', '-')
+
+
+def config_differences(saved, config):
+    """The fields of ``config`` that differ from a saved ``config.yaml`` (a dict).
+
+    Fields in :data:`RESUME_MAY_CHANGE` are not compared; a field the saved file lacks (a run
+    of an older version) counts at its default. Returns ``[(name, saved, new), ...]``.
+    """
+    defaults = TrainConfig(out_dir=config.out_dir).as_dict()
+    new = config.as_dict()
+    return [(name, saved.get(name, defaults[name]), value) for name, value in new.items()
+            if name not in RESUME_MAY_CHANGE and saved.get(name, defaults[name]) != value]
+
+
+def _preset_help():
+    """The presets as the flags they set."""
+    def flag(name, value):
+        if isinstance(value, bool):
+            return flag_of(name) if value else flag_of('no_' + name)
+        return f'{flag_of(name)} {value}'
+
+    def flags(overrides):
+        return ' '.join(flag(k, v) for k, v in overrides.items()) or 'Table II'
+    return ('named overrides applied before --config and the flags: '
+            + '; '.join(f'{name}: {flags(v)}' for name, v in PRESETS.items()))
+
+
+def train_args(argv=None, prog='highway-train', description=HELP):
+    """Parse the command line: ``(TrainConfig, options)``.
 
     Every TrainConfig field is a flag (``--total-steps``; booleans also as ``--no-...``). The
     values are layered: the ``--preset``, then the ``--config`` YAML, then the flags given.
-    ``description`` is the ``--help`` text above the flags (``highway-train`` passes its own
-    module docstring).
+    ``options`` carries ``resume`` and ``overwrite`` (how to treat an existing run folder).
     """
     parser = argparse.ArgumentParser(prog=prog, description=description,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--config', type=pathlib.Path,
-                        help='YAML file of TrainConfig fields (command-line flags win)')
+                        help='YAML file of configuration fields, named like the flags with '
+                             'underscores (the flags given win)')
     parser.add_argument('--preset', choices=sorted(PRESETS), default='paper',
-                        help='named overrides applied before --config and the flags: '
-                             + '; '.join(f'{k}: {v or "Table II"}' for k, v in PRESETS.items()))
+                        help=_preset_help())
+    parser.add_argument('--resume', action='store_true',
+                        help='continue the run in --out-dir from its checkpoint (its saved '
+                             'config.yaml must equal this configuration); starts a new run '
+                             'when there is no checkpoint')
+    parser.add_argument('--overwrite', action='store_true',
+                        help='start again from scratch in --out-dir, removing the old '
+                             'checkpoint, policies and logs')
     for f in dataclasses.fields(TrainConfig):
-        flag = '--' + f.name.replace('_', '-')
-        kind = type(f.default)
-        if kind is bool:
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
-                                help=f"{f.metadata['help']} (default: {f.default})")
+        default = '' if f.default == '' else f' (default: {f.default})'
+        if type(f.default) is bool:
+            parser.add_argument(flag_of(f.name), action=argparse.BooleanOptionalAction,
+                                default=None, help=f"{f.metadata['help']}{default}")
         else:
-            parser.add_argument(flag, type=kind, default=None,
-                                help=f"{f.metadata['help']} (default: {f.default!r})")
+            parser.add_argument(flag_of(f.name), type=type(f.default), default=None,
+                                help=f"{f.metadata['help']}{default}")
     args = parser.parse_args(argv)
     values = dict(PRESETS[args.preset])
     if args.config is not None:
@@ -157,9 +216,15 @@ def config_from_args(argv=None, prog='highway-train', description=None):
         if unknown:
             parser.error(f'{args.config}: unknown TrainConfig fields {unknown}')
         values.update(loaded)
-    values.update({k: v for k, v in vars(args).items()
-                   if v is not None and k not in ('config', 'preset')})
+    options = ('config', 'preset', 'resume', 'overwrite')
+    values.update({k: v for k, v in vars(args).items() if v is not None and k not in options})
     try:
-        return TrainConfig(**values)
+        return TrainConfig(**values), argparse.Namespace(resume=args.resume,
+                                                         overwrite=args.overwrite)
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))
+
+
+def config_from_args(argv=None, prog='highway-train', description=HELP):
+    """Build a :class:`TrainConfig` from the command line (see :func:`train_args`)."""
+    return train_args(argv, prog, description)[0]

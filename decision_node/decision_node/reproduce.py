@@ -1,7 +1,8 @@
 """``highway-reproduce``: the paper's experiments, 3 observations x 2 scenarios x 3 seeds.
 
 ``highway-reproduce run`` trains the 18 agents (``--workers`` processes at a time, each a
-``highway-train`` run that resumes if it was interrupted, and is skipped when finished).
+``highway-train --resume`` run, which continues its checkpoint if it was interrupted, and is
+skipped when finished).
 ``highway-reproduce report`` tests every best checkpoint on 100 fresh seeds, writes
 ``docs/results.md`` with the paper's Tables III and IV beside ours, draws the figures into
 ``docs/figures/``, and copies the best policy of each (scenario, observation) into
@@ -54,10 +55,12 @@ def _train_one(root, scenario, observation, seed, total_steps):
     done = out / 'done'
     if done.exists() and json.loads(done.read_text())['total_steps'] >= total_steps:
         return str(out), 0.0, 'skipped (finished)'
-    # A shorter finished run is resumed from its checkpoint and trained on to total_steps.
+    # --resume: an interrupted run continues from its checkpoint, and a shorter finished one
+    # is trained on to total_steps (a run of another configuration is refused, not replaced).
     cmd = [sys.executable, '-m', 'decision_node.train', '--preset', SCENARIO_PRESET[scenario],
            '--scenario', scenario, '--observation', observation, '--seed', str(seed),
-           '--total-steps', str(total_steps), '--out-dir', str(out), '--no-progress']
+           '--total-steps', str(total_steps), '--out-dir', str(out), '--no-progress',
+           '--resume']
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     # One BLAS/OpenMP thread per run: the runs share the cores, and numpy's threaded matmuls

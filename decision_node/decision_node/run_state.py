@@ -7,6 +7,8 @@ pending n-step transitions), ``envs.npz`` (the current observations and the comp
 environments' state) and ``state.json`` (:class:`RunProgress` and the numpy generator).
 :func:`load_run` restores all of it, so a resumed run takes the same steps as one that never
 stopped. :class:`StopRequest` turns Ctrl-C into a request the loop honours after saving.
+:func:`prepare_run_dir` decides what an existing run folder becomes: continued (an explicit
+resume with the same configuration), refused (:class:`RunDirError`), or cleared (overwrite).
 """
 
 from dataclasses import dataclass, field
@@ -16,8 +18,55 @@ import signal
 
 import numpy as np
 import torch
+import yaml
 
+from .config import config_differences, flag_of
 from .evaluation import selection_key
+
+RUN_FILES = ('checkpoint', 'checkpoint.old', 'checkpoint.tmp', 'best.safetensors',
+             'final.safetensors', 'progress.csv', 'tb', 'config.yaml', 'done')
+"""What a run writes to its folder (``done``: highway-reproduce's mark), removed by overwrite."""
+
+
+class RunDirError(ValueError):
+    """An existing run folder that the command may not continue or replace (one line)."""
+
+
+def prepare_run_dir(out, config, resume, overwrite):
+    """Make the run folder ``out`` ready; returns whether its checkpoint is to be resumed.
+
+    ``overwrite`` removes the run's files (:data:`RUN_FILES`) and starts from scratch. Else a
+    folder holding a checkpoint is continued only with ``resume`` and a saved ``config.yaml``
+    equal to ``config`` (but :data:`~decision_node.config.RESUME_MAY_CHANGE`); otherwise
+    :class:`RunDirError` says why, naming the folder, the flags and the fields that differ.
+    """
+    if overwrite:
+        for name in RUN_FILES:
+            path = out / name
+            if path.is_dir():
+                shutil.rmtree(path)
+            elif path.exists():
+                path.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    if not recover_run(out / 'checkpoint'):
+        if resume and not overwrite:
+            print(f'highway-train: no checkpoint in {out}; starting a new run')
+        return False
+    if not resume:
+        raise RunDirError(f'{out} holds the checkpoint of an earlier run: pass --resume to '
+                          'continue it, or --overwrite to start again from scratch')
+    saved_path = out / 'config.yaml'
+    saved = yaml.safe_load(saved_path.read_text()) if saved_path.exists() else None
+    if not isinstance(saved, dict):
+        raise RunDirError(f'{out}: no readable config.yaml to check --resume against; pass '
+                          '--overwrite to start again from scratch')
+    differ = config_differences(saved, config)
+    if differ:
+        fields = ', '.join(f'{flag_of(name)} {old!r} saved, {new!r} now'
+                           for name, old, new in differ)
+        raise RunDirError(f'{out}: --resume with a different configuration ({fields}); pass '
+                          'the saved values, or --overwrite to start again from scratch')
+    return True
 
 
 @dataclass

@@ -10,11 +10,14 @@ CLI (``config.py``; defaults: the paper's Table II), the preallocated replay buf
 (:class:`~highway_gym.envs.HighwayVecEnv`), so acting and learning dominate the cost.
 
 Every ``checkpoint_every`` env steps the whole run is saved (networks, optimiser, replay
-buffer, environment state, random generators) and the same command continues it: after
-Ctrl-C (which saves first) or a kill, at most one checkpoint interval is lost, and a resumed
-run takes the same steps as one that never stopped. Every ``eval_every`` steps the greedy
-policy runs on fixed evaluation seeds and the best one so far (completion, then collisions,
-speed, reward: the paper's selection) is written to ``best.safetensors``.
+buffer, environment state, random generators) and the same command with ``--resume``
+continues it (:func:`~decision_node.run_state.prepare_run_dir`: only with the same
+configuration; a folder holding a checkpoint is refused without ``--resume``, and
+``--overwrite`` starts again): after Ctrl-C (which saves first) or a kill, at most one
+checkpoint interval is lost, and a resumed run takes the same steps as one that never
+stopped. Every ``eval_every`` steps the greedy policy runs on fixed evaluation seeds and
+the best one so far (completion, then collisions, speed, reward: the paper's selection) is
+written to ``best.safetensors``.
 
 The agent also trains on any Gymnasium environment with a Box observation and a Discrete
 action space (``--env-id CartPole-v1``).
@@ -36,10 +39,11 @@ from highway_gym.shield import ShieldParams
 
 from .agent import NetworkSpec, Policy, epsilon_greedy, save_checkpoint
 from .buffers import NStepAccumulator, ReplayBuffer, store
-from .config import PRESETS, TrainConfig, config_from_args
+from .config import PRESETS, TrainConfig, config_from_args, train_args
 from .evaluation import EVAL_SEED_BASE, evaluate_policy, train_seeds
 from .logger import TrainLogger
-from .run_state import RunProgress, StopRequest, load_run, recover_run, save_run
+from .run_state import (RunDirError, RunProgress, StopRequest, load_run, prepare_run_dir,
+                        save_run)
 from .td import make_learner, set_learning_rate, td_target, td_update
 
 # PRESETS, TrainConfig and td_target are not used here: they were defined here before
@@ -49,10 +53,16 @@ __all__ = ['PRESETS', 'NStepAccumulator', 'ReplayBuffer', 'TrainConfig', 'config
            'td_target', 'td_update', 'train']
 
 
-def train(config):
-    """Run (or resume) one training run; returns the best evaluation figures."""
+def train(config, resume=True, overwrite=False):
+    """Run (or resume) one training run; returns the best evaluation figures.
+
+    A checkpoint in the run folder is continued when ``resume`` (the default of this Python
+    API; ``highway-train`` needs ``--resume``) and the saved configuration is the same;
+    ``overwrite`` starts from scratch. Raises :class:`~decision_node.run_state.RunDirError`
+    otherwise (:func:`~decision_node.run_state.prepare_run_dir`).
+    """
     out = pathlib.Path(config.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    resuming = prepare_run_dir(out, config, resume, overwrite)
     torch.set_num_threads(config.torch_threads)
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
@@ -61,7 +71,7 @@ def train(config):
     buffer, nstep = _make_replay(config, envs)
     obs, _ = envs.reset(seed=train_seeds(config.seed, config.num_envs))
     resume_dir = out / 'checkpoint'
-    run, obs = _resume(resume_dir, obs, learner, buffer, envs, rng, nstep)
+    run, obs = _resume(resume_dir, obs, learner, buffer, envs, rng, nstep, resuming)
     (out / 'config.yaml').write_text(yaml.safe_dump(config.as_dict(), sort_keys=False))
     policy = Policy(online)                # numpy copy of the online network, for acting
     valid = envs.unwrapped.action_mask() if config.shield else None
@@ -107,7 +117,8 @@ def train(config):
         save_run(resume_dir, run, learner, buffer, envs, obs, rng, nstep)
     _save_policy(out / 'final.safetensors', online, config, dict(run.last_eval, step=run.step))
     if stop.requested:
-        print(f'highway-train: stopped at step {run.step:,}; resume with the same command')
+        print(f'highway-train: stopped at step {run.step:,}; continue with the same command '
+              'and --resume')
     return run.best
 
 
@@ -148,9 +159,9 @@ def make_envs(config):
     return envs
 
 
-def _resume(path, obs, learner, buffer, envs, rng, nstep):
-    """Restore the run saved in ``path`` if there is one: ``(RunProgress, observations)``."""
-    if not recover_run(path):
+def _resume(path, obs, learner, buffer, envs, rng, nstep, resuming):
+    """Restore the run saved in ``path`` if ``resuming``: ``(RunProgress, observations)``."""
+    if not resuming:
         return RunProgress(), obs
     run, obs = load_run(path, learner, buffer, envs, rng, nstep)
     print(f'highway-train: resumed {path.parent} at step {run.step:,}')
@@ -235,8 +246,12 @@ def evaluate_generic(policy, env_id, n_episodes, seed_base=EVAL_SEED_BASE):
 
 def main(argv=None):
     """Entry point of ``highway-train``."""
-    config = config_from_args(argv, description=__doc__)
-    best = train(config)
+    config, options = train_args(argv)
+    try:
+        best = train(config, options.resume, options.overwrite)
+    except RunDirError as exc:
+        print(f'highway-train: {exc}', file=sys.stderr)
+        return 2
     print(f'highway-train: best evaluation {json.dumps(best)}')
     print(f'highway-train: policy in {pathlib.Path(config.out_dir) / "best.safetensors"}')
     return 0

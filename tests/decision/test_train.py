@@ -179,6 +179,67 @@ def test_n_step_run_resumes_bit_identically(tmp_path):
         assert set(data['horizons'].tolist()) == {1, 2, 3}
 
 
+SMALL_FLAGS = ['--num-envs', '4', '--learning-starts', '400', '--train-every', '4',
+               '--eval-every', '1200', '--eval-episodes', '4', '--checkpoint-every', '1200',
+               '--target-update-steps', '400', '--epsilon-steps', '1000', '--buffer-size',
+               '2000', '--no-progress']
+
+
+def test_cli_resume_is_explicit_and_checks_the_config(tmp_path, capsys):
+    from decision_node.train import main
+    out = tmp_path / 'run'
+    flags = [*SMALL_FLAGS, '--out-dir', str(out)]
+
+    def rows():
+        return [r.split(',')[0] for r in (out / 'progress.csv').read_text().splitlines()[1:]]
+
+    assert main([*flags, '--total-steps', '1200']) == 0
+    saved = (out / 'config.yaml').read_text()
+    capsys.readouterr()
+    # A rerun without --resume is refused, naming the folder and the flags.
+    assert main([*flags, '--total-steps', '2400']) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and str(out) in err
+    assert '--resume' in err and '--overwrite' in err
+    # --resume with other hyperparameters is refused, naming them; config.yaml is kept.
+    assert main([*flags, '--total-steps', '2400', '--resume', '--learning-rate', '0.0005',
+                 '--gamma', '0.9']) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and '--learning-rate' in err and '--gamma' in err
+    assert '--batch-size' not in err and '--total-steps' not in err
+    assert (out / 'config.yaml').read_text() == saved and rows() == ['1200']
+    # --resume with the same configuration trains on to the new --total-steps.
+    assert main([*flags, '--total-steps', '2400', '--resume']) == 0
+    assert 'resumed' in capsys.readouterr().out and rows() == ['1200', '2400']
+    # --overwrite starts again from scratch with the new configuration.
+    assert main([*flags, '--total-steps', '1200', '--resume', '--overwrite',
+                 '--learning-rate', '0.0005']) == 0
+    assert 'resumed' not in capsys.readouterr().out and rows() == ['1200']
+    assert 'learning_rate: 0.0005' in (out / 'config.yaml').read_text()
+
+
+def test_train_help_is_plain_text_and_names_only_real_flags():
+    import os
+    import re
+    import subprocess
+    import sys
+    from decision_node.config import train_args
+    result = subprocess.run([sys.executable, '-m', 'decision_node.train', '--help'],
+                            capture_output=True, text=True, timeout=120,
+                            env={**os.environ, 'COLUMNS': '300'})
+    assert result.returncode == 0, result.stderr
+    text = result.stdout
+    for markup in ('``', ':class:', ':func:', ':meth:', ':data:', '~'):
+        assert markup not in text, markup
+    with pytest.raises(SystemExit):
+        train_args(['--no-such-flag'])
+    parser_flags = set(re.findall(r'\[(--[a-z-]+)', text.split('\n\n')[0]))
+    parser_flags |= {'--no-' + f[2:] for f in parser_flags} | {'--help'}
+    mentioned = set(re.findall(r'(?<![\w-])--[a-z][a-z-]*[a-z]', text))
+    assert mentioned <= parser_flags, mentioned - parser_flags
+    assert '--resume' in mentioned and '--overwrite' in mentioned
+
+
 def test_same_seed_same_run(tmp_path):
     train(small(tmp_path, 'a', total_steps=1_200))
     train(small(tmp_path, 'b', total_steps=1_200))
