@@ -6,6 +6,11 @@ disjoint from the training and evaluation seeds. It prints completion %, collisi
 average reward and average velocity for each policy and their mean across policies (for
 example across the training seeds of one configuration). Scenario parameters can be changed
 from a YAML file, to try policies on variants of the scenarios.
+
+The safety shield is on with --shield and off with --no-shield; with neither, it follows the
+--params-file's shield.enabled, and is off without a params file. The table and the JSON say
+which, and from where (flag, params file or default). --json prints the figures as JSON on
+stdout instead of the table; --json-file PATH writes them to a file as well.
 """
 
 import argparse
@@ -44,9 +49,12 @@ def main(argv=None):
         except (TypeError, ValueError) as exc:
             print(f'highway-evaluate: {exc}', file=sys.stderr)
             return 2
-    _print_table(rows)
-    if args.json is not None:
-        args.json.write_text(json.dumps(rows, indent=2))
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        _print_table(rows)
+    if args.json_file is not None:
+        args.json_file.write_text(json.dumps(rows, indent=2) + '\n')
     return 0
 
 
@@ -64,12 +72,16 @@ def _parser():
     parser.add_argument('--params-file', type=pathlib.Path,
                         help="the node graph's ROS params YAML (e.g. bringup/config/"
                              'highway.yaml): scenario, planner, controller, observation and '
-                             'shield parameters as the nodes use them (--shield follows its '
-                             'shield.enabled)')
-    parser.add_argument('--json', type=pathlib.Path, help='also write the figures as JSON')
-    parser.add_argument('--shield', action='store_true',
-                        help='drive with the safety shield (highway_gym.shield, default '
-                             'ShieldParams): the greedy choice among the safe actions')
+                             'shield parameters as the nodes use them (the shield follows '
+                             'its shield.enabled unless --shield or --no-shield is given)')
+    parser.add_argument('--shield', action=argparse.BooleanOptionalAction, default=None,
+                        help='drive with the safety shield (the greedy choice among the safe '
+                             "actions) or without it (default: the params file's "
+                             'shield.enabled, off without a params file)')
+    parser.add_argument('--json', action='store_true',
+                        help='print the figures as JSON on stdout instead of the table')
+    parser.add_argument('--json-file', type=pathlib.Path, metavar='PATH',
+                        help='also write the figures as JSON to PATH')
     return parser
 
 
@@ -98,26 +110,30 @@ def _load(name, scenario=None):
 
 def _test(name, policy, scenario, observation, args, overrides):
     """Drive ``policy`` on the test seeds; returns its row of the table (a dict)."""
-    shield, env_kwargs = (ShieldParams() if args.shield else None), {}
+    shield, env_kwargs = ShieldParams(), {}
+    on, source = bool(args.shield), 'flag' if args.shield is not None else 'default'
     if args.params_file is not None:
         shield, env_kwargs = _node_settings(args.params_file, args.scenario, policy,
                                             observation, overrides)
         overrides = None                     # already in env_kwargs['scenario_params']
+        if args.shield is None:
+            on, source = shield.enabled, 'params file'
     result, _ = evaluate_policy(policy, scenario, observation, args.episodes, TEST_SEED_BASE,
-                                overrides, shield, **env_kwargs)
+                                overrides, replace(shield, enabled=True) if on else None,
+                                **env_kwargs)
     return {'policy': str(name), 'scenario': scenario, 'observation': observation,
-            'shield': shield is not None, **result.as_dict()}
+            'shield': on, 'shield_source': source, **result.as_dict()}
 
 
 def _node_settings(path, scenario, policy, observation, overrides):
-    """``(shield, env_kwargs)`` as the nodes run with the params file at ``path``.
+    """``(ShieldParams, env_kwargs)`` as the nodes run with the params file at ``path``.
 
     ``overrides`` (ScenarioParams fields, or None) change the file's scenario parameters.
     """
     params = load_params_file(path, scenario, observation)
     if overrides:
         params['scenario'] = replace(params['scenario'], **overrides)
-    shield = params['shield'] if params['shield'].enabled else None
+    shield = params['shield']
     # The list order is the policy's, like the kind (not a deployment setting).
     own = observation_params_of(policy, observation)
     return shield, {'scenario_params': params['scenario'],
@@ -129,16 +145,18 @@ def _node_settings(path, scenario, policy, observation, overrides):
 
 def _print_table(rows):
     """The figures of each policy, and their mean when there are several."""
-    print(f"{'policy':40s} {'scenario':9s} {'obs':8s} {'done %':>7s} {'crash %':>8s} "
-          f"{'reward':>9s} {'v m/s':>6s}")
+    print(f"{'policy':40s} {'scenario':9s} {'obs':8s} {'shield':17s} {'done %':>7s} "
+          f"{'crash %':>8s} {'reward':>9s} {'v m/s':>6s}")
     for r in rows:
-        print(f"{r['policy'][-40:]:40s} {r['scenario']:9s} {r['observation']:8s} "
+        shield = f"{'on' if r['shield'] else 'off'} ({r['shield_source']})"
+        print(f"{r['policy'][-40:]:40s} {r['scenario']:9s} {r['observation']:8s} {shield:17s} "
               f"{r['completion_pct']:7.1f} {r['collision_pct']:8.1f} {r['mean_return']:9.1f} "
               f"{r['mean_speed_mps']:6.2f}")
     if len(rows) > 1:
         mean = {k: float(np.mean([r[k] for r in rows]))
                 for k in ('completion_pct', 'collision_pct', 'mean_return', 'mean_speed_mps')}
-        print(f"{'mean across policies':40s} {'':9s} {'':8s} {mean['completion_pct']:7.1f} "
+        print(f"{'mean across policies':40s} {'':9s} {'':8s} {'':17s} "
+              f"{mean['completion_pct']:7.1f} "
               f"{mean['collision_pct']:8.1f} {mean['mean_return']:9.1f} "
               f"{mean['mean_speed_mps']:6.2f}")
 

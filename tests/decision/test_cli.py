@@ -31,11 +31,17 @@ def test_evaluate_a_checkpoint_and_write_json(tmp_path):
     path = tmp_path / 'p.safetensors'
     save_checkpoint(path, QNetwork(NetworkSpec((13,), 11)),
                     {'config': {'scenario': 'overtake', 'observation': 'limited'}})
-    result = run('highway-evaluate', path, path, '--episodes', 5, '--json', tmp_path / 'r.json')
+    result = run('highway-evaluate', path, path, '--episodes', 5, '--json-file',
+                 tmp_path / 'r.json')
     assert result.returncode == 0, result.stderr
-    assert 'mean across policies' in result.stdout
+    assert 'mean across policies' in result.stdout and 'off (default)' in result.stdout
     rows = json.loads((tmp_path / 'r.json').read_text())
     assert len(rows) == 2 and rows[0] == rows[1] and rows[0]['episodes'] == 5
+    assert (rows[0]['shield'], rows[0]['shield_source']) == (False, 'default')
+    # --json: the same figures as JSON on stdout, nothing else there.
+    result = run('highway-evaluate', path, path, '--episodes', 5, '--json')
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout) == rows
 
 
 def test_evaluate_rejects_bad_files_in_one_line(tmp_path):
@@ -55,7 +61,7 @@ def test_evaluate_scenario_overrides(tmp_path):
                     {'config': {'scenario': 'overtake', 'observation': 'full'}})
     (tmp_path / 'variant.yaml').write_text('max_duration_s: 4.0\n')
     result = run('highway-evaluate', path, '--episodes', 3, '--scenario-config',
-                 tmp_path / 'variant.yaml', '--json', tmp_path / 'r.json')
+                 tmp_path / 'variant.yaml', '--json-file', tmp_path / 'r.json')
     assert result.returncode == 0, result.stderr
     assert json.loads((tmp_path / 'r.json').read_text())[0]['mean_length_steps'] <= 20
     (tmp_path / 'wrong.yaml').write_text('lanes: 3\n')
@@ -69,10 +75,12 @@ def test_evaluate_scenario_overrides_with_a_params_file_reach_every_policy(tmp_p
     (tmp_path / 'variant.yaml').write_text('max_duration_s: 4.0\n')
     result = run('highway-evaluate', 'oncoming-full', 'oncoming-limited', '--episodes', 2,
                  '--params-file', params, '--scenario-config', tmp_path / 'variant.yaml',
-                 '--json', tmp_path / 'r.json')
+                 '--json-file', tmp_path / 'r.json')
     assert result.returncode == 0, result.stderr
     rows = json.loads((tmp_path / 'r.json').read_text())
     assert [r['policy'] for r in rows] == ['oncoming-full', 'oncoming-limited']
+    assert all(r['shield'] and r['shield_source'] == 'params file' for r in rows), rows
+    assert 'on (params file)' in result.stdout
     assert all(r['mean_length_steps'] <= 20 for r in rows), rows
 
 

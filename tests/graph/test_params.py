@@ -112,12 +112,16 @@ def test_the_in_process_evaluator_reads_the_same_params_file(tmp_path, capsys):
     from decision_node.evaluate import main as evaluate
     runs = {}
     for name, flags in (('file', ['--params-file', str(params_file())]),
-                        ('shield', ['--shield']), ('plain', [])):
+                        ('shield', ['--shield']), ('plain', []),
+                        ('file-off', ['--params-file', str(params_file()), '--no-shield'])):
         out = tmp_path / f'{name}.json'
-        assert evaluate(['oncoming-full', '--episodes', '30', '--json', str(out), *flags]) == 0
+        assert evaluate(['oncoming-full', '--episodes', '30', '--json-file', str(out),
+                         *flags]) == 0
         runs[name] = json.loads(out.read_text())[0]
-    assert runs['file'] == {**runs['shield'], 'policy': runs['file']['policy']}
-    assert runs['file']['shield'] and not runs['plain']['shield']
+    assert runs['file'] == {**runs['shield'], 'shield_source': 'params file'}
+    assert runs['shield']['shield_source'] == 'flag'
+    assert (runs['plain']['shield'], runs['plain']['shield_source']) == (False, 'default')
+    assert (runs['file-off']['shield'], runs['file-off']['shield_source']) == (False, 'flag')
     bad = tmp_path / 'bad.yaml'
     bad.write_text(params_file().read_text().replace('lat_accel_max_mps2: 5.0',
                                                      'lat_accel_max_mps2: fast'))
