@@ -88,9 +88,9 @@ class Graph:
         self.write_pids()
 
     def write_pids(self):
-        """Write ``pids.json`` (node -> pid), for tools that watch or signal the nodes."""
+        """Write ``logs/pids.json`` (node -> pid), for tools that watch or signal the nodes."""
         pids = {n: p.pid for n, p in self.procs.items()}
-        (self.out_dir / 'pids.json').write_text(json.dumps(pids, indent=2) + '\n')
+        (self.log_dir / 'pids.json').write_text(json.dumps(pids, indent=2) + '\n')
 
     def dead(self, exclude=()):
         """Names of processes that have exited, with their codes."""
@@ -153,10 +153,21 @@ def node_command(name, params, overrides):
     return command
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults in the help, but not for switches (``--no-shield`` is not 'default: True').
+
+    A help that names its default already is left as it is.
+    """
+
+    def _get_help_string(self, action):
+        if action.nargs == 0 or 'default' in (action.help or ''):
+            return action.help
+        return super()._get_help_string(action)
+
+
 def parse_args(argv):
     parser = argparse.ArgumentParser(
-        prog='highway-run', description=__doc__,
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        prog='highway-run', description=__doc__, formatter_class=_HelpFormatter)
     parser.add_argument('--scenario', choices=['overtake', 'oncoming'], default='oncoming')
     parser.add_argument('--episodes', type=int, default=3, help='episodes to run (>= 1)')
     parser.add_argument('--seed', type=int, default=2_000_000_000,
@@ -187,7 +198,9 @@ def parse_args(argv):
     parser.add_argument('--respawn', type=int, default=0, metavar='N',
                         help='restart a node other than the simulator that dies, at most N '
                              'times per node (it rejoins the running episode)')
-    parser.add_argument('--json', action='store_true', help='print the summary as JSON')
+    parser.add_argument('--json', action='store_true',
+                        help='print the summary as JSON on stdout instead of the text (the '
+                             'start line goes to stderr)')
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error('--episodes must be >= 1')
@@ -241,7 +254,7 @@ def node_overrides(args, files, record):
 
 
 def start_graph(graph, params, overrides, files, record):
-    """Start the recorder (if ``record``), then the nodes; write ``pids.json``."""
+    """Start the recorder (if ``record``), then the nodes; write ``logs/pids.json``."""
     if record:
         if files['bag'].exists():
             import shutil
@@ -317,7 +330,8 @@ def main(argv=None):
     overrides = node_overrides(args, files, record)
     print(f"highway-run: {args.episodes} episode(s) of {args.scenario!r}, {args.clock_mode}, "
           f"shield {'on' if args.shield else 'off'}, "
-          f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, logs in {graph.log_dir}")
+          f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, logs in {graph.log_dir}",
+          file=sys.stderr if args.json else sys.stdout)
     # 2. Start the graph and watch it until the simulator is done; then stop every node.
     interrupted = False
     failed = {}

@@ -73,11 +73,20 @@ def run_episode(env, driver, seed, frame_every_steps=0, shield=False):
             'lane_changes': lane_changes, 'infeasible': infeasible}, frames
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults in the help, but where the help names its default already."""
+
+    def _get_help_string(self, action):
+        if 'default' in (action.help or ''):
+            return action.help
+        return super()._get_help_string(action)
+
+
 def main(argv=None):
     """Entry point of ``highway-demo``."""
     parser = argparse.ArgumentParser(
         prog='highway-demo', description=__doc__,
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_HelpFormatter)
     parser.add_argument('--scenario', choices=['overtake', 'oncoming'], default='oncoming')
     parser.add_argument('--episodes', type=int, default=5, help='episodes to drive')
     parser.add_argument('--seed', type=int, default=0, help='seed of the first episode')
@@ -85,9 +94,9 @@ def main(argv=None):
                         help='folder for the PNG')
     parser.add_argument('--frame-every', type=float, default=4.0,
                         help='seconds between the filmstrip frames')
-    parser.add_argument('--no-shield', dest='shield', action='store_false',
-                        help="drive the DQN policy without the safety shield (the paper's "
-                             'agent alone)')
+    parser.add_argument('--shield', action=argparse.BooleanOptionalAction, default=True,
+                        help="drive the DQN policy with the safety shield (--no-shield: the "
+                             "paper's agent alone)")
     parser.add_argument('--policy', default=None,
                         help="shipped policy name, checkpoint path, or 'rule' (default: the "
                              "scenario's shipped policy with the best test figures)")
@@ -114,7 +123,7 @@ def main(argv=None):
     for k in range(args.episodes):
         res, frames = run_episode(env, driver, args.seed + k, every if k == 0 else 0, shield)
         results.append(res)
-        print(f"  episode {k + 1} (seed {res['seed']}): {res['status']:9s} after "
+        print(f"  episode {k} (seed {res['seed']}): {res['status']:9s} after "
               f"{res['steps'] * env.core.scenario.dt_s:5.1f} s, return {res['return']:8.1f}, "
               f"mean speed {res['speed_mps']:5.2f} m/s, {res['lane_changes']} lane changes")
         if k == 0:
@@ -125,7 +134,7 @@ def main(argv=None):
     print(f'summary: completed {100.0 * status.count("completed") / len(status):.0f} %, '
           f'collisions {100.0 * status.count("collision") / len(status):.0f} %, '
           f'mean speed {np.mean([r["speed_mps"] for r in results]):.2f} m/s')
-    print(f'filmstrip of episode 1 (red: ego, blue: slower cars, orange: oncoming, yellow: '
+    print(f'filmstrip of episode 0 (red: ego, blue: slower cars, orange: oncoming, yellow: '
           f'planned path): {strip_path}')
     return 0
 

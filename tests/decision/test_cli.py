@@ -26,6 +26,17 @@ def test_help(tool):
     assert result.returncode == 0 and 'usage' in result.stdout
 
 
+def test_switches_show_a_default_that_means_what_it_says():
+    # highway-demo: '--no-shield ... (default: True)' read as 'the shield is off by default'.
+    text = ' '.join(run('highway-demo', '--help').stdout.split())
+    assert '--shield, --no-shield' in text and '(default: True)' in text
+    assert 'without the safety shield' not in text and '(default: None)' not in text
+    text = ' '.join(run('highway-run', '--help').stdout.split())
+    assert "--no-shield turn the safety shield of the decision node off (the paper's agent " \
+           'alone) --no-record' in text
+    assert '(default: None)' not in text and '(default: False)' not in text
+
+
 def test_evaluate_a_checkpoint_and_write_json(tmp_path):
     torch.manual_seed(0)
     path = tmp_path / 'p.safetensors'
@@ -88,5 +99,8 @@ def test_demo_writes_a_filmstrip(tmp_path):
     result = run('highway-demo', '--episodes', 2, '--scenario', 'overtake', '--out', tmp_path)
     assert result.returncode == 0, result.stderr
     assert 'summary: completed' in result.stdout
+    # Episodes are numbered from 0, as in sim/episode, highway-run and the bags.
+    assert '  episode 0 (seed 0)' in result.stdout and '  episode 1 (seed 1)' in result.stdout
+    assert 'filmstrip of episode 0' in result.stdout
     png = tmp_path / 'overtake_episode.png'
     assert png.exists() and png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'

@@ -41,7 +41,7 @@ def test_node_killed_mid_episode_no_collision_and_the_episode_goes_on(tmp_path, 
     while not (decisions.exists() and len(decisions.read_text().splitlines()) > 40):
         assert runner.poll() is None and time.monotonic() < deadline, 'the run did not start'
         time.sleep(0.02)
-    pid = json.loads((out / 'pids.json').read_text())[victim]
+    pid = json.loads((out / 'logs' / 'pids.json').read_text())[victim]
     os.kill(pid, signal.SIGKILL)
     stdout, stderr = runner.communicate(timeout=300)
     assert runner.returncode == 0, stderr
