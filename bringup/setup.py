@@ -9,7 +9,9 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', ['config/highway.yaml']),
+        ('share/' + package_name + '/config', ['config/highway.yaml',
+                                               'config/foxglove_layout.json',
+                                               'config/highway.rviz']),
         ('share/' + package_name + '/launch', ['launch/highway.launch.py']),
     ],
     install_requires=['setuptools', 'highway_common', 'highway_ros', 'sim_node', 'planner_node',
@@ -28,6 +30,7 @@ setup(
             'highway-replay = highway_bringup.replay:main',
             'highway-bag = highway_bringup.bag_tools:main',
             'bag_recorder = highway_bringup.record:node_main',
+            'foxglove_view = highway_bringup.foxglove_view_node:main',
         ],
     },
 )

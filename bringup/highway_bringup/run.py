@@ -31,6 +31,8 @@ NODES = {
 """Executable name -> module of the four nodes."""
 
 RECORDER_MODULE = 'highway_bringup.record'
+FOXGLOVE_MODULE = 'highway_bringup.foxglove_view_node'
+FOXGLOVE_PORT = 8765
 LOCKSTEP_PATH_WAIT_S = 1.0
 """How long the decision node waits for the previous tick's path in lockstep [s, wall]."""
 CLK_TCK = os.sysconf('SC_CLK_TCK')
@@ -201,6 +203,9 @@ def parse_args(argv):
     parser.add_argument('--json', action='store_true',
                         help='print the summary as JSON on stdout instead of the text (the '
                              'start line goes to stderr)')
+    parser.add_argument('--foxglove', type=int, nargs='?', const=FOXGLOVE_PORT, default=None,
+                        metavar='PORT', help='serve the run live to Foxglove on ws://localhost:'
+                        f'PORT (default {FOXGLOVE_PORT}); see docs/visualisation.md')
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error('--episodes must be >= 1')
@@ -328,6 +333,9 @@ def main(argv=None):
     graph = Graph(args.out, env)
     record = args.record and recorder_available()
     overrides = node_overrides(args, files, record)
+    if args.foxglove is not None:
+        # The view subscribes to the odometry too: the simulator waits for it as well.
+        overrides['highway_sim']['min_subscribers'] += 1
     print(f"highway-run: {args.episodes} episode(s) of {args.scenario!r}, {args.clock_mode}, "
           f"shield {'on' if args.shield else 'off'}, "
           f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, logs in {graph.log_dir}",
@@ -337,6 +345,10 @@ def main(argv=None):
     failed = {}
     respawns = {}
     try:
+        if args.foxglove is not None:
+            graph.start('foxglove_view', [sys.executable, '-m', FOXGLOVE_MODULE, '--ros-args',
+                                          '-p', f'foxglove_view:port:={args.foxglove}',
+                                          '-p', f'foxglove_view:scenario:={args.scenario}'])
         start_graph(graph, params, overrides, files, record)
         failed = supervise(graph, args.timeout, args.respawn, respawns)
     except KeyboardInterrupt:
