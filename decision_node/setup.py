@@ -27,6 +27,7 @@ setup(
             'highway-demo = decision_node.demo:main',
             'highway-train = decision_node.train:main',
             'highway-evaluate = decision_node.evaluate:main',
+            'highway-plot = decision_node.plot:main',
             'highway-reproduce = decision_node.reproduce:main',
         ],
     },

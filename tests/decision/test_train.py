@@ -295,3 +295,25 @@ def test_selection_prefers_safe_checkpoints():
     assert selection_key(result(68, 9)) > selection_key(result(72, 26))
     assert selection_key(result(100, 0, 31.0)) > selection_key(result(100, 0, 30.0))
     assert selection_key(result(90, 5)) > selection_key(result(95, 10))
+
+
+def test_highway_plot_draws_a_runs_curves(tmp_path, capsys):
+    import subprocess
+    import sys
+
+    import matplotlib.image
+    from decision_node.plot import main as plot
+    train(small(tmp_path, 'run'))
+    assert plot([str(tmp_path / 'run'), '-o', str(tmp_path / 'curves.png')]) == 0
+    png = tmp_path / 'curves.png'
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    image = matplotlib.image.imread(png)
+    assert image.ndim == 3 and image.shape[0] > 400 and image.std() > 0.01   # not blank
+    # A progress.csv path works too, and the PNG goes beside it by default.
+    result = subprocess.run([sys.executable, '-m', 'decision_node.plot',
+                             str(tmp_path / 'run' / 'progress.csv')], capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / 'run' / 'progress.png').stat().st_size > 1000
+    assert plot([str(tmp_path / 'nothing')]) == 2
+    assert capsys.readouterr().err.count('\n') == 1
