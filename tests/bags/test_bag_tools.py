@@ -162,3 +162,19 @@ def test_commands_read_bags_without_rclpy(graph_bag):
             "assert 'highway_ros' in sys.modules\n"
             "assert not [m for m in sys.modules if m.startswith('rclpy')]\n")
     subprocess.run([sys.executable, '-c', code], check=True, timeout=120)
+
+
+def test_json_is_the_same_flag_in_every_tool():
+    """--json: a switch that prints JSON on stdout (highway-bag, highway-run, highway-evaluate)."""
+    from decision_node.evaluate import _parser as evaluate_parser
+    from highway_bringup.bag_tools.cli import build_parser, JSON_HELP
+    from highway_bringup.run import parse_args
+    for command in ('info', 'metrics', 'compare'):
+        args = [command, 'a', 'b'] if command == 'compare' else [command, 'a']
+        assert build_parser().parse_args([*args, '--json']).json is True
+    sub = build_parser()._subparsers._group_actions[0].choices
+    assert {a.help for name in ('info', 'metrics', 'compare')
+            for a in sub[name]._actions if '--json' in a.option_strings} == {JSON_HELP}
+    assert parse_args(['--json']).json is True
+    assert evaluate_parser().parse_args(['p', '--json']).json is True
+    assert str(evaluate_parser().parse_args(['p', '--json-file', 'r.json']).json_file) == 'r.json'

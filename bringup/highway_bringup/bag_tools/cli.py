@@ -1,7 +1,9 @@
 """The command line ``highway-bag info|metrics|render|compare|reindex``.
 
-Every command takes ``--json`` where it prints figures. Errors are one line on stderr and exit
-code 2 (``compare`` exits 1 when the bags differ, like ``cmp``).
+Every command that prints figures takes ``--json``: the same figures as JSON on stdout instead
+of the text (what ``--json`` means in every highway tool; a file is ``-o``/``--json-file``).
+Errors are one line on stderr and exit code 2 (``compare`` exits 1 when the bags differ, like
+``cmp``).
 """
 
 import argparse
@@ -16,6 +18,9 @@ from .metrics import bag_metrics, print_metrics
 from .render import render_episode
 
 
+JSON_HELP = 'print the figures as JSON on stdout instead of the text'
+
+
 def build_parser():
     """Command-line options of ``highway-bag``."""
     p = argparse.ArgumentParser(prog='highway-bag',
@@ -23,10 +28,10 @@ def build_parser():
     sub = p.add_subparsers(dest='command', required=True)
     s = sub.add_parser('info', help='topics, types, counts, duration, size, compression')
     s.add_argument('bag')
-    s.add_argument('--json', action='store_true')
+    s.add_argument('--json', action='store_true', help=JSON_HELP)
     s = sub.add_parser('metrics', help='per-episode metrics recomputed from the messages')
     s.add_argument('bag')
-    s.add_argument('--json', action='store_true')
+    s.add_argument('--json', action='store_true', help=JSON_HELP)
     s = sub.add_parser('render', help='one episode to PNG frames or a GIF')
     s.add_argument('bag')
     s.add_argument('--episode', type=int, default=0, help='episode index (default 0)')
@@ -40,7 +45,7 @@ def build_parser():
     s.add_argument('--topic', default='decision/target')
     s.add_argument('--tol', type=float, default=0.0,
                    help='absolute tolerance on numbers (default 0: exact)')
-    s.add_argument('--json', action='store_true')
+    s.add_argument('--json', action='store_true', help=JSON_HELP)
     s = sub.add_parser('reindex', help='rewrite an unfinished bag into a complete one')
     s.add_argument('bag')
     s.add_argument('-o', '--output', required=True, help='new bag directory')
