@@ -156,15 +156,11 @@ def node_command(name, params, overrides):
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Defaults in the help, but not for switches (``--no-shield`` is not 'default: True').
-
-    A help that names its default already is left as it is.
-    """
+    """Defaults in the help, but not for switches nor where the help names its default."""
 
     def _get_help_string(self, action):
-        if action.nargs == 0 or 'default' in (action.help or ''):
-            return action.help
-        return super()._get_help_string(action)
+        keep = action.nargs == 0 or 'default' in (action.help or '')
+        return action.help if keep else super()._get_help_string(action)
 
 
 def parse_args(argv):

@@ -54,13 +54,7 @@ __all__ = ['PRESETS', 'NStepAccumulator', 'ReplayBuffer', 'TrainConfig', 'config
 
 
 def train(config, resume=True, overwrite=False):
-    """Run (or resume) one training run; returns the best evaluation figures.
-
-    A checkpoint in the run folder is continued when ``resume`` (the default of this Python
-    API; ``highway-train`` needs ``--resume``) and the saved configuration is the same;
-    ``overwrite`` starts from scratch. Raises :class:`~decision_node.run_state.RunDirError`
-    otherwise (:func:`~decision_node.run_state.prepare_run_dir`).
-    """
+    """Run (or resume: ``prepare_run_dir``) one training run; returns the best figures."""
     out = pathlib.Path(config.out_dir)
     resuming = prepare_run_dir(out, config, resume, overwrite)
     torch.set_num_threads(config.torch_threads)
@@ -117,8 +111,7 @@ def train(config, resume=True, overwrite=False):
         save_run(resume_dir, run, learner, buffer, envs, obs, rng, nstep)
     _save_policy(out / 'final.safetensors', online, config, dict(run.last_eval, step=run.step))
     if stop.requested:
-        print(f'highway-train: stopped at step {run.step:,}; continue with the same command '
-              'and --resume')
+        print(f'highway-train: stopped at step {run.step:,}; continue it with --resume')
     return run.best
 
 
