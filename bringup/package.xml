@@ -35,6 +35,8 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-zstandard-pip</exec_depend>
   <exec_depend>python3-lz4-pip</exec_depend>
+  <!-- The Foxglove live view (foxglove_view). -->
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

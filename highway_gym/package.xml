@@ -13,6 +13,8 @@
   <exec_depend>controller_node</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-gymnasium-pip</exec_depend>
+  <!-- Optional: render_mode='human' opens a pygame window. -->
+  <exec_depend>python3-pygame</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

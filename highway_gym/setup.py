@@ -12,6 +12,7 @@ setup(
     ],
     install_requires=['setuptools', 'highway_common', 'sim_node', 'planner_node',
                       'controller_node', 'numpy>=1.26', 'gymnasium>=1.0'],
+    extras_require={'human': ['pygame']},
     zip_safe=True,
     maintainer='Highway DQN maintainers',
     maintainer_email='maintainers@highway-dqn.dev',
