@@ -16,8 +16,13 @@ batch of one with the single-environment API.
 
 ``action_mask()`` returns the safety shield's mask of the current state
 (:mod:`highway_gym.shield`, not in the paper): which actions have a trajectory that stays
-clear of the predicted cars. With ``shield_params`` given, :class:`HighwayVecEnv` also puts the
-mask of each finished episode's last state in ``info['final_action_mask']``.
+clear of the predicted cars; ``action_masks()`` is the same mask under the name that
+sb3-contrib's ``MaskablePPO`` calls. With ``shield_params`` given, :class:`HighwayVecEnv` also
+puts the mask of each finished episode's last state in ``info['final_action_mask']``.
+
+The environment truncates at the scenario's ``max_steps`` (status ``TIMEOUT``); the specs carry
+it as ``max_episode_steps``, so ``gymnasium.make``'s ``TimeLimit`` fires on that same step.
+``render_mode='human'`` shows the frames in a window (:mod:`highway_gym.viewer`, pygame).
 """
 
 from dataclasses import replace
@@ -40,6 +45,7 @@ from .actions import ActionCodec
 from .observations import ObservationParams, observe
 from .reward import REWARD_TERMS, RewardParams, reward_env
 from .shield import Shield, ShieldParams
+from .viewer import Viewer
 
 
 @kernel
@@ -249,22 +255,32 @@ class HighwayEnv(gym.Env):
     :class:`HighwayCore`.
     """
 
-    metadata = {'render_modes': ['rgb_array'], 'render_fps': 5}
+    metadata = {'render_modes': ['human', 'rgb_array'], 'render_fps': 5}
 
     def __init__(self, scenario='overtake', observation='full', render_mode=None,
                  scenario_overrides=None, **kwargs):
-        if render_mode not in (None, 'rgb_array'):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if render_mode not in (None, 'human', 'rgb_array'):
+            raise ValueError("render_mode must be None, 'human' or 'rgb_array', got "
+                             f'{render_mode!r}')
         if scenario_overrides:
             kwargs['scenario_params'] = get_scenario(scenario, **scenario_overrides)
         self.core = HighwayCore(1, scenario, observation, **kwargs)
         self.observation_space, self.action_space = _spaces(self.core)
         self.render_mode = render_mode
+        self._viewer = (Viewer(f'highway_dqn: {self.core.scenario.name}',
+                               self.metadata['render_fps']) if render_mode == 'human' else None)
+
+    @property
+    def max_episode_steps(self):
+        """Decision steps after which the environment truncates an episode."""
+        return self.core.scenario.max_steps
 
     def reset(self, *, seed=None, options=None):
         """Start an episode; ``seed`` re-seeds this environment's generator."""
         super().reset(seed=seed)
         self.core.reset([0], [seed])
+        if self.render_mode == 'human':
+            self.render()
         return self.core.observe()[0], {}
 
     def step(self, action):
@@ -275,15 +291,33 @@ class HighwayEnv(gym.Env):
         if terminated[0] or truncated[0]:
             ret, length, speed = self.core.episode_stats([0])
             info['episode'] = {'r': ret[0], 'l': int(length[0]), 'v': speed[0]}
+        if self.render_mode == 'human':
+            self.render()
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
 
     def action_mask(self):
         """Safe actions of the current state, bool (n_actions,) (see :mod:`.shield`)."""
         return self.core.action_mask()[0]
 
+    def action_masks(self):
+        """:meth:`action_mask` under sb3-contrib's name (``MaskablePPO`` calls it each step)."""
+        return self.action_mask()
+
     def render(self):
-        """RGB frame of the road, the cars and the planned path."""
-        return self.core.render(0)
+        """RGB frame of the road, the cars and the planned path.
+
+        In ``render_mode='human'`` the frame goes to the window instead and None is returned.
+        """
+        frame = self.core.render(0)
+        if self._viewer is None:
+            return frame
+        self._viewer.show(frame)
+        return None
+
+    def close(self):
+        """Close the window of ``render_mode='human'``, if one is open."""
+        if self._viewer is not None:
+            self._viewer.close()
 
 
 class HighwayVecEnv(gym.vector.VectorEnv):
@@ -293,10 +327,18 @@ class HighwayVecEnv(gym.vector.VectorEnv):
                 'autoreset_mode': AutoresetMode.SAME_STEP}
 
     def __init__(self, num_envs=1, scenario='overtake', observation='full', render_mode=None,
-                 scenario_overrides=None, **kwargs):
+                 scenario_overrides=None, max_episode_steps=None, **kwargs):
         if scenario_overrides:
             kwargs['scenario_params'] = get_scenario(scenario, **scenario_overrides)
         self.core = HighwayCore(num_envs, scenario, observation, **kwargs)
+        # make_vec passes the spec's max_episode_steps; no TimeLimit wraps a vector entry point,
+        # so the batch's own limit (the scenario's) is the one that truncates.
+        own = self.core.scenario.max_steps
+        if max_episode_steps is not None and max_episode_steps < own:
+            raise ValueError(f'max_episode_steps={max_episode_steps} is shorter than the '
+                             f"scenario's limit of {own} steps (max_duration_s / dt_s), which "
+                             f'is what ends the episodes: pass max_episode_steps={own} (or None) '
+                             'with this scenario, or shorten its max_duration_s')
         self.num_envs = num_envs
         self.single_observation_space, self.single_action_space = _spaces(self.core)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
@@ -342,6 +384,10 @@ class HighwayVecEnv(gym.vector.VectorEnv):
     def action_mask(self):
         """Safe actions of the current state of every environment, bool (B, n_actions)."""
         return self.core.action_mask()
+
+    def action_masks(self):
+        """:meth:`action_mask` under sb3-contrib's name, bool (B, n_actions)."""
+        return self.action_mask()
 
     def render(self):
         """RGB frame of the first environment."""
