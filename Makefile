@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 PACKAGES := highway_common highway_ros sim_node planner_node controller_node highway_gym decision_node bringup
 PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xml)
 
-.PHONY: setup demo test test-core lint colcon bench reproduce clean
+.PHONY: setup xvfb demo test test-core lint colcon bench reproduce clean
 
 ## setup: create .venv and install the pinned dependencies and the eight packages (idempotent)
 setup: $(STAMP)
@@ -23,8 +23,15 @@ $(STAMP): requirements.txt requirements-runtime.txt $(PACKAGE_FILES)
 demo: setup
 	$(VENV)/bin/highway-run --scenario oncoming --episodes 3 --out out/demo
 
+## xvfb: the X server of the window test; as root on Debian (CI) installed when Xvfb is missing
+xvfb:
+	@if ! command -v Xvfb >/dev/null; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    apt-get update -qq && apt-get install -y -qq xvfb; \
+	  else echo 'Xvfb is missing (Debian: apt-get install xvfb): the window test skips'; fi; fi
+
 ## test: the whole test suite (the command CI runs)
-test: setup
+test: setup xvfb
 	$(PY) -m pytest
 
 ## test-core: the core tests alone: no rclpy, no node, no graph, nothing slow (about a minute)
