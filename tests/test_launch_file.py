@@ -1,0 +1,88 @@
+"""The launch file's graph for each argument set (launch is not on PyPI: its API is stubbed).
+
+Only the project's logic is under test: which nodes and processes the launch builds and with
+which parameters. That ``ros2 launch`` runs it is for a ROS install (docker/README.md).
+"""
+
+import importlib.util
+import pathlib
+import sys
+import types
+
+import pytest
+
+LAUNCH_FILE = pathlib.Path(__file__).resolve().parents[1] / 'bringup' / 'launch' / \
+    'highway.launch.py'
+
+
+class Action:
+    """Records the keyword arguments of any launch action it stands for."""
+
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+@pytest.fixture
+def launch_file(monkeypatch, tmp_path):
+    names = {'launch': ['LaunchDescription'],
+             'launch.actions': ['DeclareLaunchArgument', 'EmitEvent', 'ExecuteProcess',
+                                'OpaqueFunction', 'RegisterEventHandler'],
+             'launch.event_handlers': ['OnProcessExit'], 'launch.events': ['Shutdown'],
+             'launch_ros.actions': ['Node']}
+    for module, classes in names.items():
+        stub = types.ModuleType(module)
+        for name in classes:
+            setattr(stub, name, type(name, (Action,), {}))
+        monkeypatch.setitem(sys.modules, module, stub)
+    ament = types.ModuleType('ament_index_python.packages')
+    ament.get_package_share_directory = lambda package: str(tmp_path / package)
+    monkeypatch.setitem(sys.modules, 'ament_index_python.packages', ament)
+    spec = importlib.util.spec_from_file_location('highway_launch', LAUNCH_FILE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def build(module, **given):
+    description = module.generate_launch_description()
+    declared = {a.args[0] for a in description.args[0]
+                if type(a).__name__ == 'DeclareLaunchArgument'}
+    assert set(declared) == set(module.ARGUMENTS)
+    context = types.SimpleNamespace(launch_configurations={**module.ARGUMENTS, **given})
+    return module.graph(context)
+
+
+def nodes_of(actions):
+    return {a.kwargs['name']: a.kwargs for a in actions if type(a).__name__ == 'Node'}
+
+
+def test_defaults_four_nodes_in_lockstep_without_recorder(launch_file):
+    actions = build(launch_file)
+    nodes = nodes_of(actions)
+    assert set(nodes) == {'highway_sim', 'dqn_policy', 'trajectory_planner',
+                          'longitudinal_controller'}
+    assert not any(type(a).__name__ == 'ExecuteProcess' for a in actions)
+    sim = nodes['highway_sim']['parameters'][2]
+    assert sim['episodes'] == 3 and sim['clock_mode'] == 'lockstep' and 'start_file' not in sim
+    assert nodes['dqn_policy']['parameters'][2]['path_wait_s'] == 1.0
+    assert not any(n.get('respawn') for n in nodes.values())
+    for node in nodes.values():
+        assert node['parameters'][1] == {'scenario.name': 'oncoming'}
+
+
+def test_record_respawn_and_realtime(launch_file):
+    actions = build(launch_file, record='true', respawn='True', bag='/tmp/b',
+                    clock_mode='realtime', scenario='overtake', policy='overtake-grid')
+    nodes = nodes_of(actions)
+    recorder = [a for a in actions if type(a).__name__ == 'ExecuteProcess']
+    assert len(recorder) == 1
+    cmd = recorder[0].kwargs['cmd']
+    assert cmd[:3] == ['highway-record', '-o', '/tmp/b'] and '--skip-repeats' in cmd
+    sim = nodes['highway_sim']['parameters'][2]
+    assert sim['start_file'] == cmd[cmd.index('--ready-file') + 1] == '/tmp/b.ready'
+    assert sim['start_ack_file'] == cmd[cmd.index('--ack-file') + 1] == '/tmp/b.ack'
+    assert all(nodes[n]['respawn'] for n in ('dqn_policy', 'trajectory_planner',
+                                             'longitudinal_controller'))
+    assert not nodes['highway_sim'].get('respawn')     # its exit ends the launch
+    policy = nodes['dqn_policy']['parameters'][2]
+    assert policy == {'policy': 'overtake-grid', 'path_wait_s': 0.02}
