@@ -139,11 +139,14 @@ def target_msg(stamp_ns, x_m, y_m):
     return msg
 
 
-def target_of_msg(msg):
-    """Return (x, y) of a target point message, validated."""
+def target_of_msg(msg, bounds=None):
+    """Return (x, y) of a target point message, validated (plausible with ``bounds``)."""
     check_frame(msg.header, MAP_FRAME, 'decision/target')
-    return (_finite(msg.point.x, 'decision/target: point.x'),
-            _finite(msg.point.y, 'decision/target: point.y'))
+    x = _finite(msg.point.x, 'decision/target: point.x')
+    y = _finite(msg.point.y, 'decision/target: point.y')
+    if bounds is not None:
+        bounds.check_position(x, y, 'decision/target: point')
+    return x, y
 
 
 def path_msg(stamp_ns, path, n_samples=11, out=None):

@@ -39,7 +39,8 @@ class PlanResult:
 
     status: str
     """OSQP's status string ('solved', 'primal infeasible', ...) or, when OSQP was not
-    called or its answer rejected, 'too_short', 'non_finite_input' or 'bound_violated'."""
+    called or its answer rejected, 'too_short', 'too_long', 'non_finite_input' or
+    'bound_violated'."""
 
     solve_time_s: float
     """Wall time of update + solve [s] (0 when OSQP was not called)."""
@@ -92,8 +93,12 @@ def _bound_u(length_m, v_mps, params):
     """
     v_safe = np.maximum(np.abs(v_mps), params.v_eps_mps)
     scale = 1.0 + params.feasibility_tol
-    return scale * params.lat_accel_max_mps2 * length_m**2 / v_safe**2
+    # numpy squares: a huge length gives inf (then no bound), where a float's ** would raise.
+    return scale * params.lat_accel_max_mps2 * np.square(length_m) / np.square(v_safe)
 
+
+MAX_LENGTH_M = 1.0e5
+"""Planning distances beyond this [m] are not a lane change (and overflow in the bounds)."""
 
 OSQP_RHO = 0.1
 """OSQP's initial step size (its default), set again before every solve."""
@@ -143,6 +148,8 @@ class OsqpQuinticPlanner:
         length = x_target_m - x0_m
         if length < self.params.min_length_m:
             return self._infeasible(values, 'too_short', 0.0)
+        if length > MAX_LENGTH_M:
+            return self._infeasible(values, 'too_long', 0.0)
 
         u_bound = float(_bound_u(length, v_mps, self.params))
         b_eq = np.array([0.0, dy0 * length, ddy0_pm * length**2, y_target_m - y0_m, 0.0])

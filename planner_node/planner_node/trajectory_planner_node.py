@@ -58,7 +58,7 @@ class TrajectoryPlannerNode(TickInputs, Node):
         bounds = MessageBounds.for_scenario(self.scenario)
         self.pub_path = self.create_publisher(Path, 'planning/trajectory', QOS)
         self.subscribe_ticks({
-            'target': (PointStamped, 'decision/target', target_of_msg),
+            'target': (PointStamped, 'decision/target', lambda m: target_of_msg(m, bounds)),
             'odometry': (Odometry, 'ego/odometry', lambda m: ego_of_odometry(m, bounds)),
             'episode': (DiagnosticStatus, 'sim/episode', episode_of_msg),
         })

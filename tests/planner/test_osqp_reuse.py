@@ -64,3 +64,10 @@ def test_one_solver_over_thousands_of_replans_agrees_with_the_closed_form():
     assert not disagree, f'{len(disagree)} of {N_PROBLEMS} decisions differ: {disagree[:5]}'
     assert feasible.sum() > N_PROBLEMS // 4 and (~feasible).sum() > 100   # both kinds occur
     assert worst < 1e-6, worst
+
+
+def test_absurd_targets_are_infeasible_not_an_error():
+    planner = OsqpQuinticPlanner()
+    for x_target in (1.3407807929942597e+154, 1e6):
+        result = planner.plan(0.0, 1.75, 0.0, 0.0, x_target, 5.25, 30.0)
+        assert not result.feasible and result.status == 'too_long'
