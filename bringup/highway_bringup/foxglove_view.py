@@ -28,6 +28,7 @@ from foxglove.messages import (Color, CubePrimitive, FrameTransform, FrameTransf
 import numpy as np
 
 from highway_common.scenarios import SCENARIOS
+from highway_common.topics import GRAPH_TOPICS
 from highway_common.world import VEH_LENGTH, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y
 
 DEFAULT_PORT = 8765
@@ -38,15 +39,8 @@ TF_TOPIC = '/tf'
 MAP_FRAME = 'map'
 EGO_FRAME = 'base_link'
 
-FORWARDED_TOPICS = {
-    'ego/odometry': 'nav_msgs/msg/Odometry',
-    'traffic/objects': 'sensor_msgs/msg/PointCloud2',
-    'sim/episode': 'diagnostic_msgs/msg/DiagnosticStatus',
-    'decision/target': 'geometry_msgs/msg/PointStamped',
-    'planning/trajectory': 'nav_msgs/msg/Path',
-    'control/command': 'geometry_msgs/msg/AccelStamped',
-    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
-}
+FORWARDED_TOPICS = {topic: type_name for topic, type_name in GRAPH_TOPICS.items()
+                    if topic not in ('/clock', 'viz/markers')}
 """Graph topic -> type of the messages the view forwards as received (``viz/markers`` is not
 forwarded: ``/scene`` draws the same, and both at once would draw every car twice)."""
 

@@ -27,23 +27,7 @@ import time
 
 from highway_bringup.ros_tool import DEFAULT_QOS_DEPTH, ToolNode, matching_qos, message_class
 from highway_bringup.rosbag import COMPRESSIONS, INFINITE_NS, BagError, BagWriter, qos_profile
-
-GRAPH_TOPICS = {
-    '/clock': 'rosgraph_msgs/msg/Clock',
-    'ego/odometry': 'nav_msgs/msg/Odometry',
-    'traffic/objects': 'sensor_msgs/msg/PointCloud2',
-    'sim/episode': 'diagnostic_msgs/msg/DiagnosticStatus',
-    'decision/target': 'geometry_msgs/msg/PointStamped',
-    'planning/trajectory': 'nav_msgs/msg/Path',
-    'control/command': 'geometry_msgs/msg/AccelStamped',
-    'viz/markers': 'visualization_msgs/msg/MarkerArray',
-    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
-}
-"""The topics of docs/interfaces.md and their types (relative names resolve in the node's
-namespace)."""
-
-TICK_TOPICS = tuple(t for t in GRAPH_TOPICS if t != '/diagnostics')
-"""The graph's topics that carry a message every tick (``--ack-file`` waits for each)."""
+from highway_common.topics import GRAPH_TOPICS, TICK_TOPICS
 
 IGNORED_TOPICS = ('/rosout', '/parameter_events')
 """Topics that ``--all`` leaves out unless they are named."""
