@@ -26,6 +26,13 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 DOCS = ROOT / 'docs' / 'rl_libraries.md'
 
 
+@pytest.fixture(autouse=True)
+def _own_temp_dir(tmp_path, monkeypatch):
+    """SB3 makes a log folder in the system's temp dir for every model: keep it in tmp_path."""
+    import tempfile
+    monkeypatch.setattr(tempfile, 'tempdir', str(tmp_path))
+
+
 @pytest.mark.parametrize('scenario', sorted(ENV_IDS))
 def test_specs_carry_the_scenarios_episode_limit(scenario):
     spec = gym.spec(ENV_IDS[scenario])
