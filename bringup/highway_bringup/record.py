@@ -20,7 +20,6 @@ the functions so that importing this module stays free of ROS.
 """
 
 import argparse
-import os
 import pathlib
 import sys
 import time
@@ -200,19 +199,9 @@ class Recorder:
 
 
 def make_executor():
-    """Return the executor of the recorder: EventsExecutor, else SingleThreadedExecutor.
-
-    rclpy's experimental EventsExecutor takes several times as many messages per second as
-    the SingleThreadedExecutor; ``HIGHWAY_RECORD_EXECUTOR=single`` picks the latter.
-    """
-    if os.environ.get('HIGHWAY_RECORD_EXECUTOR', 'events') == 'events':
-        try:
-            from rclpy.experimental import EventsExecutor
-            return EventsExecutor()
-        except ImportError:
-            pass
-    from rclpy.executors import SingleThreadedExecutor
-    return SingleThreadedExecutor()
+    """The recorder's executor: the nodes' choice, switched by ``HIGHWAY_RECORD_EXECUTOR``."""
+    from highway_ros.runtime import make_executor as node_executor
+    return node_executor('HIGHWAY_RECORD_EXECUTOR')
 
 
 def is_events_executor(executor):

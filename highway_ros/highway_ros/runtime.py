@@ -14,14 +14,15 @@ def default_environment():
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 
-def make_executor():
+def make_executor(switch='HIGHWAY_EXECUTOR'):
     """Return the executor the nodes spin in.
 
     rclpy's EventsExecutor where it exists (measured: tick latency p50 6.5 ms against 17 ms
-    with the SingleThreadedExecutor in the four-node graph), else the single-threaded one;
-    ``HIGHWAY_EXECUTOR=single`` forces the latter.
+    with the SingleThreadedExecutor in the four-node graph; the recorder takes several times
+    as many messages per second with it), else the single-threaded one; the environment
+    variable ``switch`` set to ``single`` forces the latter.
     """
-    if os.environ.get('HIGHWAY_EXECUTOR', 'events') == 'events':
+    if os.environ.get(switch, 'events') == 'events':
         try:
             from rclpy.experimental import EventsExecutor
             return EventsExecutor()
