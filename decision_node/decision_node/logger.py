@@ -23,10 +23,13 @@ class TrainLogger:
     """Collects episode ends and TD updates, and writes them at each evaluation.
 
     A context manager: the files close when the run ends. A resumed run (``step`` > 0 and a
-    ``progress.csv`` there) appends to the CSV; a new run starts it afresh.
+    ``progress.csv`` there) appends to the CSV; a new run starts it afresh. ``on_eval(step,
+    result)``, if given, hears of each evaluation at the end of its loop iteration (in
+    :meth:`advance`, after the checkpoint that the same step may have written): the hook of
+    Ray Tune's reports (``decision_node.ray_runs``).
     """
 
-    def __init__(self, out, config, step):
+    def __init__(self, out, config, step, on_eval=None):
         log_path = pathlib.Path(out) / 'progress.csv'
         new_log = not log_path.exists() or step == 0
         self._file = open(log_path, 'w' if new_log else 'a', newline='')
@@ -37,6 +40,7 @@ class TrainLogger:
         self._returns, self._speeds, self._losses, self._qs = [], [], [], []
         self._start, self._start_step = time.perf_counter(), step
         self._bar = _progress(config, step)
+        self._on_eval, self._pending = on_eval, None
 
     def __enter__(self):
         return self
@@ -82,11 +86,15 @@ class TrainLogger:
                 if key != 'step' and value is not None:
                     self._writer.add_scalar(key, value, step)
         self._returns, self._speeds, self._losses, self._qs = [], [], [], []
+        self._pending = (step, result)
         if self._bar is not None:
             self._bar.set_postfix(_postfix(result, row['charts/sps']))
 
     def advance(self, steps):
-        """Move the progress bar on by ``steps`` env steps."""
+        """End of a loop iteration: the evaluation hook, then the bar on by ``steps``."""
+        if self._pending is not None and self._on_eval is not None:
+            self._on_eval(*self._pending)
+        self._pending = None
         if self._bar is not None:
             self._bar.update(steps)
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import json
 import shutil
 import signal
+import threading
 
 import numpy as np
 import torch
@@ -110,13 +111,19 @@ class RunProgress:
 
 
 class StopRequest:
-    """Turns SIGINT/SIGTERM into a flag the loop checks, so that it can save first."""
+    """Turns SIGINT/SIGTERM into a flag the loop checks, so that it can save first.
+
+    Only in the main thread (where Python delivers signals): a run in another thread (a Ray
+    Tune trial) keeps the handlers its process has.
+    """
 
     def __init__(self):
         self.requested = False
         self._old = {}
 
     def __enter__(self):
+        if threading.current_thread() is not threading.main_thread():
+            return self
         for sig in (signal.SIGINT, signal.SIGTERM):
             self._old[sig] = signal.signal(sig, self._handle)
         return self

@@ -53,7 +53,7 @@ __all__ = ['PRESETS', 'NStepAccumulator', 'ReplayBuffer', 'TrainConfig', 'config
            'td_target', 'td_update', 'train']
 
 
-def train(config, resume=True, overwrite=False):
+def train(config, resume=True, overwrite=False, on_eval=None):
     """Run (or resume: ``prepare_run_dir``) one training run; returns the best figures."""
     out = pathlib.Path(config.out_dir)
     resuming = prepare_run_dir(out, config, resume, overwrite)
@@ -71,7 +71,7 @@ def train(config, resume=True, overwrite=False):
     valid = envs.unwrapped.action_mask() if config.shield else None
     next_eval = (run.step // config.eval_every + 1) * config.eval_every
     next_ckpt = (run.step // config.checkpoint_every + 1) * config.checkpoint_every
-    with StopRequest() as stop, TrainLogger(out, config, run.step) as logger:
+    with StopRequest() as stop, TrainLogger(out, config, run.step, on_eval) as logger:
         while run.step < config.total_steps and not stop.requested:
             # 1. Act epsilon-greedily on every environment.
             epsilon = epsilon_at(run.step, config)
