@@ -26,6 +26,9 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- Optional: the trainer logs tb/ when present. -->
   <exec_depend>python3-tensorboard-pip</exec_depend>
+  <!-- Optional: highway-reproduce's Ray engine and highway-sweep (Ray Tune, Optuna). -->
+  <exec_depend>python3-ray-pip</exec_depend>
+  <exec_depend>python3-optuna-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

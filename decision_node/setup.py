@@ -15,7 +15,8 @@ setup(
                       'planner_node', 'numpy>=1.26', 'pyyaml', 'torch>=2.9', 'safetensors',
                       'gymnasium>=1.0', 'tqdm', 'matplotlib'],
     extras_require={'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
-                    'tensorboard': ['tensorboard']},
+                    'tensorboard': ['tensorboard'],
+                    'tune': ['ray[tune]', 'optuna']},
     zip_safe=True,
     maintainer='Highway DQN maintainers',
     maintainer_email='maintainers@highway-dqn.dev',
@@ -29,6 +30,7 @@ setup(
             'highway-evaluate = decision_node.evaluate:main',
             'highway-plot = decision_node.plot:main',
             'highway-reproduce = decision_node.reproduce:main',
+            'highway-sweep = decision_node.sweep:main',
         ],
     },
 )

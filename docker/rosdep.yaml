@@ -38,3 +38,11 @@ python3-foxglove-sdk-pip:
   '*':
     pip:
       packages: [foxglove-sdk]
+python3-ray-pip:
+  '*':
+    pip:
+      packages: [ray]
+python3-optuna-pip:
+  '*':
+    pip:
+      packages: [optuna]

@@ -57,6 +57,8 @@ LIBRARIES = {
     'zstandard': ('python3-zstandard-pip', 'zstandard'),
     'pygame': ('python3-pygame', 'pygame'),
     'foxglove': ('python3-foxglove-sdk-pip', 'foxglove-sdk'),
+    'ray': ('python3-ray-pip', 'ray'),
+    'optuna': ('python3-optuna-pip', 'optuna'),
 }
 """Top-level module -> (rosdep key, PyPI name)."""
 
@@ -64,7 +66,8 @@ ROS_RCLPY = {'rclpy', 'builtin_interfaces', 'rcl_interfaces', 'rosgraph_msgs'}
 ROS_LAUNCH = {'launch', 'launch_ros', 'ament_index_python'}
 ROS_EXTRA = {'rclpy': 'ros-jazzy-rclpy', 'msgs': 'ros-jazzy-common-interfaces'}
 
-OPTIONAL = {'tensorboard': 'tensorboard', 'pygame': 'human', 'foxglove': 'foxglove'}
+OPTIONAL = {'tensorboard': 'tensorboard', 'pygame': 'human', 'foxglove': 'foxglove',
+            'ray': 'tune', 'optuna': 'tune'}
 """Libraries imported only where a feature needs them -> the setup.py extra that holds them."""
 
 INDIRECT = {'torch.utils.tensorboard': 'tensorboard'}

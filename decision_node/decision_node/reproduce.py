@@ -1,8 +1,10 @@
 """``highway-reproduce``: the paper's experiments, 3 observations x 2 scenarios x 3 seeds.
 
-``highway-reproduce run`` trains the 18 agents (``--workers`` processes at a time, each a
-``highway-train --resume`` run, which continues its checkpoint if it was interrupted, and is
-skipped when finished).
+``highway-reproduce run`` trains the 18 agents, each the same ``highway-train --resume`` run
+(which continues its checkpoint if it was interrupted, and is skipped when finished): by
+default as Ray Tune trials (``--engine ray``, ``decision_node.ray_runs``: an embedded local
+Ray with the machine's cores, or ``--address`` of a cluster; a trial whose worker dies resumes
+from its checkpoint on another), or ``--engine processes``: ``--workers`` local processes.
 ``highway-reproduce report`` tests every best checkpoint on 100 fresh seeds, writes
 ``docs/results.md`` with the paper's Tables III and IV beside ours, draws the figures into
 ``docs/figures/``, and copies the best policy of each (scenario, observation) into
@@ -50,17 +52,27 @@ def run_dir(root, scenario, observation, seed):
     return pathlib.Path(root) / f'{scenario}-{observation}-s{seed}'
 
 
+def train_argv(root, scenario, observation, seed, total_steps):
+    """The ``highway-train`` flags of one run (both engines train exactly this)."""
+    return ['--preset', SCENARIO_PRESET[scenario], '--scenario', scenario, '--observation',
+            observation, '--seed', str(seed), '--total-steps', str(total_steps), '--out-dir',
+            str(run_dir(root, scenario, observation, seed)), '--no-progress']
+
+
+def finished(out, total_steps):
+    """Whether the run in folder ``out`` has trained ``total_steps`` (its ``done`` mark)."""
+    done = out / 'done'
+    return done.exists() and json.loads(done.read_text())['total_steps'] >= total_steps
+
+
 def _train_one(root, scenario, observation, seed, total_steps):
     out = run_dir(root, scenario, observation, seed)
-    done = out / 'done'
-    if done.exists() and json.loads(done.read_text())['total_steps'] >= total_steps:
+    if finished(out, total_steps):
         return str(out), 0.0, 'skipped (finished)'
     # --resume: an interrupted run continues from its checkpoint, and a shorter finished one
     # is trained on to total_steps (a run of another configuration is refused, not replaced).
-    cmd = [sys.executable, '-m', 'decision_node.train', '--preset', SCENARIO_PRESET[scenario],
-           '--scenario', scenario, '--observation', observation, '--seed', str(seed),
-           '--total-steps', str(total_steps), '--out-dir', str(out), '--no-progress',
-           '--resume']
+    cmd = [sys.executable, '-m', 'decision_node.train',
+           *train_argv(root, scenario, observation, seed, total_steps), '--resume']
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     # One BLAS/OpenMP thread per run: the runs share the cores, and numpy's threaded matmuls
@@ -80,6 +92,8 @@ def cmd_run(args):
     jobs = [(s, o, seed) for s in args.scenarios for o in args.observations for seed in args.seeds]
     steps = {(s, o): args.total_steps or RUN_STEPS.get((s, o), DEFAULT_STEPS)
              for s, o, _ in jobs}
+    if args.engine == 'ray':
+        return _run_on_ray(args, jobs, steps)
     print(f'highway-reproduce: {len(jobs)} runs ({sum(steps[s, o] for s, o, _ in jobs):,} env '
           f'steps in all), {args.workers} at a time, into {args.root}')
     failed = 0
@@ -91,6 +105,43 @@ def cmd_run(args):
             failed += status.startswith('failed')
             print(f'  [{k}/{len(jobs)}] {out}: {status} ({wall:.0f} s)', flush=True)
     return 1 if failed else 0
+
+
+def _run_on_ray(args, jobs, steps):
+    """``--engine ray``: the unfinished runs as Ray Tune trials (``decision_node.ray_runs``)."""
+    from .ray_runs import EngineError, run_trials, trial_outcomes
+
+    todo = [(run_dir(args.root, s, o, seed).name,
+             train_argv(args.root, s, o, seed, steps[s, o])) for s, o, seed in jobs
+            if not finished(run_dir(args.root, s, o, seed), steps[s, o])]
+    print(f'highway-reproduce: {len(jobs)} runs, {len(jobs) - len(todo)} finished, '
+          f'{len(todo)} as Ray Tune trials ({args.address or "local Ray"}), into {args.root}')
+    if not todo:
+        return 0
+    try:
+        grid = run_trials(todo, args.storage or args.root / 'tune', args.address,
+                          args.workers if args.workers_given else None)
+    except EngineError as exc:
+        print(f'highway-reproduce: {exc} (or: --engine processes)', file=sys.stderr)
+        return 2
+    outcomes = trial_outcomes(grid)
+    for k, (name, status, wall) in enumerate(outcomes, 1):
+        print(f'  [{k}/{len(outcomes)}] {args.root / name}: {status} ({wall:.0f} s)', flush=True)
+    return 1 if any(status.startswith('failed') for _, status, _ in outcomes) else 0
+
+
+def _engine_args(run):
+    """The execution engine's flags of ``highway-reproduce run``."""
+    run.add_argument('--engine', choices=('ray', 'processes'), default='ray',
+                     help='ray: each run a Ray Tune trial (a killed trial resumes from its '
+                          'checkpoint on any worker; needs ray[tune]); processes: a local pool '
+                          'of --workers processes')
+    run.add_argument('--address', default=None,
+                     help="Ray cluster to join ('auto', or host:port of a ray start --head); "
+                          "default: an embedded local Ray with --workers cores")
+    run.add_argument('--storage', type=pathlib.Path, default=None,
+                     help="Tune's checkpoints and trial logs (default: <root>/tune; on a "
+                          'cluster a folder every node shares)')
 
 
 def main(argv=None):
@@ -109,8 +160,10 @@ def main(argv=None):
     sub.choices['run'].add_argument('--total-steps', type=int, default=None,
                                     help='env steps per run (default: 400,000, and 1,500,000 '
                                          'for the oncoming full and limited runs)')
-    sub.choices['run'].add_argument('--workers', type=int, default=2,
-                                    help='training processes at a time')
+    sub.choices['run'].add_argument('--workers', type=int, default=None,
+                                    help="runs at a time: the local Ray's cores (default: "
+                                         "the machine's) or the pool's processes (default: 2)")
+    _engine_args(sub.choices['run'])
     report = sub.choices['report']
     report.add_argument('--episodes', type=int, default=100, help='test episodes per agent')
     report.add_argument('--docs', type=pathlib.Path, default=pathlib.Path('docs'))
@@ -118,6 +171,7 @@ def main(argv=None):
                         help='copy the best policies into decision_node/policies/')
     args = parser.parse_args(argv)
     if args.command == 'run':
+        args.workers_given, args.workers = args.workers is not None, args.workers or 2
         return cmd_run(args)
     from .report import write_report
 
