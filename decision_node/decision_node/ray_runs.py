@@ -131,6 +131,9 @@ def reproduce_trial(param):
     from .config import config_from_args
     from .train import train
 
+    # Run folders relative to the driver's working directory, as in its config.yaml (on a
+    # cluster: a filesystem every node mounts at the same path).
+    os.chdir(param['job']['cwd'])
     config = config_from_args(param['job']['argv'])
     out = pathlib.Path(config.out_dir)
     restored = tune.get_checkpoint()
@@ -157,7 +160,9 @@ def run_trials(jobs, storage, address=None, num_cpus=None, cpus_per_trial=1.0, m
     start_ray(address, num_cpus)
     from ray import tune
 
-    space = {'job': tune.grid_search([{'name': name, 'argv': list(argv)} for name, argv in jobs])}
+    cwd = os.getcwd()
+    space = {'job': tune.grid_search([{'name': name, 'argv': list(argv), 'cwd': cwd}
+                                      for name, argv in jobs])}
     names = lambda trial: trial.config['job']['name']  # noqa: E731
     tuner = tune.Tuner(
         tune.with_resources(reproduce_trial, {'cpu': cpus_per_trial}), param_space=space,

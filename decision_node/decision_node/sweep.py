@@ -20,7 +20,7 @@ A trial's objective is the mean over its seeds of the objective of each seed's b
 evaluation so far (the checkpoint the trainer keeps, chosen by the paper's selection key).
 The preset itself is trained first on the same seeds as the baseline (``--no-baseline``
 skips it). Written to ``--out``: ``results.csv`` and ``results.md`` (a row per trial),
-``objective_<field>.png`` per parameter, ``best.yaml`` (the best trial's configuration:
+``objective.png`` (against each parameter), ``best.yaml`` (the best trial's configuration:
 ``highway-train --config best.yaml``), ``summary.json``, and each run under ``trials/``.
 """
 

@@ -1,11 +1,11 @@
 """The results of ``highway-sweep``: the table, the plots and the best configuration.
 
 :func:`write_results` writes into the sweep's folder ``results.csv`` and ``results.md`` (a
-row per trial, best first, the baseline on top), ``objective_<field>.png`` (the objective
-against each searched field: finished trials as dots, stopped ones as crosses, the baseline
-as a line) and ``best.yaml``: the TrainConfig fields of the best finished trial that differ
-from the defaults (the preset's, the sweep's base and the searched values; not the seed and
-the run folder), which ``highway-train --config best.yaml`` takes.
+row per trial, best first, the baseline on top), ``objective.png`` (the objective against
+each searched field, a panel each: finished trials as dots, stopped ones as crosses, the
+baseline as a line) and ``best.yaml``: the TrainConfig fields of the best finished trial
+that differ from the defaults (the preset's, the sweep's base and the searched values; not
+the seed and the run folder), which ``highway-train --config best.yaml`` takes.
 """
 
 import csv
@@ -32,7 +32,7 @@ def write_results(sweep, rows, baseline, out, timing):
         for row in ([dict(baseline, trial='baseline')] if baseline else []) + ranked:
             writer.writerow(row)
     (out / 'results.md').write_text(results_table(sweep, ranked, baseline))
-    plots = [str(plot_parameter(sweep, name, rows, baseline, out)) for name in sweep.space]
+    plot = str(plot_objective(sweep, rows, baseline, out))
     finished = [r for r in ranked if r['status'] == 'finished' and r['objective'] is not None]
     best = finished[0] if finished else None
     if best is not None:
@@ -45,7 +45,7 @@ def write_results(sweep, rows, baseline, out, timing):
             'best_objective': best['objective'] if best else float('nan'),
             'best': {name: best[name] for name in sweep.space} if best else None,
             'baseline_objective': baseline['objective'] if baseline else None,
-            'plots': plots, **timing}
+            'plot': plot, **timing}
 
 
 def best_values(sweep, row):
@@ -82,31 +82,35 @@ def _num(value):
     return f'{value:.4g}' if abs(value) < 0.01 else f'{value:.2f}'
 
 
-def plot_parameter(sweep, name, rows, baseline, out):
-    """``objective_<name>.png``: the objective against one searched field."""
+def plot_objective(sweep, rows, baseline, out):
+    """``objective.png``: the objective against each searched field, a panel each."""
     import matplotlib
 
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
-    fig, ax = plt.subplots(figsize=(5, 3.4), dpi=120)
-    for status, marker, label in (('finished', 'o', 'finished'), ('stopped', 'x', 'stopped')):
-        pts = [(r[name], r['objective']) for r in rows
-               if r['status'] == status and r['objective'] is not None and name in r]
-        if pts:
-            ax.scatter(*zip(*pts), marker=marker, label=f'{label} ({len(pts)})')
-    if baseline is not None and baseline['objective'] is not None:
-        ax.axhline(baseline['objective'], color='grey', linestyle='--',
-                   label=f'baseline ({sweep.preset})')
-    kind = next(iter(sweep.space[name]))
-    if kind in ('loguniform', 'logint'):
-        ax.set_xscale('log')
-    ax.set_xlabel(name)
-    ax.set_ylabel(f'{sweep.objective} (mean of {len(sweep.seeds)} seeds)')
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    names = list(sweep.space)
+    fig, axes = plt.subplots(1, len(names), figsize=(3.6 * len(names), 3.3), dpi=120,
+                             sharey=True, squeeze=False)
+    for ax, name in zip(axes[0], names):
+        for status, marker in (('finished', 'o'), ('stopped', 'x')):
+            pts = [(r[name], r['objective']) for r in rows
+                   if r['status'] == status and r['objective'] is not None and name in r]
+            if pts:
+                ax.scatter(*zip(*pts), marker=marker, label=f'{status} ({len(pts)})')
+        if baseline is not None and baseline['objective'] is not None:
+            ax.axhline(baseline['objective'], color='grey', linestyle='--',
+                       label=f'baseline ({sweep.preset})')
+        if next(iter(sweep.space[name])) in ('loguniform', 'logint'):
+            ax.set_xscale('log')
+            ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xlabel(name)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(f'{sweep.objective}\n(mean of {len(sweep.seeds)} seeds)')
+    axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    path = pathlib.Path(out) / f'objective_{name}.png'
+    path = pathlib.Path(out) / 'objective.png'
     fig.savefig(path)
     plt.close(fig)
     return path

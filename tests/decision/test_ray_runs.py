@@ -201,3 +201,30 @@ def test_sweep_help_and_reproduce_engine_flags(tmp_path):
                 "'--total-steps', '1000']))")
         result = _python(code, tmp_path)
         assert result.returncode == 0 and says in result.stdout, result.stdout + result.stderr
+
+
+@pytest.mark.slow
+def test_a_small_sweep_writes_its_table_plots_and_best_config(tmp_path):
+    """Two trials of two seeds each on a local Ray: the table, one plot per field, best.yaml."""
+    pytest.importorskip('optuna')
+    from decision_node.sweep import main
+
+    space = tmp_path / 'space.yaml'
+    space.write_text(yaml.safe_dump({
+        'preset': 'fast', 'base': {'scenario': 'overtake', 'observation': 'limited',
+                                   'total_steps': 2048, 'eval_every': 1024, 'eval_episodes': 2,
+                                   'learning_starts': 512, 'buffer_size': 4096},
+        'space': {'learning_rate': {'loguniform': [1e-4, 3e-3]}, 'n_step': {'choice': [1, 3]}},
+        'seeds': [0, 1], 'num_samples': 2, 'grace_steps': 1024, 'startup_trials': 1}))
+    out = tmp_path / 'out'
+    assert main([str(space), '--out', str(out), '--no-baseline', '--num-cpus', '2']) == 0
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['trials'] == 2 and summary['failed'] == 0
+    table = (out / 'results.md').read_text().splitlines()
+    assert len(table) == 2 + 2 and 'learning_rate' in table[0]
+    assert (out / 'objective.png').read_bytes()[:4] == b'\x89PNG'
+    config = config_from_args(['--config', str(out / 'best.yaml')])
+    assert config.learning_rate == pytest.approx(summary['best']['learning_rate'])
+    assert (config.n_step, config.total_steps) == (summary['best']['n_step'], 2048)
+    runs = sorted(p.name for p in (out / 'trials').glob('*/s*'))
+    assert runs == ['s0', 's0', 's1', 's1']
