@@ -133,9 +133,9 @@ def _run_on_ray(args, jobs, steps):
 def _engine_args(run):
     """The execution engine's flags of ``highway-reproduce run``."""
     run.add_argument('--engine', choices=('ray', 'processes'), default='ray',
-                     help='ray: each run a Ray Tune trial (a killed trial resumes from its '
-                          'checkpoint on any worker; needs ray[tune]); processes: a local pool '
-                          'of --workers processes')
+                     help='ray (the default): each run a Ray Tune trial (a killed trial '
+                          'resumes from its checkpoint on any worker; needs ray[tune]); '
+                          'processes: a local pool of --workers processes')
     run.add_argument('--address', default=None,
                      help="Ray cluster to join ('auto', or host:port of a ray start --head); "
                           "default: an embedded local Ray with --workers cores")
