@@ -215,11 +215,19 @@ class NumpyQ:
 class Policy:
     """A Q-network in evaluation mode with a numpy in, numpy out ``act``."""
 
-    def __init__(self, network, metadata=None):
+    def __init__(self, network, metadata=None, q_function=None):
+        """Wrap ``network``; ``q_function``, optional, computes the Q-values instead.
+
+        ``q_function`` maps a float32 (B, *obs_shape) batch to (B, A) Q-values (the numba
+        learner's compiled forward pass on its live weights); without it, vector
+        observations go through a numpy copy of ``network``.
+        """
         self.network = network.eval()
         self.spec = network.spec
         self.metadata = dict(metadata or {})
-        self._numpy = None if self.spec.is_grid else NumpyQ(network)
+        self._q_function = q_function
+        self._numpy = (None if self.spec.is_grid or q_function is not None
+                       else NumpyQ(network))
 
     def sync(self):
         """Refresh the numpy copy of the weights after the network was trained further."""
@@ -238,9 +246,12 @@ class Policy:
         if x.shape[1:] != self.spec.obs_shape:
             raise ValueError(f'observation shape {x.shape[1:]} does not match the '
                              f'policy input {self.spec.obs_shape}')
+        if self._q_function is not None:
+            return self._q_function(x)
         if self.spec.is_grid:
+            device = next(self.network.parameters()).device
             with torch.no_grad():
-                return self.network(torch.from_numpy(x)).numpy()
+                return self.network(torch.from_numpy(x).to(device)).cpu().numpy()
         return self._numpy(x)
 
     def act(self, obs, epsilon=0.0, rng=None, valid=None):

@@ -27,6 +27,12 @@ class Batch(NamedTuple):
     horizons: torch.Tensor | None = None
     """Steps between obs and next_obs (n-step returns); None means 1."""
 
+    def to(self, device):
+        """The batch on a torch ``device`` (itself where it is there already)."""
+        if device.type == 'cpu':
+            return self
+        return Batch(*(None if t is None else t.to(device) for t in self))
+
 
 class ReplayBuffer:
     """A preallocated ring buffer of transitions (numpy), sampled uniformly.

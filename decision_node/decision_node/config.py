@@ -63,6 +63,10 @@ class TrainConfig:
     checkpoint_every: int = _f(100_000, 'env steps between resumable checkpoints')
     out_dir: str = _f('', 'run folder (default: runs/<scenario>-<observation>-s<seed>)')
     torch_threads: int = _f(1, 'torch CPU threads (small networks run best on one)')
+    learner: str = _f('torch', "TD learner: 'torch' (the reference) or 'numba' (the same "
+                               'update compiled, several times faster on the small MLP; '
+                               'vector observations only)')
+    device: str = _f('cpu', "torch device of the torch learner: 'cpu' or 'cuda'")
     progress: bool = _f(True, 'show a progress bar')
     shield: bool = _f(False, 'safety shield (not in the paper): mask unsafe actions in the '
                              'epsilon-greedy choice, the double-DQN target and the evaluations')
@@ -93,6 +97,14 @@ class TrainConfig:
         if not 0.0 <= self.collision_penalty < float('inf'):
             raise ValueError('TrainConfig.collision_penalty must be finite and >= 0, got '
                              f'{self.collision_penalty}')
+        if self.learner not in ('torch', 'numba'):
+            raise ValueError(f"TrainConfig.learner must be 'torch' or 'numba', "
+                             f'got {self.learner!r}')
+        if self.device not in ('cpu', 'cuda'):
+            raise ValueError(f"TrainConfig.device must be 'cpu' or 'cuda', got {self.device!r}")
+        if self.learner == 'numba' and (self.device != 'cpu' or self.observation == 'grid'):
+            raise ValueError("TrainConfig.learner 'numba' runs on the CPU with vector "
+                             "observations; use --learner torch for --device cuda or the grid")
         if self.shield and self.env_id:
             raise ValueError('TrainConfig.shield needs a highway scenario, not env_id')
         if not self.out_dir:

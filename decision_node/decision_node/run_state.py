@@ -1,8 +1,9 @@
 """A run's resumable state: its progress counters, the checkpoint folder, and Ctrl-C.
 
 Every ``checkpoint_every`` env steps, and when the run stops, :func:`save_run` writes the
-whole run to ``<out_dir>/checkpoint/``: ``learner.pt`` (networks, optimiser, torch random
-state; loaded with ``weights_only=True``), ``buffer.npz`` (the filled replay buffer and the
+whole run to ``<out_dir>/checkpoint/``: the learner's state (``learner.pt`` of the torch
+learner: networks, optimiser, torch random state, loaded with ``weights_only=True``;
+``learner.npz`` of the numba learner), ``buffer.npz`` (the filled replay buffer and the
 pending n-step transitions), ``envs.npz`` (the current observations and the compiled
 environments' state) and ``state.json`` (:class:`RunProgress` and the numpy generator).
 :func:`load_run` restores all of it, so a resumed run takes the same steps as one that never
@@ -18,7 +19,6 @@ import signal
 import threading
 
 import numpy as np
-import torch
 import yaml
 
 from .config import config_differences, flag_of
@@ -141,16 +141,15 @@ class StopRequest:
 def save_run(path, run, learner, buffer, envs, obs, rng, nstep=None):
     """Write a resumable checkpoint folder (atomically: a temp folder renamed at the end).
 
-    ``run`` is the :class:`RunProgress`, ``learner`` the :class:`~decision_node.td.Learner`,
+    ``run`` is the :class:`RunProgress`, ``learner`` the :class:`~decision_node.td.Learner` (or
+    :class:`~decision_node.fast_learner.NumbaLearner`),
     ``obs`` the observations the next action is chosen from, ``rng`` the numpy generator of
     exploration and sampling, ``nstep`` the :class:`~decision_node.buffers.NStepAccumulator`
     (or None).
     """
     tmp = path.with_name(path.name + '.tmp')
     tmp.mkdir(parents=True, exist_ok=True)
-    torch.save({'online': learner.online.state_dict(), 'target': learner.target.state_dict(),
-                'optimizer': learner.optimizer.state_dict(), 'torch_rng': torch.get_rng_state()},
-               tmp / 'learner.pt')
+    learner.save(tmp)
     np.savez(tmp / 'buffer.npz', **buffer.state(), **(nstep.state() if nstep else {}))
     arrays = {'obs': obs}
     core = getattr(envs.unwrapped, 'core', None)
@@ -192,11 +191,7 @@ def load_run(path, learner, buffer, envs, rng, nstep=None):
     Raises ValueError when an n-step run would resume a one-step checkpoint (its pending
     transitions are missing).
     """
-    saved = torch.load(path / 'learner.pt', weights_only=True)
-    learner.online.load_state_dict(saved['online'])
-    learner.target.load_state_dict(saved['target'])
-    learner.optimizer.load_state_dict(saved['optimizer'])
-    torch.set_rng_state(saved['torch_rng'])
+    learner.load(path)
     with np.load(path / 'buffer.npz') as data:
         arrays = {k: data[k] for k in data.files}
     buffer.load_state(arrays)

@@ -37,14 +37,15 @@ from highway_gym.observations import ObservationParams
 from highway_gym.reward import RewardParams
 from highway_gym.shield import ShieldParams
 
-from .agent import NetworkSpec, Policy, epsilon_greedy, save_checkpoint
+from .agent import NetworkSpec, epsilon_greedy, save_checkpoint
 from .buffers import NStepAccumulator, ReplayBuffer, store
 from .config import PRESETS, TrainConfig, config_from_args, train_args
 from .evaluation import EVAL_SEED_BASE, evaluate_policy, train_seeds
 from .logger import TrainLogger
 from .run_state import (RunDirError, RunProgress, StopRequest, load_run, prepare_run_dir,
                         save_run)
-from .td import make_learner, set_learning_rate, td_target, td_update
+from .fast_learner import NumbaLearner
+from .td import DeviceError, make_learner, td_target, td_update
 
 # PRESETS, TrainConfig and td_target are not used here: they were defined here before
 # config.py, buffers.py and td.py, and other modules still import them from here.
@@ -61,13 +62,13 @@ def train(config, resume=True, overwrite=False, on_eval=None):
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     envs = make_envs(config)
-    online, target, optimizer = learner = _make_learner(config, envs)
+    learner = _make_learner(config, envs)
     buffer, nstep = _make_replay(config, envs)
     obs, _ = envs.reset(seed=train_seeds(config.seed, config.num_envs))
     resume_dir = out / 'checkpoint'
     run, obs = _resume(resume_dir, obs, learner, buffer, envs, rng, nstep, resuming)
     (out / 'config.yaml').write_text(yaml.safe_dump(config.as_dict(), sort_keys=False))
-    policy = Policy(online)                # numpy copy of the online network, for acting
+    policy = learner.policy()              # numpy (or compiled) forward passes, for acting
     valid = envs.unwrapped.action_mask() if config.shield else None
     next_eval = (run.step // config.eval_every + 1) * config.eval_every
     next_ckpt = (run.step // config.checkpoint_every + 1) * config.checkpoint_every
@@ -86,30 +87,29 @@ def train(config, resume=True, overwrite=False, on_eval=None):
             logger.record_episodes(info)
             # 3. Learn: one TD update per train_every env steps, target sync periodically.
             if run.step >= config.learning_starts:
-                set_learning_rate(optimizer, learning_rate_at(run.step, config))
-                while run.updates < (run.step - config.learning_starts) // config.train_every + 1:
-                    batch = buffer.sample(config.batch_size, rng)
-                    logger.record_update(*td_update(online, target, optimizer, batch,
-                                                    config.gamma, config.double,
-                                                    config.max_grad_norm))
-                    run.updates += 1
+                due = (run.step - config.learning_starts) // config.train_every + 1 - run.updates
+                for loss, q_mean in learner.learn(buffer, due, rng, config,
+                                                  learning_rate_at(run.step, config)):
+                    logger.record_update(loss, q_mean)
+                run.updates += max(due, 0)
+                if due > 0:
                     policy.sync()          # act (and evaluate) with the current weights
                 if run.step // config.target_update_steps > run.syncs:
-                    target.load_state_dict(online.state_dict())
+                    learner.sync_target()
                     run.syncs = run.step // config.target_update_steps
             # 4. Evaluate (keeping the best policy), checkpoint, log.
             if run.step >= next_eval or run.step >= config.total_steps:
                 next_eval += config.eval_every
                 result = _evaluate(policy, config)
                 if run.record_eval(result):
-                    _save_policy(out / 'best.safetensors', online, config, run.best)
+                    _save_policy(out / 'best.safetensors', learner, config, run.best)
                 logger.write(run.step, result, epsilon)
             if run.step >= next_ckpt:
                 next_ckpt += config.checkpoint_every
                 save_run(resume_dir, run, learner, buffer, envs, obs, rng, nstep)
             logger.advance(config.num_envs)
         save_run(resume_dir, run, learner, buffer, envs, obs, rng, nstep)
-    _save_policy(out / 'final.safetensors', online, config, dict(run.last_eval, step=run.step))
+    _save_policy(out / 'final.safetensors', learner, config, dict(run.last_eval, step=run.step))
     if stop.requested:
         print(f'highway-train: stopped at step {run.step:,}; continue it with --resume')
     return run.best
@@ -161,16 +161,18 @@ def _resume(path, obs, learner, buffer, envs, rng, nstep, resuming):
     return run, obs
 
 
-def _save_policy(path, online, config, figures):
+def _save_policy(path, learner, config, figures):
     """A policy file: the online network, the run's config and its evaluation figures."""
-    save_checkpoint(path, online, {'config': config.as_dict(), 'eval': figures})
+    save_checkpoint(path, learner.network(), {'config': config.as_dict(), 'eval': figures})
 
 
 def _make_learner(config, envs):
-    """A fresh :class:`~decision_node.td.Learner` for the observations and actions of envs."""
+    """A fresh learner (``config.learner``) for the observations and actions of envs."""
     spec = NetworkSpec(envs.single_observation_space.shape, int(envs.single_action_space.n),
                        config.hidden_units, config.hidden_layers, config.dueling)
-    return make_learner(spec, config.learning_rate)
+    if config.learner == 'numba':
+        return NumbaLearner(spec, config.learning_rate)
+    return make_learner(spec, config.learning_rate, config.device)
 
 
 def _make_replay(config, envs):
@@ -242,7 +244,7 @@ def main(argv=None):
     config, options = train_args(argv)
     try:
         best = train(config, options.resume, options.overwrite)
-    except RunDirError as exc:
+    except (RunDirError, DeviceError) as exc:
         print(f'highway-train: {exc}', file=sys.stderr)
         return 2
     print(f'highway-train: best evaluation {json.dumps(best)}')

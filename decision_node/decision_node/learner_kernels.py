@@ -1,0 +1,222 @@
+"""Compiled kernels of the numba learner: the Q-network's forward, backward, clip and Adam.
+
+The network is the MLP + head of :class:`~decision_node.agent.QNetwork` for vector
+observations, held as one flat float32 parameter vector ``theta``: for each layer ``l`` its
+weight transposed, ``(dims[l], dims[l + 1])`` row-major, then its bias ``(dims[l + 1],)``.
+The last layer is the head: ``1 + A`` outputs for the dueling head (column 0 is V, the
+others A) or ``A`` for a plain one. The layers' products are BLAS calls (``np.dot`` on
+contiguous views of ``theta``: ~3 us for 32 x 50 x 50 here, six times a hand loop), and no
+sum is reordered (no fastmath), so on one machine the kernels are deterministic: a resumed
+run repeats an uninterrupted one bit for bit.
+
+The arithmetic is :func:`~decision_node.td.td_update`'s, in float32: the double-DQN target
+(optionally restricted to the shield's allowed actions, with n-step horizons), the Huber
+loss averaged over the batch, the gradient, the gradient-norm clip of
+``torch.nn.utils.clip_grad_norm_`` and the update of ``torch.optim.Adam`` (betas 0.9 and
+0.999, eps 1e-8). This module imports nothing of the project but the kernel decorator, so
+that its cache depends on itself alone.
+"""
+
+import numpy as np
+
+from highway_common.jit import kernel
+
+ADAM_BETA1 = 0.9
+"""Adam's first-moment decay (torch's default)."""
+
+ADAM_BETA2 = 0.999
+"""Adam's second-moment decay (torch's default)."""
+
+ADAM_EPS = 1e-8
+"""Adam's denominator term (torch's default)."""
+
+CLIP_EPS = 1e-6
+"""Added to the gradient norm before the clip ratio (as ``clip_grad_norm_`` does)."""
+
+
+@kernel
+def layer_offsets(dims):
+    """Start of each layer's block in ``theta``; the last entry is the parameter count."""
+    n = len(dims) - 1
+    offsets = np.empty(n + 1, np.int64)
+    at = 0
+    for layer in range(n):
+        offsets[layer] = at
+        at += dims[layer] * dims[layer + 1] + dims[layer + 1]
+    offsets[n] = at
+    return offsets
+
+
+@kernel
+def _layer(theta, dims, layer):
+    """Views of layer ``layer``'s weight (transposed: d_in x d_out) and bias in ``theta``."""
+    at, d_in, d_out = layer_offsets(dims)[layer], dims[layer], dims[layer + 1]
+    weight = theta[at:at + d_in * d_out].reshape((d_in, d_out))
+    return weight, theta[at + d_in * d_out:at + d_in * d_out + d_out]
+
+
+@kernel
+def _forward(theta, dims, x):
+    """The input ``x`` (B, dims[0]) and every layer's output (ReLU but the head), as a list."""
+    acts = [x]
+    h = x
+    for layer in range(len(dims) - 1):
+        weight, bias = _layer(theta, dims, layer)
+        h = np.dot(h, weight) + bias
+        if layer < len(dims) - 2:
+            h = np.maximum(h, np.float32(0.0))
+        acts.append(h)
+    return acts
+
+
+@kernel
+def _q_from_head(out, dueling, n_actions):
+    """Q-values (B, A) from the head's outputs: V + A - mean(A), or the outputs themselves."""
+    if not dueling:
+        return out.copy()
+    q = np.empty((out.shape[0], n_actions), np.float32)
+    for b in range(out.shape[0]):
+        mean = np.float32(0.0)
+        for a in range(n_actions):
+            mean += out[b, 1 + a]
+        mean /= np.float32(n_actions)
+        for a in range(n_actions):
+            q[b, a] = out[b, 0] + out[b, 1 + a] - mean
+    return q
+
+
+@kernel
+def q_values(theta, dims, dueling, x, n_actions):
+    """Q-values (B, n_actions) of a C-contiguous float32 batch ``x`` (B, dims[0])."""
+    return _q_from_head(_forward(theta, dims, x)[-1], dueling, n_actions)
+
+
+@kernel
+def td_targets(theta, target, dims, dueling, double, gamma, rewards, next_x, dones,
+               next_masks, horizons):
+    """The TD targets r + gamma^h (1 - done) Q_T(s', a*), a* picked by the online network.
+
+    ``next_masks`` (B, A) bool restricts a* to allowed actions (an empty (0, A) array: all
+    allowed); ``horizons`` (B,) are n-step horizons (empty: one step).
+    """
+    n_actions = next_masks.shape[1]
+    next_q = q_values(target, dims, dueling, next_x, n_actions)
+    pick = q_values(theta, dims, dueling, next_x, n_actions) if double else next_q
+    y = np.empty(len(rewards), np.float32)
+    for b in range(len(rewards)):
+        best, best_q = -1, np.float32(0.0)
+        for a in range(n_actions):
+            if next_masks.shape[0] > 0 and not next_masks[b, a]:
+                continue
+            if best < 0 or pick[b, a] > best_q:
+                best, best_q = a, pick[b, a]
+        best = max(best, 0)          # every action masked: torch's argmax of -inf gives 0
+        h = np.float32(1.0) if len(horizons) == 0 else np.float32(horizons[b])
+        discount = np.float32(gamma) ** h
+        y[b] = rewards[b] + discount * (np.float32(1.0) - dones[b]) * next_q[b, best]
+    return y
+
+
+@kernel
+def _head_delta(q, dueling, actions, y):
+    """The loss's gradient at the head's outputs: ``(delta, loss, mean Q)``.
+
+    ``delta`` is (B, head width); the loss is the Huber loss averaged over the batch and the
+    mean Q that of the taken actions.
+    """
+    batch, n_actions = q.shape
+    delta = np.zeros((batch, n_actions + 1 if dueling else n_actions), np.float32)
+    loss, q_sum = 0.0, 0.0
+    for b in range(batch):
+        diff = q[b, actions[b]] - y[b]
+        q_sum += q[b, actions[b]]
+        if abs(diff) < 1.0:
+            loss += 0.5 * diff * diff
+            g = diff / np.float32(batch)
+        else:
+            loss += abs(diff) - 0.5
+            g = (np.float32(1.0) if diff > 0 else np.float32(-1.0)) / np.float32(batch)
+        if dueling:
+            # dQ_a / dV = 1; dQ_a / dA_k = [a == k] - 1 / A
+            delta[b, 0] = g
+            for k in range(n_actions):
+                delta[b, 1 + k] = -g / np.float32(n_actions)
+            delta[b, 1 + actions[b]] += g
+        else:
+            delta[b, actions[b]] = g
+    return delta, loss / batch, q_sum / batch
+
+
+@kernel
+def _backward(theta, dims, acts, delta, grad):
+    """Write the gradient of every layer into ``grad`` given the head's ``delta``."""
+    for layer in range(len(dims) - 2, -1, -1):
+        h = acts[layer]
+        weight, _ = _layer(theta, dims, layer)
+        grad_w, grad_b = _layer(grad, dims, layer)
+        grad_w[:, :] = np.dot(h.T, delta)
+        grad_b[:] = delta.sum(axis=0)
+        if layer > 0:
+            # Through the ReLU: zero where the layer's input was not positive.
+            delta = np.dot(delta, weight.T)
+            for b in range(delta.shape[0]):
+                for k in range(delta.shape[1]):
+                    if h[b, k] <= 0.0:
+                        delta[b, k] = 0.0
+
+
+@kernel
+def loss_and_gradient(theta, target, dims, dueling, double, gamma, x, actions, rewards,
+                      next_x, dones, next_masks, horizons, grad):
+    """TD targets, Huber loss and its gradient (into ``grad``, overwritten) on one batch.
+
+    Returns (targets (B,), loss, mean Q of the taken actions).
+    """
+    y = td_targets(theta, target, dims, dueling, double, gamma, rewards, next_x, dones,
+                   next_masks, horizons)
+    acts = _forward(theta, dims, x)
+    q = _q_from_head(acts[-1], dueling, next_masks.shape[1])
+    delta, loss, q_mean = _head_delta(q, dueling, actions, y)
+    _backward(theta, dims, acts, delta, grad)
+    return y, loss, q_mean
+
+
+@kernel
+def clip_and_adam(theta, grad, m, v, step, learning_rate, max_grad_norm):
+    """Clip ``grad`` to ``max_grad_norm`` in L2 norm, then one Adam step (``step`` >= 1)."""
+    sq = 0.0
+    for i in range(len(grad)):
+        sq += np.float64(grad[i]) * np.float64(grad[i])
+    coef = min(max_grad_norm / (np.sqrt(sq) + CLIP_EPS), 1.0)
+    scale = np.float32(coef)
+    step_size = learning_rate / (1.0 - ADAM_BETA1 ** step)
+    bias2_sqrt = np.sqrt(1.0 - ADAM_BETA2 ** step)
+    b1, b2 = np.float32(ADAM_BETA1), np.float32(ADAM_BETA2)
+    for i in range(len(theta)):
+        g = grad[i] * scale if coef < 1.0 else grad[i]
+        m[i] = b1 * m[i] + (np.float32(1.0) - b1) * g
+        v[i] = b2 * v[i] + (np.float32(1.0) - b2) * g * g
+        denom = np.sqrt(v[i]) / np.float32(bias2_sqrt) + np.float32(ADAM_EPS)
+        theta[i] -= np.float32(step_size) * m[i] / denom
+
+
+@kernel
+def train_steps(theta, target, m, v, first_step, dims, dueling, double, gamma, learning_rate,
+                max_grad_norm, obs, actions, rewards, next_obs, dones, next_masks, horizons,
+                idx, losses, q_means):
+    """``len(idx)`` TD updates, update ``u`` on the replay rows ``idx[u]`` (U, B).
+
+    The replay arrays are the buffer's own (``next_masks`` (0, A) and ``horizons`` (0,)
+    when it keeps none). Adam's step count of update ``u`` is ``first_step + u``. Fills
+    ``losses`` and ``q_means`` (U,).
+    """
+    grad = np.empty_like(theta)
+    for u in range(idx.shape[0]):
+        rows = idx[u]
+        masks = next_masks[rows] if next_masks.shape[0] > 0 else next_masks
+        steps = horizons[rows] if len(horizons) > 0 else horizons
+        _, loss, q_mean = loss_and_gradient(
+            theta, target, dims, dueling, double, gamma, obs[rows], actions[rows],
+            rewards[rows], next_obs[rows], dones[rows], masks, steps, grad)
+        clip_and_adam(theta, grad, m, v, first_step + u, learning_rate, max_grad_norm)
+        losses[u], q_means[u] = loss, q_mean
