@@ -1,0 +1,150 @@
+"""The numba learner against the torch reference: targets, loss, gradients, steps, files."""
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from decision_node import learner_kernels
+from decision_node.agent import NetworkSpec, Policy, QNetwork, load_checkpoint, save_checkpoint
+from decision_node.buffers import ReplayBuffer
+from decision_node.config import TrainConfig
+from decision_node.fast_learner import NumbaLearner, theta_from_state_dict
+from decision_node.td import make_learner, td_target, td_update
+from decision_node.train import main, train
+
+RTOL = 1e-5
+
+
+def small(tmp_path, name, **kw):
+    """A short overtake run: 2,400 env steps, a checkpoint and an evaluation at 1,200."""
+    values = dict(scenario='overtake', observation='limited', num_envs=4, total_steps=2_400,
+                  learning_starts=400, train_every=4, eval_every=1_200, eval_episodes=4,
+                  checkpoint_every=1_200, target_update_steps=400, epsilon_steps=1_000,
+                  buffer_size=2_000, progress=False, out_dir=str(tmp_path / name))
+    values.update(kw)
+    return TrainConfig(**values)
+
+
+def assert_close(got, want, name):
+    """Relative agreement: max |got - want| <= RTOL * max |want|."""
+    got, want = np.asarray(got, dtype=np.float64), np.asarray(want, dtype=np.float64)
+    scale = max(float(np.abs(want).max()), 1e-12)
+    assert float(np.abs(got - want).max()) <= RTOL * scale, name
+
+
+def fixed_batch(rng, batch=32, n_obs=13, n_actions=11):
+    """A batch with terminal transitions, shield masks and n-step horizons."""
+    masks = rng.random((batch, n_actions)) < 0.6
+    masks[:, 0] = True                                    # the shield always keeps one
+    return dict(obs=rng.normal(size=(batch, n_obs)).astype(np.float32),
+                actions=rng.integers(0, n_actions, batch),
+                rewards=(3.0 * rng.normal(size=batch)).astype(np.float32),
+                next_obs=rng.normal(size=(batch, n_obs)).astype(np.float32),
+                dones=(rng.random(batch) < 0.2).astype(np.float32),
+                next_masks=masks, horizons=rng.integers(1, 6, batch).astype(np.int16))
+
+
+def torch_pair(spec, seed):
+    torch.manual_seed(seed)
+    online, target = QNetwork(spec), QNetwork(spec)
+    return online, target
+
+
+@pytest.mark.parametrize('dueling', [True, False])
+@pytest.mark.parametrize('double', [True, False])
+def test_same_targets_loss_and_gradients_as_torch(dueling, double):
+    spec = NetworkSpec((13,), 11, 50, 3, dueling)
+    online, target = torch_pair(spec, 3)
+    b = fixed_batch(np.random.default_rng(4))
+    theta = theta_from_state_dict(spec, online.state_dict())
+    theta_target = theta_from_state_dict(spec, target.state_dict())
+    grad = np.empty_like(theta)
+    y, loss, q_mean = learner_kernels.loss_and_gradient(
+        theta, theta_target, NumbaLearner(spec, 1e-3).dims, dueling, double, 0.99, b['obs'],
+        b['actions'], b['rewards'], b['next_obs'], b['dones'], b['next_masks'],
+        b['horizons'], grad)
+    t = {k: torch.from_numpy(v) for k, v in b.items()}
+    y_torch = td_target(online, target, t['rewards'], t['next_obs'], t['dones'], 0.99, double,
+                        t['next_masks'], t['horizons'].float())
+    q = online(t['obs']).gather(1, t['actions'][:, None]).squeeze(1)
+    loss_torch = F.smooth_l1_loss(q, y_torch)
+    loss_torch.backward()
+    assert_close(y, y_torch.numpy(), 'targets')
+    assert_close(loss, loss_torch.item(), 'loss')
+    assert_close(q_mean, q.mean().item(), 'mean Q')
+    grad_torch = theta_from_state_dict(spec, {k: p.grad for k, p in online.named_parameters()})
+    assert_close(grad, grad_torch, 'gradient')
+    assert np.abs(grad).max() > 0
+
+
+def filled_buffer(rng, n=500):
+    buffer = ReplayBuffer(1_000, (13,), 11, multi_step=True)
+    b = fixed_batch(rng, n)
+    buffer.add(b['obs'], b['actions'], b['rewards'], b['next_obs'], b['dones'],
+               b['next_masks'], b['horizons'])
+    return buffer
+
+
+@pytest.mark.parametrize('max_grad_norm', [10.0, 0.05])        # the clip off, and on
+def test_updates_follow_torch_adam_and_the_clip(max_grad_norm):
+    spec = NetworkSpec((13,), 11)
+    torch.manual_seed(5)
+    reference = make_learner(spec, 1e-3)
+    fast = NumbaLearner(spec, 1e-3, reference.online)
+    fast.target[:] = theta_from_state_dict(spec, reference.target.state_dict())
+    buffer = filled_buffer(np.random.default_rng(6))
+    config = TrainConfig(batch_size=32, max_grad_norm=max_grad_norm)
+    losses = fast.learn(buffer, 3, np.random.default_rng(7), config, 1e-3)
+    rng = np.random.default_rng(7)                         # the same minibatches
+    for loss, _ in losses:
+        loss_torch, _ = td_update(reference.online, reference.target, reference.optimizer,
+                                  buffer.sample(32, rng), 0.99, True, max_grad_norm)
+        assert_close(loss, loss_torch, 'loss')
+    theta = theta_from_state_dict(spec, reference.online.state_dict())
+    start = theta_from_state_dict(spec, fast.network().state_dict())
+    assert_close(fast.theta - start, 0 * start, 'round trip')
+    # Three Adam steps move each weight by up to ~3e-3; they agree to a small part of that.
+    assert np.abs(fast.theta - theta).max() < 1e-6
+    assert fast.adam_step == 3
+
+
+def test_a_numba_checkpoint_loads_into_the_torch_policy(tmp_path):
+    spec = NetworkSpec((13,), 11)
+    fast = NumbaLearner(spec, 1e-3)
+    fast.learn(filled_buffer(np.random.default_rng(8)), 5, np.random.default_rng(9),
+               TrainConfig(), 1e-3)
+    save_checkpoint(tmp_path / 'p.safetensors', fast.network(), {'config': {}})
+    policy = Policy.load(tmp_path / 'p.safetensors')
+    obs = np.random.default_rng(10).normal(size=(64, 13)).astype(np.float32)
+    assert_close(policy.q_values(obs), fast.q_values(obs), 'Q values')
+    assert_close(fast.policy().q_values(obs), fast.q_values(obs), 'acting Q values')
+    np.testing.assert_array_equal(policy.act(obs), fast.policy().act(obs))
+
+
+def test_a_numba_run_resumes_bit_identically_and_writes_policies(tmp_path):
+    train(small(tmp_path, 'whole', learner='numba', n_step=3))
+    train(small(tmp_path, 'split', learner='numba', n_step=3, total_steps=1_200))
+    assert (tmp_path / 'split' / 'checkpoint' / 'learner.npz').exists()
+    train(small(tmp_path, 'split', learner='numba', n_step=3))
+    whole, meta = load_checkpoint(tmp_path / 'whole' / 'final.safetensors')
+    split, _ = load_checkpoint(tmp_path / 'split' / 'final.safetensors')
+    for (name, a), (_, b) in zip(whole.state_dict().items(), split.state_dict().items()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
+    assert meta['config']['learner'] == 'numba'
+    with np.load(tmp_path / 'whole' / 'checkpoint' / 'learner.npz') as data:
+        assert int(data['adam_step']) == (2_400 - 400) // 4 + 1
+
+
+def test_learner_and_device_errors_name_the_field(tmp_path, capsys):
+    with pytest.raises(ValueError, match='TrainConfig.learner'):
+        TrainConfig(learner='jax')
+    with pytest.raises(ValueError, match='TrainConfig.device'):
+        TrainConfig(device='tpu')
+    with pytest.raises(ValueError, match="learner 'numba'"):
+        TrainConfig(learner='numba', observation='grid')
+    if torch.cuda.is_available():
+        pytest.skip('this machine has CUDA: the missing-device error cannot show')
+    assert main(['--device', 'cuda', '--out-dir', str(tmp_path), '--no-progress']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'TrainConfig.device cuda' in err[0]
