@@ -63,9 +63,10 @@ class TrainConfig:
     checkpoint_every: int = _f(100_000, 'env steps between resumable checkpoints')
     out_dir: str = _f('', 'run folder (default: runs/<scenario>-<observation>-s<seed>)')
     torch_threads: int = _f(1, 'torch CPU threads (small networks run best on one)')
-    learner: str = _f('torch', "TD learner: 'torch' (the reference) or 'numba' (the same "
+    learner: str = _f('torch', "TD learner: 'torch' (the reference), 'numba' (the same "
                                'update compiled, several times faster on the small MLP; '
-                               'vector observations only)')
+                               "vector observations on the CPU only) or 'auto' (numba where "
+                               'it applies, else torch)')
     device: str = _f('cpu', "torch device of the torch learner: 'cpu' or 'cuda'")
     progress: bool = _f(True, 'show a progress bar')
     shield: bool = _f(False, 'safety shield (not in the paper): mask unsafe actions in the '
@@ -97,8 +98,8 @@ class TrainConfig:
         if not 0.0 <= self.collision_penalty < float('inf'):
             raise ValueError('TrainConfig.collision_penalty must be finite and >= 0, got '
                              f'{self.collision_penalty}')
-        if self.learner not in ('torch', 'numba'):
-            raise ValueError(f"TrainConfig.learner must be 'torch' or 'numba', "
+        if self.learner not in ('torch', 'numba', 'auto'):
+            raise ValueError(f"TrainConfig.learner must be 'torch', 'numba' or 'auto', "
                              f'got {self.learner!r}')
         if self.device not in ('cpu', 'cuda'):
             raise ValueError(f"TrainConfig.device must be 'cpu' or 'cuda', got {self.device!r}")
@@ -120,14 +121,18 @@ _FAST = {'target_update_steps': 2_000, 'eval_every': 10_000}
 
 PRESETS = {
     'paper': {},
-    'fast': _FAST,
+    'fast': {**_FAST, 'learner': 'auto', 'num_envs': 64, 'batch_size': 128, 'train_every': 64},
     'oncoming': {**_FAST, 'n_step': 10, 'learning_rate_end': 1e-5, 'collision_penalty': 20_000.0,
                  'reward_scale': 0.0005, 'oncoming_last': True, 'eval_episodes': 200},
 }
 """Named sets of TrainConfig overrides. ``paper`` is Table II. ``fast`` syncs the target network
 every 2,000 instead of 20,000 env steps: with 16 environments and one update per 16 env steps,
 Table II's interval leaves too few syncs for the completion bonus, ~150 steps away, to reach
-the decision to overtake within a few minutes of training. ``oncoming`` (the oncoming runs of
+the decision to overtake within a few minutes of training; it also steps 64 environments per
+policy call, with one update of batch 128 per 64 env steps (Table II's two samples per env
+step), on the compiled learner where it applies (``learner: auto``): 4-8 times the env steps/s
+of 16 environments and batch 32 on the torch learner, and the first evaluation at 100 %
+completion as early on each of 3 seeds. ``oncoming`` (the oncoming runs of
 ``make reproduce``) adds 10-step returns (the crash that follows a late pull-out reaches that
 decision in one update), a learning rate decaying linearly to 1e-5 (the evaluations stop
 swinging between never overtaking and crashing), a training collision penalty of 20,000 (with

@@ -8,10 +8,10 @@ import torch.nn.functional as F
 from decision_node import learner_kernels
 from decision_node.agent import NetworkSpec, Policy, QNetwork, load_checkpoint, save_checkpoint
 from decision_node.buffers import ReplayBuffer
-from decision_node.config import TrainConfig
+from decision_node.config import TrainConfig, config_from_args
 from decision_node.fast_learner import NumbaLearner, theta_from_state_dict
-from decision_node.td import make_learner, td_target, td_update
-from decision_node.train import main, train
+from decision_node.td import Learner, make_learner, td_target, td_update
+from decision_node.train import _make_learner, main, make_envs, train
 
 RTOL = 1e-5
 
@@ -148,3 +148,11 @@ def test_learner_and_device_errors_name_the_field(tmp_path, capsys):
     assert main(['--device', 'cuda', '--out-dir', str(tmp_path), '--no-progress']) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and 'TrainConfig.device cuda' in err[0]
+
+
+def test_auto_picks_numba_for_vectors_and_torch_for_the_grid():
+    for observation, kind in (('limited', NumbaLearner), ('grid', Learner)):
+        config = TrainConfig(observation=observation, learner='auto', num_envs=2)
+        assert isinstance(_make_learner(config, make_envs(config)), kind), observation
+    assert config_from_args(['--preset', 'fast']).learner == 'auto'
+    assert config_from_args([]).learner == 'torch'                  # paper: Table II, torch
