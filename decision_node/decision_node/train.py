@@ -5,7 +5,8 @@ epsilon-greedily, steps the environments, stores the transitions, learns (one TD
 ``train_every`` env steps, a target sync every ``target_update_steps``), evaluates,
 checkpoints and logs. Its parts are modules of their own: the typed configuration and this
 CLI (``config.py``; defaults: the paper's Table II), the preallocated replay buffer
-(``buffers.py``), the TD update as one function (``td.py``), the resumable run
+(``buffers.py``), the TD update as one function (``td.py``; ``--learner numba``: the same
+update compiled, ``fast_learner.py``), the resumable run
 (``run_state.py``) and the log (``logger.py``). The environments are a compiled batch
 (:class:`~highway_gym.envs.HighwayVecEnv`), so acting and learning dominate the cost.
 
