@@ -130,9 +130,10 @@ every 2,000 instead of 20,000 env steps: with 16 environments and one update per
 Table II's interval leaves too few syncs for the completion bonus, ~150 steps away, to reach
 the decision to overtake within a few minutes of training; it also steps 64 environments per
 policy call, with one update of batch 128 per 64 env steps (Table II's two samples per env
-step), on the compiled learner where it applies (``learner: auto``): 4-8 times the env steps/s
-of 16 environments and batch 32 on the torch learner, and the first evaluation at 100 %
-completion as early on each of 3 seeds. ``oncoming`` (the oncoming runs of
+step), on the compiled learner where it applies (``learner: auto``): 3-27 times the env
+steps/s of 16 environments and batch 32 on the torch learner (docs/benchmarks.md, a loaded
+machine), with the first evaluation at 100 % completion about as early in env steps on each
+of 3 seeds. ``oncoming`` (the oncoming runs of
 ``make reproduce``) adds 10-step returns (the crash that follows a late pull-out reaches that
 decision in one update), a learning rate decaying linearly to 1e-5 (the evaluations stop
 swinging between never overtaking and crashing), a training collision penalty of 20,000 (with
