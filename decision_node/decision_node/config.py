@@ -16,6 +16,8 @@ import yaml
 
 from highway_gym import ENV_IDS
 
+from .task_presets import TASK_PRESETS, task_preset
+
 
 def _f(default, help_text):
     """A field with its help text, which is also its ``--flag`` help."""
@@ -61,7 +63,8 @@ class TrainConfig:
     eval_every: int = _f(25_000, 'env steps between greedy evaluations')
     eval_episodes: int = _f(100, 'episodes per evaluation (fixed seeds, as in the paper)')
     checkpoint_every: int = _f(100_000, 'env steps between resumable checkpoints')
-    out_dir: str = _f('', 'run folder (default: runs/<scenario>-<observation>-s<seed>)')
+    out_dir: str = _f('', 'run folder (default: runs/<scenario>-<observation>-s<seed>, '
+                          'runs/<env-id>-s<seed> with --env-id)')
     torch_threads: int = _f(1, 'torch CPU threads (small networks run best on one)')
     learner: str = _f('torch', "TD learner: 'torch' (the reference), 'numba' (the same "
                                'update compiled, several times faster on the small MLP; '
@@ -109,12 +112,25 @@ class TrainConfig:
         if self.shield and self.env_id:
             raise ValueError('TrainConfig.shield needs a highway scenario, not env_id')
         if not self.out_dir:
-            name = self.env_id.replace('/', '_') if self.env_id else self.scenario
-            self.out_dir = f'runs/{name}-{self.observation}-s{self.seed}'
+            name = (self.env_id.replace('/', '_') if self.env_id
+                    else f'{self.scenario}-{self.observation}')
+            self.out_dir = f'runs/{name}-s{self.seed}'
 
     def as_dict(self):
-        """The configuration as a plain dict (what checkpoints carry)."""
-        return dataclasses.asdict(self)
+        """The configuration as a plain dict (what checkpoints and ``config.yaml`` carry).
+
+        A run on a Gymnasium env id leaves out the fields that only the highway scenarios
+        read (:data:`HIGHWAY_ONLY`), so that its config names the env and nothing else.
+        """
+        values = dataclasses.asdict(self)
+        if self.env_id:
+            for name in HIGHWAY_ONLY:
+                values.pop(name, None)
+        return values
+
+
+HIGHWAY_ONLY = ('scenario', 'observation', 'oncoming_last', 'collision_penalty', 'shield')
+"""The TrainConfig fields that a run on ``env_id`` ignores (left out of its config)."""
 
 
 _FAST = {'target_update_steps': 2_000, 'eval_every': 10_000}
@@ -124,6 +140,7 @@ PRESETS = {
     'fast': {**_FAST, 'learner': 'auto', 'num_envs': 64, 'batch_size': 128, 'train_every': 64},
     'oncoming': {**_FAST, 'n_step': 10, 'learning_rate_end': 1e-5, 'collision_penalty': 20_000.0,
                  'reward_scale': 0.0005, 'oncoming_last': True, 'eval_episodes': 200},
+    **TASK_PRESETS,
 }
 """Named sets of TrainConfig overrides. ``paper`` is Table II. ``fast`` syncs the target network
 every 2,000 instead of 20,000 env steps: with 16 environments and one update per 16 env steps,
@@ -140,7 +157,9 @@ swinging between never overtaking and crashing), a training collision penalty of
 5,000, saving 10 s behind a car at 20 m/s, about 1,300 of reward, is worth a pull-out with a
 20 % risk of crashing), rewards scaled by 0.0005 (the penalty is -10 in the loss), list
 observations with the oncoming cars after the same-direction ones, and 200 evaluation episodes
-(100 cannot tell 1 % collisions from none). docs/paper_conformance.md has the measurements."""
+(100 cannot tell 1 % collisions from none). docs/paper_conformance.md has the measurements.
+The presets named by a Gymnasium env id (``CartPole-v1``...) are :data:`TASK_PRESETS`, which
+``--env-id`` picks by itself."""
 
 
 RESUME_MAY_CHANGE = ('total_steps', 'progress', 'torch_threads')
@@ -161,7 +180,8 @@ continues only when the saved config.yaml equals the new configuration (--total-
 without --resume; --overwrite starts again from scratch and removes the old checkpoint.
 
 Any Gymnasium environment with a Box observation and Discrete actions works too
-(--env-id CartPole-v1 --reward-scale 1).
+(--env-id Acrobot-v1). The env ids with a preset of their own (CartPole-v1, Acrobot-v1,
+MountainCar-v0, LunarLander-v3) get it without --preset; --preset names another.
 """
 """The ``--help`` text of ``highway-train`` (plain text: no markup, only flags that exist)."""
 
@@ -192,7 +212,8 @@ def _preset_help():
 
     def flags(overrides):
         return ' '.join(flag(k, v) for k, v in overrides.items()) or 'Table II'
-    return ('named overrides applied before --config and the flags: '
+    return ("named overrides applied before --config and the flags (default: the env id's "
+            'own preset with --env-id where it has one, else paper): '
             + '; '.join(f'{name}: {flags(v)}' for name, v in PRESETS.items()))
 
 
@@ -208,7 +229,7 @@ def train_args(argv=None, prog='highway-train', description=HELP):
     parser.add_argument('--config', type=pathlib.Path,
                         help='YAML file of configuration fields, named like the flags with '
                              'underscores (the flags given win)')
-    parser.add_argument('--preset', choices=sorted(PRESETS), default='paper',
+    parser.add_argument('--preset', choices=sorted(PRESETS), default=None,
                         help=_preset_help())
     parser.add_argument('--resume', action='store_true',
                         help='continue the run in --out-dir from its checkpoint (its saved '
@@ -226,16 +247,18 @@ def train_args(argv=None, prog='highway-train', description=HELP):
             parser.add_argument(flag_of(f.name), type=type(f.default), default=None,
                                 help=f"{f.metadata['help']}{default}")
     args = parser.parse_args(argv)
-    values = dict(PRESETS[args.preset])
+    loaded = {}
     if args.config is not None:
         loaded = yaml.safe_load(args.config.read_text()) or {}
         known = {f.name for f in dataclasses.fields(TrainConfig)}
         unknown = sorted(set(loaded) - known)
         if unknown:
             parser.error(f'{args.config}: unknown TrainConfig fields {unknown}')
-        values.update(loaded)
     options = ('config', 'preset', 'resume', 'overwrite')
-    values.update({k: v for k, v in vars(args).items() if v is not None and k not in options})
+    given = {k: v for k, v in vars(args).items() if v is not None and k not in options}
+    # Without --preset, an env id with a task preset picks it; else Table II.
+    preset = args.preset or task_preset(given.get('env_id', loaded.get('env_id', '')))
+    values = {**PRESETS[preset or 'paper'], **loaded, **given}
     try:
         return TrainConfig(**values), argparse.Namespace(resume=args.resume,
                                                          overwrite=args.overwrite)

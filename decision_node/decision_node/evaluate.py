@@ -11,6 +11,10 @@ The safety shield is on with --shield and off with --no-shield; with neither, it
 --params-file's shield.enabled, and is off without a params file. The table and the JSON say
 which, and from where (flag, params file or default). --json prints the figures as JSON on
 stdout instead of the table; --json-file PATH writes them to a file as well.
+
+A checkpoint trained on a Gymnasium env id (highway-train --env-id CartPole-v1) is tested on
+that env: --episodes greedy episodes on the test seeds, run side by side, and its mean return
+(the scenario, shield and params options do not apply to it).
 """
 
 import argparse
@@ -19,6 +23,7 @@ import json
 import pathlib
 import sys
 
+import gymnasium as gym
 import numpy as np
 import yaml
 
@@ -26,7 +31,7 @@ from highway_gym.params_file import load_params_file
 from highway_gym.shield import ShieldParams
 
 from .agent import CheckpointError
-from .evaluation import TEST_SEED_BASE, evaluate_policy, observation_params_of
+from .evaluation import TEST_SEED_BASE, evaluate_env, evaluate_policy, observation_params_of
 from .registry import load_policy
 
 
@@ -45,8 +50,9 @@ def main(argv=None):
             print(f'highway-evaluate: {exc}', file=sys.stderr)
             return 2
         try:
-            rows.append(_test(name, policy, scenario, observation, args, overrides))
-        except (TypeError, ValueError) as exc:
+            rows.append(_test_env(name, policy, args) if scenario is _ENV
+                        else _test(name, policy, scenario, observation, args, overrides))
+        except (TypeError, ValueError, gym.error.Error) as exc:
             print(f'highway-evaluate: {exc}', file=sys.stderr)
             return 2
     if args.json:
@@ -98,9 +104,18 @@ def _scenario_overrides(parser, path):
     return overrides
 
 
+_ENV = object()
+"""What :func:`_load` gives as the scenario of a policy trained on a Gymnasium env id."""
+
+
 def _load(name, scenario=None):
-    """``(policy, scenario, observation)`` of a policy; ``scenario`` overrides its own."""
+    """``(policy, scenario, observation)`` of a policy; ``scenario`` overrides its own.
+
+    A policy trained on a Gymnasium env id (its config's ``env_id``) gives ``_ENV``.
+    """
     policy, own_scenario, observation = load_policy(name)
+    if policy.metadata.get('config', {}).get('env_id'):
+        return policy, _ENV, None
     scenario = scenario or own_scenario
     if scenario is None or observation is None:
         raise CheckpointError(f'{name}: the checkpoint names no scenario/observation; '
@@ -125,6 +140,13 @@ def _test(name, policy, scenario, observation, args, overrides):
             'shield': on, 'shield_source': source, **result.as_dict()}
 
 
+def _test_env(name, policy, args):
+    """Drive a policy trained on a Gymnasium env id on that env's test seeds (its row)."""
+    env_id = policy.metadata['config']['env_id']
+    result = evaluate_env(policy, env_id, args.episodes, TEST_SEED_BASE)
+    return {'policy': str(name), 'env_id': env_id, **result}
+
+
 def _node_settings(path, scenario, policy, observation, overrides):
     """``(ShieldParams, env_kwargs)`` as the nodes run with the params file at ``path``.
 
@@ -145,6 +167,17 @@ def _node_settings(path, scenario, policy, observation, overrides):
 
 def _print_table(rows):
     """The figures of each policy, and their mean when there are several."""
+    env_rows = [r for r in rows if 'env_id' in r]
+    rows = [r for r in rows if 'env_id' not in r]
+    if env_rows:
+        print(f"{'policy':40s} {'env':20s} {'episodes':>8s} {'return':>9s} {'std':>8s} "
+              f"{'length':>7s}")
+        for r in env_rows:
+            print(f"{r['policy'][-40:]:40s} {r['env_id'][-20:]:20s} {r['episodes']:8d} "
+                  f"{r['mean_return']:9.1f} {r['std_return']:8.1f} "
+                  f"{r['mean_length_steps']:7.1f}")
+    if not rows:
+        return
     print(f"{'policy':40s} {'scenario':9s} {'obs':8s} {'shield':17s} {'done %':>7s} "
           f"{'crash %':>8s} {'reward':>9s} {'v m/s':>6s}")
     for r in rows:

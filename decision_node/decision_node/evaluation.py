@@ -8,6 +8,7 @@ test of ``highway-evaluate`` uses ``TEST_SEED_BASE + k``.
 
 from dataclasses import asdict, dataclass
 
+import gymnasium as gym
 import numpy as np
 
 from highway_common.world import EpisodeStatus
@@ -46,7 +47,6 @@ class EvalResult:
     def as_dict(self):
         """The figures as a plain dict."""
         return asdict(self)
-
 
 
 def selection_key(result):
@@ -139,3 +139,42 @@ def evaluate_policy(policy, scenario, observation, n_episodes=100, seed_base=EVA
     episodes = run_episodes(act, scenario, observation, seeds, scenario_overrides,
                             shield_params, **env_kwargs)
     return summarize(episodes), episodes
+
+
+def evaluate_env(policy, env_id, n_episodes, seed_base=EVAL_SEED_BASE, max_batch=100):
+    """Greedy episodes of ``policy`` on any Gymnasium env id, vectorised, on fixed seeds.
+
+    Episode k starts from ``env.reset(seed=seed_base + k)``; up to ``max_batch`` episodes run
+    side by side in one synchronous vector env (one policy call per step for all of them),
+    each counted until it first ends. Returns a dict: ``episodes``, ``mean_return``,
+    ``std_return``, ``mean_length_steps`` (the env's own reward, unscaled).
+    """
+    returns, lengths = [], []
+    for first in range(0, n_episodes, max_batch):
+        seeds = list(range(seed_base + first, seed_base + min(first + max_batch, n_episodes)))
+        r, n = _env_episodes(policy, env_id, seeds)
+        returns.append(r)
+        lengths.append(n)
+    returns, lengths = np.concatenate(returns), np.concatenate(lengths)
+    return {'episodes': n_episodes, 'mean_return': float(np.mean(returns)),
+            'std_return': float(np.std(returns)), 'mean_length_steps': float(np.mean(lengths))}
+
+
+def _env_episodes(policy, env_id, seeds):
+    """Return and length of the first episode of each seed: two (len(seeds),) arrays."""
+    n = len(seeds)
+    envs = gym.make_vec(env_id, num_envs=n, vectorization_mode='sync',
+                        vector_kwargs={'autoreset_mode': gym.vector.AutoresetMode.SAME_STEP})
+    try:
+        obs, _ = envs.reset(seed=seeds)
+        returns, lengths = np.zeros(n), np.zeros(n, dtype=np.int64)
+        done = np.zeros(n, dtype=bool)
+        while not done.all():
+            obs, rewards, terminated, truncated, _ = envs.step(policy.act(obs))
+            running = ~done
+            returns[running] += rewards[running]
+            lengths[running] += 1
+            done |= terminated | truncated
+    finally:
+        envs.close()
+    return returns, lengths

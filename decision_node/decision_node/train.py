@@ -41,7 +41,7 @@ from highway_gym.shield import ShieldParams
 from .agent import NetworkSpec, epsilon_greedy, save_checkpoint
 from .buffers import NStepAccumulator, ReplayBuffer, store
 from .config import PRESETS, TrainConfig, config_from_args, train_args
-from .evaluation import EVAL_SEED_BASE, evaluate_policy, train_seeds
+from .evaluation import EVAL_SEED_BASE, evaluate_env, evaluate_policy, train_seeds
 from .logger import TrainLogger
 from .run_state import (RunDirError, RunProgress, StopRequest, load_run, prepare_run_dir,
                         save_run)
@@ -135,6 +135,8 @@ def make_envs(config):
     if config.env_id:
         envs = gym.make_vec(config.env_id, num_envs=config.num_envs, vectorization_mode='sync',
                             vector_kwargs={'autoreset_mode': gym.vector.AutoresetMode.SAME_STEP})
+        # The training returns for charts/episodic_return (the compiled batch has its own).
+        envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)
     else:
         envs = gym.make_vec(ENV_IDS[config.scenario], num_envs=config.num_envs,
                             vectorization_mode='vector_entry_point',
@@ -227,18 +229,8 @@ def _evaluate(policy, config):
 
 
 def evaluate_generic(policy, env_id, n_episodes, seed_base=EVAL_SEED_BASE):
-    """Mean greedy return of ``policy`` over ``n_episodes`` of any Gymnasium env."""
-    env = gym.make(env_id)
-    returns = []
-    for k in range(n_episodes):
-        obs, _ = env.reset(seed=seed_base + k)
-        done, total = False, 0.0
-        while not done:
-            obs, reward, terminated, truncated, _ = env.step(int(policy.act(obs[None])[0]))
-            total += float(reward)
-            done = terminated or truncated
-        returns.append(total)
-    return {'episodes': n_episodes, 'mean_return': float(np.mean(returns))}
+    """Greedy figures of ``policy`` on any Gymnasium env (vectorised: ``evaluate_env``)."""
+    return evaluate_env(policy, env_id, n_episodes, seed_base)
 
 
 def main(argv=None):
