@@ -31,15 +31,25 @@ GOALS = {'CartPole-v1': 475.0, 'Acrobot-v1': -100.0, 'MountainCar-v0': -110.0,
 """Greedy mean return that counts as solved (Gymnasium's reward thresholds)."""
 
 
-def _train(task, seed, root, extra):
-    """One training run in a subprocess; returns ``(out_dir, wall s, return code)``."""
+def _train(task, seed, root, extra, reuse=False):
+    """One training run in a subprocess; returns ``(out_dir, wall s, return code)``.
+
+    With ``reuse``, a run that finished before in ``root`` (its ``<run>.json``) is taken as it
+    is, with the wall time it took then.
+    """
     out = root / f'{task}-s{seed}'
+    record = root / f'{task}-s{seed}.json'
+    if reuse and record.exists() and (out / 'final.safetensors').exists():
+        done = json.loads(record.read_text())
+        return out, done['wall_s'], done['rc']
     cmd = [sys.executable, '-m', 'decision_node.train', '--env-id', task, '--seed', str(seed),
            '--out-dir', str(out), '--overwrite', '--no-progress', *extra]
     t0 = time.perf_counter()
     with open(root / f'{task}-s{seed}.log', 'w') as log:
         rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=REPO)
-    return out, time.perf_counter() - t0, rc
+    wall_s = time.perf_counter() - t0
+    record.write_text(json.dumps({'wall_s': wall_s, 'rc': rc, 'load_after': os.getloadavg()[0]}))
+    return out, wall_s, rc
 
 
 def _test(out, episodes):
@@ -73,6 +83,9 @@ def main(argv=None):
     parser.add_argument('--root', type=Path, default=REPO / 'out' / 'gym_tasks',
                         help='folder of the runs')
     parser.add_argument('--json', type=Path, help='write the rows as JSON here')
+    parser.add_argument('--reuse', action='store_true',
+                        help='keep the runs that finished before in --root (their wall time '
+                             'as measured then) and train only the others')
     parser.add_argument('extra', nargs='*', help='flags for every run, after --')
     args = parser.parse_args(argv)
     args.root.mkdir(parents=True, exist_ok=True)
@@ -80,7 +93,8 @@ def main(argv=None):
           f'load {os.getloadavg()[0]:.1f}, {args.jobs} runs at a time')
     jobs = [(task, seed) for task in args.tasks for seed in args.seeds]
     with ThreadPoolExecutor(args.jobs) as pool:
-        done = list(pool.map(lambda job: _train(*job, args.root, args.extra), jobs))
+        done = list(pool.map(lambda job: _train(*job, args.root, args.extra, args.reuse),
+                             jobs))
     rows = []
     for (task, seed), (out, wall_s, rc) in zip(jobs, done):
         row = {'task': task, 'seed': seed, 'wall_s': round(wall_s, 1), 'rc': rc}

@@ -13,8 +13,9 @@ on the test seeds of ``highway-evaluate`` (the same batch of episodes for both).
 
 The two run one after the other, each in its own process (``--sb3-python`` runs SB3 under
 another interpreter, which must import ``highway_gym`` and ``stable_baselines3``), so they
-never share the CPUs. Figures: wall time of the training (ours includes its periodic
-evaluations, which SB3 does not run), env steps/s, and test completion / collision %.
+never share the CPUs; each loads the simulator's compiled kernels before its clock starts.
+Figures: wall time of the training (ours includes its periodic evaluations, which SB3 does not
+run), env steps/s, and test completion / collision %.
 
     .venv/bin/python bench/sb3_dqn.py                           # ~3 minutes
     .venv/bin/python bench/sb3_dqn.py --total-steps 100000 --json out/sb3.json
@@ -45,6 +46,13 @@ def _test(act, episodes):
     return summarize(run_episodes(act, 'overtake', 'limited', seeds)).as_dict()
 
 
+def _warm_up():
+    """Load (or compile) the simulator's kernels before the clock starts, for both sides."""
+    import numpy as np
+
+    _test(lambda obs: np.zeros(len(obs), dtype=np.int64), 1)
+
+
 def worker_ours(args):
     """Train with highway-train --preset fast; test the final and the best checkpoint."""
     from decision_node.agent import Policy
@@ -59,6 +67,7 @@ def worker_ours(args):
         if name != 'hidden':
             assert getattr(config, name) == value, (name, getattr(config, name), value)
     assert [config.hidden_units] * config.hidden_layers == FAST['hidden']
+    _warm_up()
     start = time.perf_counter()
     train(config)
     wall_s = time.perf_counter() - start
@@ -78,6 +87,7 @@ def worker_sb3(args):
     import highway_gym  # noqa: F401  (registers highway_dqn/Overtake-v0)
 
     torch.set_num_threads(1)
+    _warm_up()
 
     def scaled(env):
         return gym.wrappers.TransformReward(env, lambda r: r * FAST['reward_scale'])

@@ -102,3 +102,20 @@ def test_evaluate_refuses_a_generic_env_it_cannot_make(tmp_path, capsys):
     assert evaluate_main([str(tmp_path / 'x.safetensors')]) == 2
     err = capsys.readouterr().err
     assert 'highway-evaluate:' in err and 'NoSuchEnv' in err
+
+
+@pytest.mark.slow
+def test_the_cartpole_preset_learns_to_balance(tmp_path):
+    # A quarter of the preset's budget (docs/benchmarks.md has the full runs): the best
+    # checkpoint must balance for hundreds of steps, where the untrained network falls in ~10.
+    out = tmp_path / 'cp'
+    best = train(config_from_args(['--env-id', 'CartPole-v1', '--total-steps', '25000',
+                                   '--eval-every', '2500', '--no-progress',
+                                   '--out-dir', str(out)]))
+    assert best['mean_return'] >= 150.0, best
+    policy = Policy.load(out / 'best.safetensors')
+    test = evaluate_env(policy, 'CartPole-v1', 10, TEST_SEED_BASE)['mean_return']
+    torch.manual_seed(0)
+    untrained = Policy(QNetwork(NetworkSpec((4,), 2, hidden_units=256, hidden_layers=2)))
+    before = evaluate_env(untrained, 'CartPole-v1', 10, TEST_SEED_BASE)['mean_return']
+    assert before < 50.0 and test >= 100.0, (before, test)

@@ -1,11 +1,10 @@
 """The trainer: schedule, buffer, the double-DQN target, learning, resume, CLI."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
-from decision_node.agent import NetworkSpec, Policy, QNetwork, load_checkpoint
+from decision_node.agent import load_checkpoint
 from decision_node.buffers import NStepAccumulator, ReplayBuffer
 from decision_node.config import TrainConfig, config_from_args
 from decision_node.td import td_target
@@ -247,36 +246,6 @@ def test_same_seed_same_run(tmp_path):
     b, _ = load_checkpoint(tmp_path / 'b' / 'final.safetensors')
     for x, y in zip(a.parameters(), b.parameters()):
         torch.testing.assert_close(x, y, rtol=0, atol=0)
-
-
-def greedy_return(policy, env_id, episodes=10):
-    env = gym.make(env_id)
-    total = 0.0
-    for k in range(episodes):
-        obs, _ = env.reset(seed=10_000 + k)
-        done = False
-        while not done:
-            obs, r, term, trunc, _ = env.step(int(policy.act(obs[None])[0]))
-            total += r
-            done = term or trunc
-    return total / episodes
-
-
-@pytest.mark.slow
-def test_training_improves_the_greedy_return_on_cartpole(tmp_path):
-    # Any Gymnasium env with a Box observation and Discrete actions: a short run on CartPole
-    # (random policy ~20) must clearly beat the untrained network.
-    config = TrainConfig(env_id='CartPole-v1', num_envs=4, total_steps=12_000,
-                         learning_starts=500, train_every=2, epsilon_steps=6_000,
-                         epsilon_end=0.05, target_update_steps=500, reward_scale=1.0,
-                         eval_every=3_000, eval_episodes=5, checkpoint_every=12_000,
-                         buffer_size=12_000, progress=False, out_dir=str(tmp_path / 'cp'))
-    torch.manual_seed(0)
-    before = greedy_return(Policy(QNetwork(NetworkSpec((4,), 2))), 'CartPole-v1')
-    best = train(config)
-    after = greedy_return(Policy.load(tmp_path / 'cp' / 'best.safetensors'), 'CartPole-v1')
-    assert best['mean_return'] > 100.0
-    assert after > max(2.0 * before, 100.0), (before, after)
 
 
 def test_foreign_env_spaces_are_rejected(tmp_path):
