@@ -119,3 +119,16 @@ def test_the_cartpole_preset_learns_to_balance(tmp_path):
     untrained = Policy(QNetwork(NetworkSpec((4,), 2, hidden_units=256, hidden_layers=2)))
     before = evaluate_env(untrained, 'CartPole-v1', 10, TEST_SEED_BASE)['mean_return']
     assert before < 50.0 and test >= 100.0, (before, test)
+
+
+@pytest.mark.parametrize('env_id', ['MountainCar-v0', 'LunarLander-v3'])
+def test_the_other_task_presets_train_and_evaluate(tmp_path, env_id):
+    if env_id == 'LunarLander-v3':
+        pytest.importorskip('Box2D', reason="Gymnasium's box2d extra (requirements.txt)")
+    out = tmp_path / 'run'
+    best = train(config_from_args(['--env-id', env_id, '--total-steps', '800',
+                                   '--learning-starts', '400', '--eval-every', '800',
+                                   '--eval-episodes', '2', '--no-progress',
+                                   '--out-dir', str(out)]))
+    assert best['episodes'] == 2 and np.isfinite(best['mean_return'])
+    assert Policy.load(out / 'final.safetensors').metadata['config']['env_id'] == env_id
