@@ -2,8 +2,10 @@
 """Our DQN trainer against Stable-Baselines3's DQN on overtake with the limited view.
 
 Both train for ``--total-steps`` env steps on ``highway_dqn/Overtake-v0`` (limited view) with
-the same settings: ``highway-train --preset fast`` (3 x 50 network, batch 32, 16 environments
-with one gradient step per 16 env steps, a target sync every 2,000 env steps, Adam 1e-3,
+the same settings: ``highway-train --preset fast`` with the torch learner, 16 environments,
+batch 32 and one gradient step per 16 env steps (:data:`OURS_FLAGS`: the ``fast`` preset
+before it moved to 64 environments and the compiled learner, which SB3 cannot match), so:
+3 x 50 network, batch 32, a target sync every 2,000 env steps, Adam 1e-3,
 gamma 0.99, epsilon 1 -> 0.1 over 150,000 env steps, 5,000 steps before learning, buffer
 100,000, gradient norm clip 10, rewards scaled by 0.01). SB3's DQN has no dueling head and no
 double target, so it learns a plain DQN with these settings; it steps 16 single
@@ -35,7 +37,11 @@ FAST = {'hidden': [50, 50, 50], 'batch_size': 32, 'num_envs': 16, 'train_every':
         'target_update_steps': 2_000, 'learning_rate': 1e-3, 'gamma': 0.99,
         'epsilon_steps': 150_000, 'epsilon_end': 0.1, 'learning_starts': 5_000,
         'buffer_size': 100_000, 'max_grad_norm': 10.0, 'reward_scale': 0.01}
-"""``--preset fast`` as both libraries are given it (checked against TrainConfig in ours)."""
+"""The settings both libraries are given (checked against TrainConfig in ours)."""
+
+OURS_FLAGS = ['--preset', 'fast', '--learner', 'torch', '--num-envs', '16', '--batch-size', '32',
+              '--train-every', '16']
+"""``highway-train``'s flags for :data:`FAST` (the torch learner, as SB3 learns with torch)."""
 
 
 def _test(act, episodes):
@@ -54,13 +60,13 @@ def _warm_up():
 
 
 def worker_ours(args):
-    """Train with highway-train --preset fast; test the final and the best checkpoint."""
+    """Train with highway-train (:data:`OURS_FLAGS`); test the final and the best checkpoint."""
     from decision_node.agent import Policy
     from decision_node.config import config_from_args
     from decision_node.train import train
 
     out = Path(tempfile.mkdtemp(prefix='sb3_bench_ours_'))
-    config = config_from_args(['--preset', 'fast', '--scenario', 'overtake', '--observation',
+    config = config_from_args([*OURS_FLAGS, '--scenario', 'overtake', '--observation',
                                'limited', '--seed', str(args.seed), '--total-steps',
                                str(args.total_steps), '--out-dir', str(out), '--no-progress'])
     for name, value in FAST.items():
