@@ -1,7 +1,13 @@
 # highway-sweep docs/sweep_overtake_limited.yaml --out runs/sweeps/overtake-limited
-# The sweep of docs/sweeps.md: 3 fields x 16 trials x 2 seeds, short runs of the fast preset.
+# The sweep of docs/sweeps.md: 3 fields x 16 trials x 2 seeds, short runs of the fast preset
+# on the torch learner with 16 environments and batch 32 (the fast preset when the sweep was
+# measured; today's fast preset steps 64 environments on the compiled learner).
 preset: fast
 base:
+  learner: torch
+  num_envs: 16
+  batch_size: 32
+  train_every: 16
   scenario: overtake
   observation: limited
   total_steps: 60000
