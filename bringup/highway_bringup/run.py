@@ -15,12 +15,11 @@ import argparse
 import json
 import os
 import pathlib
-import signal
-import subprocess
 import sys
 import time
 
-from . import params_file
+from . import hosts, params_file
+from .processes import Graph
 
 NODES = {
     'highway_sim': 'sim_node.highway_sim_node',
@@ -35,107 +34,26 @@ FOXGLOVE_MODULE = 'highway_bringup.foxglove_view_node'
 FOXGLOVE_PORT = 8765
 LOCKSTEP_PATH_WAIT_S = 1.0
 """How long the decision node waits for the previous tick's path in lockstep [s, wall]."""
-CLK_TCK = os.sysconf('SC_CLK_TCK')
 
 
-def cpu_seconds(pid):
-    """User + system CPU time of a running process [s] (None if it is gone)."""
-    try:
-        fields = pathlib.Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+def graph_environment(domain_id=None, split=False, discovery_range=None, static_peers=None):
+    """The environment of the graph's processes: own domain, discovery on localhost only.
 
-
-def graph_environment(domain_id=None):
-    """The environment of the graph's processes: own domain, discovery on localhost only."""
+    A ``split`` graph (part of it on other hosts) discovers beyond this host instead; the
+    discovery range and static peers given win over the environment (``hosts``).
+    """
     env = dict(os.environ)
     if domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(domain_id)
     elif 'ROS_DOMAIN_ID' not in env:
         env['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    hosts.discovery_environment(env, split, discovery_range, static_peers)
     env.setdefault('PYTHONUNBUFFERED', '1')
     # The nodes multiply tiny matrices; a BLAS thread pool only spins (measured: the decision
     # node used 48 % of a core with OpenBLAS's default threads in a lockstep run).
     for name in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
         env.setdefault(name, '1')
     return env
-
-
-class Graph:
-    """The node processes of one run."""
-
-    def __init__(self, out_dir, env):
-        self.out_dir = pathlib.Path(out_dir)
-        self.log_dir = self.out_dir / 'logs'
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.env = env
-        self.procs = {}
-        self.commands = {}
-        self.cpu = {}
-        self.cpu_trace = []          # (unix time, {name: CPU seconds}) while running
-
-    def start(self, name, command):
-        """Start one process with its output in ``logs/<name>.log``."""
-        log = open(self.log_dir / f'{name}.log', 'ab')       # noqa: SIM115 (lives with proc)
-        self.commands[name] = command
-        self.procs[name] = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
-                                            env=self.env, start_new_session=True)
-        log.close()
-
-    def restart(self, name):
-        """Start a process again with the command it was started with."""
-        self.start(name, self.commands[name])
-        self.write_pids()
-
-    def write_pids(self):
-        """Write ``logs/pids.json`` (node -> pid), for tools that watch or signal the nodes."""
-        pids = {n: p.pid for n, p in self.procs.items()}
-        (self.log_dir / 'pids.json').write_text(json.dumps(pids, indent=2) + '\n')
-
-    def dead(self, exclude=()):
-        """Names of processes that have exited, with their codes."""
-        return {n: p.returncode for n, p in self.procs.items()
-                if n not in exclude and p.poll() is not None}
-
-    def sample_cpu(self):
-        """Remember each live process's CPU time."""
-        for name, proc in self.procs.items():
-            value = cpu_seconds(proc.pid)
-            if value is not None:
-                self.cpu[name] = value
-        self.cpu_trace.append((time.time(), dict(self.cpu)))
-
-    def cpu_percent(self, start, end):
-        """CPU use [% of one core] of each process between two unix times."""
-        inside = [(t, c) for t, c in self.cpu_trace if start <= t <= end]
-        if len(inside) < 2 or inside[-1][0] - inside[0][0] <= 0:
-            return {}
-        (t0, c0), (t1, c1) = inside[0], inside[-1]
-        return {n: 100.0 * (c1[n] - c0.get(n, 0.0)) / (t1 - t0) for n in c1 if n in c0}
-
-    def stop(self, grace_s=5.0):
-        """SIGINT every live process, then SIGKILL what is left after ``grace_s``."""
-        live = [p for p in self.procs.values() if p.poll() is None]
-        for proc in live:
-            try:
-                os.killpg(proc.pid, signal.SIGINT)
-            except ProcessLookupError:
-                pass
-        deadline = time.monotonic() + grace_s
-        for proc in live:
-            try:
-                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-
-    def log_tail(self, name, lines=15):
-        """Last lines of a process's log."""
-        path = self.log_dir / f'{name}.log'
-        text = path.read_text(errors='replace') if path.exists() else ''
-        return '\n'.join(text.splitlines()[-lines:])
 
 
 def node_command(name, params, overrides):
@@ -202,7 +120,9 @@ def parse_args(argv):
     parser.add_argument('--foxglove', type=int, nargs='?', const=FOXGLOVE_PORT, default=None,
                         metavar='PORT', help='serve the run live to Foxglove on ws://localhost:'
                         f'PORT (default {FOXGLOVE_PORT}); see docs/visualisation.md')
+    hosts.add_arguments(parser)
     args = parser.parse_args(argv)
+    hosts.check_arguments(args, parser)
     if args.episodes < 1:
         parser.error('--episodes must be >= 1')
     if not args.realtime_factor > 0:
@@ -268,16 +188,21 @@ def start_graph(graph, params, overrides, files, record):
     graph.write_pids()
 
 
-def supervise(graph, timeout_s, max_respawns, respawns):
-    """Wait until the simulator exits; restart another node that dies, ``max_respawns`` times.
+def supervise(graph, timeout_s, max_respawns, respawns, running=None):
+    """Wait until the run ends; restart another node than the simulator that dies.
 
+    Each node is restarted at most ``max_respawns`` times. The run ends when the simulator
+    exits, or when ``running()`` turns false (a graph whose simulator is elsewhere).
     ``respawns`` (node -> restarts) is updated in place. Returns the nodes that died and were
-    not restarted (node -> exit status), or {} once the simulator has exited or the
-    ``timeout_s`` passed.
+    not restarted (node -> exit status), or {} once the run has ended or the ``timeout_s``
+    passed.
     """
+    if running is None:
+        def running():
+            return graph.procs['highway_sim'].poll() is None
     failed = {}
     deadline = time.monotonic() + timeout_s
-    while graph.procs['highway_sim'].poll() is None:
+    while running():
         failed = graph.dead(exclude=('highway_sim',))
         for name in list(failed):
             if respawns.get(name, 0) < max_respawns:
@@ -290,6 +215,39 @@ def supervise(graph, timeout_s, max_respawns, respawns):
         graph.sample_cpu()
         time.sleep(0.05)
     return failed
+
+
+def supervise_split(graph, args, env, respawns, start_nodes):
+    """``supervise`` for a graph of which only ``args.nodes`` run here.
+
+    Watches the graph, calls ``start_nodes()``, then waits (``--wait-timeout``) for the other
+    nodes on the graph; raises ``hosts.GraphError`` naming those still missing. Without the
+    simulator here the run ends when it has left the graph.
+    """
+    from .graph_watch_node import GraphWatch
+    # The watch joins the graph before the nodes do: a short run could otherwise begin and
+    # end (the simulator come and go) before the watch has discovered it.
+    watch = GraphWatch(env, name=f'highway_run_{os.getpid()}')
+    try:
+        start_nodes()
+        start = time.monotonic()
+        missing = watch.wait_for(args.remote, args.wait_timeout,
+                                 keep_going=lambda: not graph.dead())
+        if graph.dead():
+            return graph.dead()
+        if missing:
+            raise hosts.GraphError(hosts.missing_message(missing, args.nodes, env,
+                                                         time.monotonic() - start))
+        if 'highway_sim' in args.nodes:
+            return supervise(graph, args.timeout, args.respawn, respawns)
+        failed = supervise(graph, args.timeout, args.respawn, respawns,
+                           running=lambda: not watch.gone('highway_sim'))
+        if not failed and not watch.gone('highway_sim'):
+            raise hosts.GraphError(f'highway-run: highway_sim still on the graph after '
+                                   f'{args.timeout:.0f} s')
+        return failed
+    finally:
+        watch.close()
 
 
 def report_failure(graph, failed, sim_code, timeout_s):
@@ -318,45 +276,81 @@ def complete_summary(files, graph, respawns, shield, record):
 
 def main(argv=None):
     """Entry point of ``highway-run``."""
-    # 1. Arguments, the output folder, the nodes' parameters.
+    # 1. Arguments, the output folder, the nodes' parameters (of the nodes started here).
     args = parse_args(argv)
     params = args.params_file or params_file()
     if not pathlib.Path(params).is_file():
         print(f'highway-run: params file {params} not found', file=sys.stderr)
         return 2
     files = run_files(args.out)
-    env = graph_environment(args.domain_id)
+    env = graph_environment(args.domain_id, bool(args.remote), args.discovery_range,
+                            args.static_peers)
     graph = Graph(args.out, env)
-    record = args.record and recorder_available()
-    overrides = node_overrides(args, files, record)
-    if args.foxglove is not None:
+    sim_here = 'highway_sim' in args.nodes
+    record = args.record and sim_here and recorder_available()   # its handshake is the sim's
+    overrides = {name: values for name, values in node_overrides(args, files, record).items()
+                 if name in args.nodes}
+    if sim_here and args.remote:
+        overrides['highway_sim']['start_timeout_s'] = (args.wait_timeout
+                                                       + hosts.SPLIT_START_MARGIN_S)
+    if sim_here and args.foxglove is not None:
         # The view subscribes to the odometry too: the simulator waits for it as well.
         overrides['highway_sim']['min_subscribers'] += 1
-    print(f"highway-run: {args.episodes} episode(s) of {args.scenario!r}, {args.clock_mode}, "
-          f"shield {'on' if args.shield else 'off'}, "
-          f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, logs in {graph.log_dir}",
-          file=sys.stderr if args.json else sys.stdout)
-    # 2. Start the graph and watch it until the simulator is done; then stop every node.
-    interrupted = False
-    failed = {}
-    respawns = {}
+    print_start(args, env, graph)
+    # 2. Start the graph and watch it until the run is done; then stop every node.
+    interrupted, failed, respawns, error = False, {}, {}, None
     try:
         if args.foxglove is not None:
             graph.start('foxglove_view', [sys.executable, '-m', FOXGLOVE_MODULE, '--ros-args',
                                           '-p', f'foxglove_view:port:={args.foxglove}',
                                           '-p', f'foxglove_view:scenario:={args.scenario}'])
-        start_graph(graph, params, overrides, files, record)
-        failed = supervise(graph, args.timeout, args.respawn, respawns)
+        if args.remote:
+            failed = supervise_split(graph, args, env, respawns, lambda: start_graph(
+                graph, params, overrides, files, record))
+        else:
+            start_graph(graph, params, overrides, files, record)
+            failed = supervise(graph, args.timeout, args.respawn, respawns)
     except KeyboardInterrupt:
         interrupted = True
+    except hosts.GraphError as problem:
+        error = str(problem)
     finally:
         graph.sample_cpu()
         graph.stop()
     # 3. The outcome: the summary, or why there is none.
-    sim_code = graph.procs['highway_sim'].returncode
     if interrupted:
         print('highway-run: interrupted; nodes stopped', file=sys.stderr)
         return 130
+    if error:
+        print(error, file=sys.stderr)
+        return 1
+    return outcome(args, graph, files, failed, respawns, record)
+
+
+def print_start(args, env, graph):
+    """The run's first line: what runs, where its logs go (stderr with ``--json``)."""
+    where = (f'; nodes here: {", ".join(args.nodes)}, elsewhere: {", ".join(args.remote)} '
+             f'({hosts.discovery_summary(env)})' if args.remote
+             else f", ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}")
+    print(f"highway-run: {args.episodes} episode(s) of {args.scenario!r}, {args.clock_mode}, "
+          f"shield {'on' if args.shield else 'off'}{where}, logs in {graph.log_dir}",
+          file=sys.stderr if args.json else sys.stdout)
+
+
+def outcome(args, graph, files, failed, respawns, record):
+    """Print the summary (or why there is none); return the exit status."""
+    if 'highway_sim' not in args.nodes:
+        if failed:
+            report_failure(graph, failed, 0, args.timeout)
+            return 1
+        local = {'nodes': args.nodes, 'cpu_s': graph.cpu, 'respawns': respawns,
+                 'decisions': str(files['decisions'])}
+        print(json.dumps(local, indent=2) if args.json else
+              'highway-run: the simulator has left the graph (its host has the summary); '
+              f"CPU time here: {', '.join(f'{k} {v:.1f} s' for k, v in graph.cpu.items())}; "
+              f"decisions: {files['decisions']}")
+        return 0
+    sim_code = graph.procs['highway_sim'].returncode
     if failed or sim_code != 0 or not files['summary'].exists():
         report_failure(graph, failed, sim_code, args.timeout)
         return 1
