@@ -32,6 +32,7 @@ setup(
             'highway-bag = highway_bringup.bag_tools:main',
             'bag_recorder = highway_bringup.record:node_main',
             'foxglove_view = highway_bringup.foxglove_view_node:main',
+            'graph_watch = highway_bringup.graph_watch_node:main',
         ],
     },
 )

@@ -86,3 +86,43 @@ def test_record_respawn_and_realtime(launch_file):
     assert not nodes['highway_sim'].get('respawn')     # its exit ends the launch
     policy = nodes['dqn_policy']['parameters'][2]
     assert policy == {'policy': 'overtake-grid', 'path_wait_s': 0.02}
+
+
+def test_a_subset_of_the_nodes_with_static_peers_waits_for_the_rest(launch_file):
+    actions = build(launch_file, nodes='sim,controller', static_peers='10.0.0.2, 10.0.0.3',
+                    discovery_range='localhost', wait_timeout='20', record='true')
+    nodes = nodes_of(actions)
+    assert set(nodes) == {'highway_sim', 'longitudinal_controller', 'graph_watch'}
+    env = {'ROS_STATIC_PEERS': '10.0.0.2;10.0.0.3', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    assert all(node['additional_env'] == env for node in nodes.values())
+    watch = nodes['graph_watch']['arguments']
+    assert watch == ['--expect', 'dqn_policy,trajectory_planner', '--timeout', '20.0']
+    assert nodes['highway_sim']['parameters'][2]['start_timeout_s'] > 20.0
+    # The watch's failure ends the launch; its success (the nodes came) does not.
+    handler = [a.args[0] for a in actions if type(a).__name__ == 'RegisterEventHandler'
+               and a.args[0].kwargs['target_action'] is not None
+               and a.args[0].kwargs['target_action'].kwargs.get('name') == 'graph_watch'][0]
+    on_exit = handler.kwargs['on_exit']
+    assert on_exit(types.SimpleNamespace(returncode=1), None)
+    assert on_exit(types.SimpleNamespace(returncode=0), None) == []
+    assert any(type(a).__name__ == 'ExecuteProcess' for a in actions)   # the sim is here
+
+
+def test_without_the_simulator_the_launch_ends_when_it_leaves(launch_file):
+    actions = build(launch_file, nodes='decision,planner', record='true')
+    nodes = nodes_of(actions)
+    assert set(nodes) == {'dqn_policy', 'trajectory_planner', 'graph_watch'}
+    assert nodes['dqn_policy']['additional_env'] == {}     # the environment's discovery
+    assert nodes['graph_watch']['arguments'][-2:] == ['--until-gone', 'highway_sim']
+    assert not any(type(a).__name__ == 'ExecuteProcess' for a in actions)   # no recorder here
+    handlers = [a.args[0] for a in actions if type(a).__name__ == 'RegisterEventHandler']
+    assert len(handlers) == 1
+    assert handlers[0].kwargs['on_exit'](types.SimpleNamespace(returncode=0), None)
+
+
+@pytest.mark.parametrize('given, field', [({'nodes': 'sim,gps'}, 'nodes'),
+                                          ({'discovery_range': 'lan'}, 'discovery_range'),
+                                          ({'static_peers': '10.0.0.2:7400'}, 'static_peers')])
+def test_bad_host_arguments_name_the_field(launch_file, given, field):
+    with pytest.raises(ValueError, match=field.replace('_', '[_-]')):
+        build(launch_file, **given)

@@ -107,7 +107,9 @@ def test_launch_file_starts_the_four_executables_with_the_params_file():
     nodes = [n for n in ast.walk(tree) if isinstance(n, ast.Call)
              and getattr(n.func, 'id', None) == 'Node']
     started = {(kw.value.value) for n in nodes for kw in n.keywords if kw.arg == 'executable'}
-    assert started == set(EXECUTABLES.values())
+    # graph_watch: the bringup's own, started where the launch runs part of the graph.
+    assert started == set(EXECUTABLES.values()) | {'graph_watch'}
     assert "'highway.yaml'" in source
     setup = (ROOT / 'bringup' / 'setup.py').read_text()
     assert "'launch/highway.launch.py'" in setup and "'config/highway.yaml'" in setup
+    assert "'graph_watch = highway_bringup.graph_watch_node:main'" in setup

@@ -7,6 +7,14 @@ the MCAP bag ``bag``, complete from tick 0: the simulator holds its first tick u
 recorder has a message of every topic), ``respawn`` (true: a node other than the simulator
 that dies is started again and rejoins the running episode). The simulator ends the run after
 the episodes; the launch then shuts the other nodes down.
+
+Across hosts (docs/deployment.md): ``nodes`` (comma separated: sim, decision, planner,
+controller, or all) starts a subset here; ``graph_watch`` then waits ``wait_timeout`` seconds
+for the others on the graph and ends the launch naming the missing ones, and where the
+simulator runs elsewhere it ends the launch once the simulator has left the graph.
+``discovery_range`` (subnet, localhost, off, system_default) and ``static_peers`` (addresses,
+``;`` separated) set ``ROS_AUTOMATIC_DISCOVERY_RANGE`` and ``ROS_STATIC_PEERS`` of every process
+(empty: the environment's); every host exports the same ``ROS_DOMAIN_ID``.
 """
 
 import os
@@ -19,46 +27,91 @@ from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch_ros.actions import Node
 
+from highway_bringup.hosts import (DISCOVERY_RANGES, NODE_NAMES, SPLIT_START_MARGIN_S,
+                                   parse_nodes, parse_static_peers)
+
 ARGUMENTS = {'scenario': 'oncoming', 'episodes': '3', 'seed': '2000000000', 'policy': '',
              'clock_mode': 'lockstep', 'record': 'false', 'bag': 'highway_bag',
-             'respawn': 'false'}
+             'respawn': 'false', 'nodes': 'all', 'wait_timeout': '60.0',
+             'discovery_range': '', 'static_peers': ''}
 """The launch arguments and their defaults (see the module docstring)."""
+
+
+def discovery_env(arg):
+    """The discovery variables the arguments set (empty: leave the environment's)."""
+    env = {}
+    if arg['discovery_range']:
+        if arg['discovery_range'].lower() not in DISCOVERY_RANGES:
+            raise ValueError(f"discovery_range must be one of {', '.join(DISCOVERY_RANGES)}, "
+                             f"got {arg['discovery_range']!r}")
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = arg['discovery_range'].upper()
+    if arg['static_peers']:
+        env['ROS_STATIC_PEERS'] = parse_static_peers(arg['static_peers'])
+    return env
+
+
+def watch_remote(local, wait_timeout_s, env):
+    """The watch of the nodes started elsewhere, and the handler that ends the launch."""
+    remote = [name for name in NODE_NAMES if name not in local]
+    sim_here = 'highway_sim' in local
+    watch = Node(package='highway_bringup', executable='graph_watch', name='graph_watch',
+                 output='screen', additional_env=env,
+                 arguments=['--expect', ','.join(remote), '--timeout', str(wait_timeout_s),
+                            *([] if sim_here else ['--until-gone', 'highway_sim'])])
+
+    def on_exit(event, context):
+        # Missing nodes end the launch; so does the simulator's leaving (the watch's success
+        # where the simulator runs elsewhere).
+        return [EmitEvent(event=Shutdown())] if event.returncode != 0 or not sim_here else []
+    return [watch, RegisterEventHandler(OnProcessExit(target_action=watch, on_exit=on_exit))]
 
 
 def graph(context):
     """The nodes with the arguments' values (plain values: no substitution reaches a node)."""
     arg = {name: context.launch_configurations[name] for name in ARGUMENTS}
-    record = arg['record'].lower() == 'true'
+    local = parse_nodes(arg['nodes'])
+    env = discovery_env(arg)
+    record = arg['record'].lower() == 'true' and 'highway_sim' in local   # the sim's handshake
     respawn = arg['respawn'].lower() == 'true'
     params = os.path.join(get_package_share_directory('highway_bringup'), 'config',
                           'highway.yaml')
     scenario = {'scenario.name': arg['scenario']}
     ready, ack = arg['bag'] + '.ready', arg['bag'] + '.ack'   # the recorder's handshake
-    sim = Node(package='sim_node', executable='highway_sim', name='highway_sim', output='screen',
-               parameters=[params, scenario, {
-                   'episodes': int(arg['episodes']), 'seed': int(arg['seed']),
-                   'clock_mode': arg['clock_mode'],
-                   **({'start_file': ready, 'start_ack_file': ack} if record else {})}])
+    sim_values = {'episodes': int(arg['episodes']), 'seed': int(arg['seed']),
+                  'clock_mode': arg['clock_mode'],
+                  **({'start_file': ready, 'start_ack_file': ack} if record else {})}
+    if len(local) < len(NODE_NAMES):
+        sim_values['start_timeout_s'] = float(arg['wait_timeout']) + SPLIT_START_MARGIN_S
     # In lockstep the previous tick's path is on its way when a tick comes (as highway-run
     # does): waiting for it keeps the decisions independent of the machine's load.
     policy = {'policy': arg['policy'],
               'path_wait_s': 1.0 if arg['clock_mode'] == 'lockstep' else 0.02}
-    common = {'output': 'screen', 'respawn': respawn, 'respawn_delay': 0.5}
-    actions = [
-        sim,
-        Node(package='decision_node', executable='dqn_policy', name='dqn_policy', **common,
-             parameters=[params, scenario, policy]),
-        Node(package='planner_node', executable='trajectory_planner', name='trajectory_planner',
-             **common, parameters=[params, scenario]),
-        Node(package='controller_node', executable='longitudinal_controller',
-             name='longitudinal_controller', **common, parameters=[params, scenario]),
-        RegisterEventHandler(OnProcessExit(target_action=sim,
-                                           on_exit=[EmitEvent(event=Shutdown())])),
-    ]
+    common = {'output': 'screen', 'respawn': respawn, 'respawn_delay': 0.5,
+              'additional_env': env}
+    nodes = {
+        'highway_sim': Node(package='sim_node', executable='highway_sim', name='highway_sim',
+                            output='screen', additional_env=env,
+                            parameters=[params, scenario, sim_values]),
+        'dqn_policy': Node(package='decision_node', executable='dqn_policy', name='dqn_policy',
+                           **common, parameters=[params, scenario, policy]),
+        'trajectory_planner': Node(package='planner_node', executable='trajectory_planner',
+                                   name='trajectory_planner', **common,
+                                   parameters=[params, scenario]),
+        'longitudinal_controller': Node(package='controller_node',
+                                        executable='longitudinal_controller',
+                                        name='longitudinal_controller', **common,
+                                        parameters=[params, scenario]),
+    }
+    actions = [nodes[name] for name in local]
+    if 'highway_sim' in local:
+        actions.append(RegisterEventHandler(OnProcessExit(
+            target_action=nodes['highway_sim'], on_exit=[EmitEvent(event=Shutdown())])))
+    if len(local) < len(NODE_NAMES):
+        actions += watch_remote(local, float(arg['wait_timeout']), env)
     if record:
         actions.append(ExecuteProcess(
             cmd=['highway-record', '-o', arg['bag'], '--ready-file', ready, '--ack-file', ack,
-                 '--skip-repeats'], output='screen'))
+                 '--skip-repeats'], output='screen', additional_env=env))
     return actions
 
 
