@@ -36,6 +36,7 @@ class GraphWatch:
                    signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node(name, context=self.context, enable_rosout=False,
                                       start_parameter_services=False)
+        self.name = name
         self.seen = set()
 
     def names(self):
@@ -84,9 +85,10 @@ def main(argv=None):
     try:
         missing = watch.wait_for(expected, args.timeout)
         if missing:
+            seen = ', '.join(sorted(watch.seen - {watch.name})) or 'none'
             print(f"graph_watch: node(s) {', '.join(sorted(missing))} not on the graph after "
-                  f'{args.timeout:.0f} s ({discovery_summary(os.environ)}); see '
-                  'docs/deployment.md', file=sys.stderr)
+                  f'{args.timeout:.0f} s ({discovery_summary(os.environ)}; nodes seen: {seen});'
+                  ' see docs/deployment.md', file=sys.stderr)
             return 1
         print(f"graph_watch: {', '.join(expected)} on the graph", flush=True)
         while args.until_gone and not watch.gone(args.until_gone):

@@ -101,13 +101,15 @@ def discovery_summary(env):
     return ', '.join(parts)
 
 
-def missing_message(missing, local, env, waited_s):
+def missing_message(missing, local, env, waited_s, seen=()):
     """The error when nodes expected elsewhere did not show up on the graph."""
     here = ','.join(k for k, v in ALIASES.items() if v in missing)
+    others = sorted(set(seen) - set(local) - set(missing))
     return (f"highway-run: node(s) {', '.join(sorted(missing))} not on the graph after "
             f'{waited_s:.0f} s ({discovery_summary(env)}); start them on the other host '
             f'(highway-run --nodes {here} with the same domain), and check the network and '
-            f'the discovery settings (docs/deployment.md). Started here: {", ".join(local)}')
+            f'the discovery settings (docs/deployment.md). Started here: {", ".join(local)}; '
+            f"other nodes seen: {', '.join(others) or 'none'}")
 
 
 def add_arguments(parser):

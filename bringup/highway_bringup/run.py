@@ -236,8 +236,8 @@ def supervise_split(graph, args, env, respawns, start_nodes):
         if graph.dead():
             return graph.dead()
         if missing:
-            raise hosts.GraphError(hosts.missing_message(missing, args.nodes, env,
-                                                         time.monotonic() - start))
+            raise hosts.GraphError(hosts.missing_message(
+                missing, args.nodes, env, time.monotonic() - start, watch.seen - {watch.name}))
         if 'highway_sim' in args.nodes:
             return supervise(graph, args.timeout, args.respawn, respawns)
         failed = supervise(graph, args.timeout, args.respawn, respawns,
