@@ -33,6 +33,7 @@ setup(
             'bag_recorder = highway_bringup.record:node_main',
             'foxglove_view = highway_bringup.foxglove_view_node:main',
             'graph_watch = highway_bringup.graph_watch_node:main',
+            'discovery_server = highway_bringup.discovery_server_node:main',
         ],
     },
 )

@@ -113,6 +113,10 @@ def test_without_the_simulator_the_launch_ends_when_it_leaves(launch_file):
     nodes = nodes_of(actions)
     assert set(nodes) == {'dqn_policy', 'trajectory_planner', 'graph_watch'}
     assert nodes['dqn_policy']['additional_env'] == {}     # the environment's discovery
+    served = nodes_of(build(launch_file, nodes='decision,planner',
+                            discovery_server='10.0.0.1:11811'))
+    assert served['dqn_policy']['additional_env'] == {'ROS_DISCOVERY_SERVER': '10.0.0.1:11811',
+                                                      'ROS_SUPER_CLIENT': 'TRUE'}
     assert nodes['graph_watch']['arguments'][-2:] == ['--until-gone', 'highway_sim']
     assert not any(type(a).__name__ == 'ExecuteProcess' for a in actions)   # no recorder here
     handlers = [a.args[0] for a in actions if type(a).__name__ == 'RegisterEventHandler']
@@ -122,7 +126,8 @@ def test_without_the_simulator_the_launch_ends_when_it_leaves(launch_file):
 
 @pytest.mark.parametrize('given, field', [({'nodes': 'sim,gps'}, 'nodes'),
                                           ({'discovery_range': 'lan'}, 'discovery_range'),
-                                          ({'static_peers': '10.0.0.2:7400'}, 'static_peers')])
+                                          ({'static_peers': '10.0.0.2:7400'}, 'static_peers'),
+                                          ({'discovery_server': '10.0.0.1'}, 'discovery_server')])
 def test_bad_host_arguments_name_the_field(launch_file, given, field):
     with pytest.raises(ValueError, match=field.replace('_', '[_-]')):
         build(launch_file, **given)

@@ -65,13 +65,30 @@ def parse_static_peers(text):
     return ';'.join(peers)
 
 
-def discovery_environment(env, split, discovery_range=None, static_peers=None):
+def parse_discovery_server(text):
+    """A ``--discovery-server`` value (``ADDR:PORT`` entries separated by ``;``), checked.
+
+    An empty entry keeps its place (the position of an entry is the server's id, as in
+    ``ROS_DISCOVERY_SERVER``). Raises ValueError naming a bad entry.
+    """
+    entries = [e.strip() for e in text.split(';')]
+    for entry in filter(None, entries):
+        host, _, port = entry.rpartition(':')
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ValueError(f'--discovery-server: {entry!r} is not ADDRESS:PORT')
+    if not any(entries):
+        raise ValueError('--discovery-server: no server given')
+    return ';'.join(entries)
+
+
+def discovery_environment(env, split, discovery_range=None, static_peers=None,
+                          discovery_server=None):
     """Set the discovery variables of the graph's environment ``env`` in place; return it.
 
-    ``discovery_range`` and ``static_peers`` (given on the command line) win over the
-    environment. Without them, a graph all on this host keeps discovery on localhost (the
-    environment's range, else LOCALHOST), and a ``split`` graph uses the environment's range,
-    else SUBNET (ROS's default: the other host must be reachable).
+    ``discovery_range``, ``static_peers`` and ``discovery_server`` (given on the command line)
+    win over the environment. Without a range, a graph all on this host keeps discovery on
+    localhost (the environment's range, else LOCALHOST), and a ``split`` graph uses the
+    environment's range, else SUBNET (ROS's default: the other host must be reachable).
     """
     if discovery_range is not None:
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery_range.upper()
@@ -79,6 +96,12 @@ def discovery_environment(env, split, discovery_range=None, static_peers=None):
         env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET' if split else 'LOCALHOST')
     if static_peers is not None:
         env['ROS_STATIC_PEERS'] = static_peers
+    if discovery_server is not None:
+        env['ROS_DISCOVERY_SERVER'] = discovery_server
+    if env.get('ROS_DISCOVERY_SERVER'):
+        # A plain client learns only the endpoints of the topics it uses itself; the simulator
+        # checks the decision -> planner link on the graph before its first tick.
+        env.setdefault('ROS_SUPER_CLIENT', 'TRUE')
     return env
 
 
@@ -127,6 +150,11 @@ def add_arguments(parser):
     parser.add_argument('--static-peers', default=None, metavar='ADDR[;ADDR...]',
                         help='ROS_STATIC_PEERS of the nodes: addresses of the other hosts, '
                              "contacted by unicast (default: the environment's)")
+    parser.add_argument('--discovery-server', default=None, metavar='ADDR:PORT[;...]',
+                        help='ROS_DISCOVERY_SERVER of the nodes: discover through a Fast DDS '
+                             'discovery server (python -m highway_bringup.'
+                             "discovery_server_node) instead of multicast (default: the "
+                             "environment's)")
 
 
 def check_arguments(args, parser):
@@ -135,6 +163,8 @@ def check_arguments(args, parser):
         args.nodes = parse_nodes(args.nodes)
         if args.static_peers is not None:
             args.static_peers = parse_static_peers(args.static_peers)
+        if args.discovery_server is not None:
+            args.discovery_server = parse_discovery_server(args.discovery_server)
     except ValueError as error:
         parser.error(str(error))
     args.remote = [n for n in NODE_NAMES if n not in args.nodes]

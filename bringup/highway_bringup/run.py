@@ -36,18 +36,19 @@ LOCKSTEP_PATH_WAIT_S = 1.0
 """How long the decision node waits for the previous tick's path in lockstep [s, wall]."""
 
 
-def graph_environment(domain_id=None, split=False, discovery_range=None, static_peers=None):
+def graph_environment(domain_id=None, split=False, **discovery):
     """The environment of the graph's processes: own domain, discovery on localhost only.
 
     A ``split`` graph (part of it on other hosts) discovers beyond this host instead; the
-    discovery range and static peers given win over the environment (``hosts``).
+    ``discovery`` settings given (range, static peers, server) win over the environment
+    (``hosts.discovery_environment``).
     """
     env = dict(os.environ)
     if domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(domain_id)
     elif 'ROS_DOMAIN_ID' not in env:
         env['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 100)
-    hosts.discovery_environment(env, split, discovery_range, static_peers)
+    hosts.discovery_environment(env, split, **discovery)
     env.setdefault('PYTHONUNBUFFERED', '1')
     # The nodes multiply tiny matrices; a BLAS thread pool only spins (measured: the decision
     # node used 48 % of a core with OpenBLAS's default threads in a lockstep run).
@@ -283,8 +284,10 @@ def main(argv=None):
         print(f'highway-run: params file {params} not found', file=sys.stderr)
         return 2
     files = run_files(args.out)
-    env = graph_environment(args.domain_id, bool(args.remote), args.discovery_range,
-                            args.static_peers)
+    env = graph_environment(args.domain_id, bool(args.remote),
+                            discovery_range=args.discovery_range,
+                            static_peers=args.static_peers,
+                            discovery_server=args.discovery_server)
     graph = Graph(args.out, env)
     sim_here = 'highway_sim' in args.nodes
     record = args.record and sim_here and recorder_available()   # its handshake is the sim's

@@ -12,9 +12,11 @@ Across hosts (docs/deployment.md): ``nodes`` (comma separated: sim, decision, pl
 controller, or all) starts a subset here; ``graph_watch`` then waits ``wait_timeout`` seconds
 for the others on the graph and ends the launch naming the missing ones, and where the
 simulator runs elsewhere it ends the launch once the simulator has left the graph.
-``discovery_range`` (subnet, localhost, off, system_default) and ``static_peers`` (addresses,
-``;`` separated) set ``ROS_AUTOMATIC_DISCOVERY_RANGE`` and ``ROS_STATIC_PEERS`` of every process
-(empty: the environment's); every host exports the same ``ROS_DOMAIN_ID``.
+``discovery_range`` (subnet, localhost, off, system_default), ``static_peers`` (addresses,
+``;`` separated) and ``discovery_server`` (``ADDRESS:PORT``) set
+``ROS_AUTOMATIC_DISCOVERY_RANGE``, ``ROS_STATIC_PEERS`` and ``ROS_DISCOVERY_SERVER`` (with
+``ROS_SUPER_CLIENT``) of every process (empty: the environment's); every host exports the same
+``ROS_DOMAIN_ID``.
 """
 
 import os
@@ -28,12 +30,12 @@ from launch.events import Shutdown
 from launch_ros.actions import Node
 
 from highway_bringup.hosts import (DISCOVERY_RANGES, NODE_NAMES, SPLIT_START_MARGIN_S,
-                                   parse_nodes, parse_static_peers)
+                                   parse_discovery_server, parse_nodes, parse_static_peers)
 
 ARGUMENTS = {'scenario': 'oncoming', 'episodes': '3', 'seed': '2000000000', 'policy': '',
              'clock_mode': 'lockstep', 'record': 'false', 'bag': 'highway_bag',
              'respawn': 'false', 'nodes': 'all', 'wait_timeout': '60.0',
-             'discovery_range': '', 'static_peers': ''}
+             'discovery_range': '', 'static_peers': '', 'discovery_server': ''}
 """The launch arguments and their defaults (see the module docstring)."""
 
 
@@ -47,6 +49,10 @@ def discovery_env(arg):
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = arg['discovery_range'].upper()
     if arg['static_peers']:
         env['ROS_STATIC_PEERS'] = parse_static_peers(arg['static_peers'])
+    if arg['discovery_server']:
+        # Super client: the simulator checks the decision -> planner link on the graph.
+        env['ROS_DISCOVERY_SERVER'] = parse_discovery_server(arg['discovery_server'])
+        env['ROS_SUPER_CLIENT'] = 'TRUE'
     return env
 
 

@@ -18,6 +18,7 @@ from highway_gym.envs import HighwayEnv
 
 SEED = 2_000_000_003        # 144 ticks, ending in a collision of the agent below
 AGENT = str(pathlib.Path(__file__).parents[1] / 'data' / 'oncoming-full-onestep.safetensors')
+SERVER_PORT = 11811
 
 
 def in_process(seed):
@@ -56,28 +57,47 @@ def two_hosts():
         yield pair
 
 
+def discovery_flags(discovery, pair, host):
+    """The runner's discovery options of ``host``: multicast off (range localhost), and the
+    other host as a static peer, or the discovery server on host 0."""
+    flags = ['--discovery-range', 'localhost']
+    if discovery == 'static_peers':
+        return flags + ['--static-peers', pair.addresses[1 - host]]
+    return flags + ['--discovery-server', f'{pair.addresses[0]}:{SERVER_PORT}']
+
+
 @pytest.mark.slow
+@pytest.mark.parametrize('discovery', ['static_peers', 'discovery_server'])
 def test_graph_split_over_two_hosts_reproduces_the_in_process_episode(two_hosts, tmp_path,
-                                                                      domain_id):
+                                                                      domain_id, discovery):
     # UDP only: no shared-memory shortcut between the namespaces, every sample crosses the
-    # link. Discovery: no multicast (range localhost), the other host as a static peer.
+    # link. Without multicast the hosts find each other only as configured.
     env = {**os.environ, 'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
-    a, b = two_hosts.addresses
     before = two_hosts.link_bytes(0) + two_hosts.link_bytes(1)
+    started = []
+    if discovery == 'discovery_server':
+        started.append(subprocess.Popen(two_hosts.command(0, [
+            sys.executable, '-m', 'highway_bringup.discovery_server_node', '--address',
+            two_hosts.addresses[0], '--port', str(SERVER_PORT)]), env=env,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
     policy_host = subprocess.Popen(
         two_hosts.command(1, runner(tmp_path / 'b', domain_id, 'decision,planner',
-                                    '--discovery-range', 'localhost', '--static-peers', a)),
+                                    *discovery_flags(discovery, two_hosts, 1))),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    started.append(policy_host)
     try:
         sim_host = subprocess.run(
             two_hosts.command(0, runner(tmp_path / 'a', domain_id, 'sim,controller',
-                                        '--discovery-range', 'localhost', '--static-peers', b)),
+                                        *discovery_flags(discovery, two_hosts, 0))),
             capture_output=True, text=True, env=env, timeout=240)
         policy_out, policy_err = policy_host.communicate(timeout=60)
+        # The server served the whole run.
+        assert all(proc.poll() is None for proc in started[:-1])
     finally:
-        if policy_host.poll() is None:
-            policy_host.send_signal(signal.SIGINT)       # it stops its nodes, then exits
-            policy_host.communicate(timeout=30)
+        for proc in started:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)       # a runner stops its nodes, then exits
+                proc.communicate(timeout=30)
     assert sim_host.returncode == 0, sim_host.stderr
     assert policy_host.returncode == 0, policy_err
     assert 'elsewhere: dqn_policy, trajectory_planner' in sim_host.stderr
@@ -96,7 +116,8 @@ def test_graph_split_over_two_hosts_reproduces_the_in_process_episode(two_hosts,
     crossed = two_hosts.link_bytes(0) + two_hosts.link_bytes(1) - before
     assert crossed > 100_000
     lat = summary['tick_latency_ms']
-    print(f"\nsplit graph over a veth link: {result['steps']} ticks, tick latency p50 "
+    print(f"\nsplit graph over a veth link ({discovery}): {result['steps']} ticks, tick "
+          f"latency p50 "
           f"{lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms, {crossed / 1e6:.2f} MB over the link")
 
 

@@ -1,0 +1,53 @@
+"""``highway-run --nodes`` and the discovery settings, without starting anything."""
+
+import pytest
+
+from highway_bringup import hosts
+from highway_bringup.run import graph_environment, parse_args
+
+
+def test_nodes_by_short_or_node_name_in_starting_order():
+    assert hosts.parse_nodes('controller, sim') == ['highway_sim', 'longitudinal_controller']
+    assert hosts.parse_nodes('dqn_policy,planner') == ['dqn_policy', 'trajectory_planner']
+    assert hosts.parse_nodes('all') == list(hosts.NODE_NAMES)
+    with pytest.raises(ValueError, match="--nodes: unknown node 'lidar'"):
+        hosts.parse_nodes('sim,lidar')
+    with pytest.raises(ValueError, match='no node'):
+        hosts.parse_nodes(' , ')
+
+
+def test_peers_and_servers_are_checked():
+    assert hosts.parse_static_peers('10.0.0.2, host-b;') == '10.0.0.2;host-b'
+    with pytest.raises(ValueError, match='--static-peers'):
+        hosts.parse_static_peers('10.0.0.2:7410')
+    assert hosts.parse_discovery_server(';10.0.0.1:11811') == ';10.0.0.1:11811'
+    for bad in ('10.0.0.1', '10.0.0.1:0', 'a:b', ';'):
+        with pytest.raises(ValueError, match='--discovery-server'):
+            hosts.parse_discovery_server(bad)
+
+
+def test_split_graph_discovers_beyond_this_host(monkeypatch):
+    monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE', raising=False)
+    monkeypatch.delenv('ROS_DISCOVERY_SERVER', raising=False)
+    assert graph_environment(5)['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    split = graph_environment(5, split=True)
+    assert split['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET' and 'ROS_STATIC_PEERS' not in split
+    given = graph_environment(5, split=True, discovery_range='localhost',
+                              static_peers='10.0.0.2', discovery_server='10.0.0.1:11811')
+    assert given['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert given['ROS_STATIC_PEERS'] == '10.0.0.2'
+    assert given['ROS_DISCOVERY_SERVER'] == '10.0.0.1:11811'
+    assert given['ROS_SUPER_CLIENT'] == 'TRUE'
+
+
+def test_a_subset_needs_a_shared_domain(monkeypatch, capsys):
+    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    with pytest.raises(SystemExit):
+        parse_args(['--nodes', 'sim,controller'])
+    assert 'give every host the same --domain-id' in capsys.readouterr().err
+    args = parse_args(['--nodes', 'decision,planner', '--domain-id', '7'])
+    assert args.remote == ['highway_sim', 'longitudinal_controller']
+    assert parse_args([]).remote == []
+    for flag, value in (('--wait-timeout', '0'), ('--discovery-range', 'lan')):
+        with pytest.raises(SystemExit):
+            parse_args([flag, value])
