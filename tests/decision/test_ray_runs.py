@@ -23,8 +23,11 @@ except ImportError:                     # Ray is optional: the cluster test skip
     tune = None
 
 SMALL = ['--eval-every', '1024', '--eval-episodes', '2', '--checkpoint-every', '1024',
-         '--learning-starts', '512', '--buffer-size', '5000']
-"""A run of a few seconds: evaluations and checkpoints every 1,024 env steps."""
+         '--learning-starts', '512', '--buffer-size', '5000', '--learner', 'torch',
+         '--num-envs', '16', '--batch-size', '32', '--train-every', '16']
+"""A run of a few seconds: evaluations and checkpoints every 1,024 env steps. The torch
+learner on 16 environments: on the compiled one a run this short can end before Tune has
+handled its first checkpoint, and there would be nothing left to kill."""
 STEPS = 4096
 
 
