@@ -15,8 +15,17 @@ import pathlib
 import yaml
 
 from highway_gym import ENV_IDS
+from highway_gym.reward import R3_FORMS
+from planner_node.quintic import END_CONDITIONS
+from sim_node.idm import TRAFFIC_MODELS
 
 from .task_presets import TASK_PRESETS, task_preset
+
+
+def _check_choice(name, value, choices):
+    """Reject a value of a string field that is not one of ``choices``, naming the field."""
+    if value not in choices:
+        raise ValueError(f'TrainConfig.{name} must be one of {choices}, got {value!r}')
 
 
 def _f(default, help_text):
@@ -74,6 +83,15 @@ class TrainConfig:
     progress: bool = _f(True, 'show a progress bar')
     shield: bool = _f(False, 'safety shield (not in the paper): mask unsafe actions in the '
                              'epsilon-greedy choice, the double-DQN target and the evaluations')
+    end_condition: str = _f('free_curvature', "planner's path end: 'free_curvature' (the "
+                                              "project's) or 'zero_curvature' (the paper's "
+                                              'six boundary conditions)')
+    traffic_model: str = _f('idm', "other cars' longitudinal model: 'idm' or 'eq10' (the "
+                                   "paper's sec. III.A)")
+    r3_form: str = _f('shortfall', "reward term r3: 'shortfall' (the others' squared speed "
+                                   "shortfall), 'speed' (eq. 13 as printed, +0.1 mean v^2: "
+                                   "the others' speed rewarded) or 'speed_negative' (the "
+                                   'printed minus sign)')
 
     def __post_init__(self):
         if not self.env_id and self.scenario not in ENV_IDS:
@@ -109,6 +127,9 @@ class TrainConfig:
         if self.learner == 'numba' and (self.device != 'cpu' or self.observation == 'grid'):
             raise ValueError("TrainConfig.learner 'numba' runs on the CPU with vector "
                              "observations; use --learner torch for --device cuda or the grid")
+        _check_choice('end_condition', self.end_condition, END_CONDITIONS)
+        _check_choice('traffic_model', self.traffic_model, TRAFFIC_MODELS)
+        _check_choice('r3_form', self.r3_form, R3_FORMS)
         if self.shield and self.env_id:
             raise ValueError('TrainConfig.shield needs a highway scenario, not env_id')
         if not self.out_dir:
@@ -141,6 +162,8 @@ PRESETS = {
     'oncoming': {**_FAST, 'n_step': 10, 'learning_rate_end': 1e-5, 'collision_penalty': 20_000.0,
                  'reward_scale': 0.0005, 'oncoming_last': True, 'eval_episodes': 200},
     **TASK_PRESETS,
+    'paper_strict': {'end_condition': 'zero_curvature', 'traffic_model': 'eq10',
+                     'r3_form': 'speed'},
 }
 """Named sets of TrainConfig overrides. ``paper`` is Table II. ``fast`` syncs the target network
 every 2,000 instead of 20,000 env steps: with 16 environments and one update per 16 env steps,
@@ -159,7 +182,11 @@ swinging between never overtaking and crashing), a training collision penalty of
 observations with the oncoming cars after the same-direction ones, and 200 evaluation episodes
 (100 cannot tell 1 % collisions from none). docs/paper_conformance.md has the measurements.
 The presets named by a Gymnasium env id (``CartPole-v1``...) are :data:`TASK_PRESETS`, which
-``--env-id`` picks by itself."""
+``--env-id`` picks by itself.
+
+``paper_strict`` is the paper as printed: Table II exactly, and every option that departs from
+its text switched to the text: the zero-curvature path end, the other cars on eq. 10, and
+r3 = +0.1 mean(v^2) (``highway-reproduce run --target paper``)."""
 
 
 RESUME_MAY_CHANGE = ('total_steps', 'progress', 'torch_threads')

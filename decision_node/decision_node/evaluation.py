@@ -14,6 +14,9 @@ import numpy as np
 from highway_common.world import EpisodeStatus
 from highway_gym.envs import HighwayVecEnv
 from highway_gym.observations import ObservationParams
+from highway_gym.reward import RewardParams
+from planner_node.quintic import PlannerParams
+from sim_node.idm import IDMParams
 
 TRAIN_SEED_BASE = 0
 """Training environment i of a run with seed s starts from seed s * 10_000 + i."""
@@ -121,15 +124,41 @@ def observation_params_of(policy, kind):
     return ObservationParams(kind=kind, oncoming_last=bool(config.get('oncoming_last', False)))
 
 
+def env_options(config):
+    """The planner, traffic and reward parameters a training config (a dict) names.
+
+    Returns ``planner_params``, ``idm_params`` and ``reward_params`` as keyword arguments of
+    the environments: the path end condition, the other cars' model and the form of r3 the
+    policy was trained with. A config without the fields (an older checkpoint) or ``None``
+    gives today's defaults. The reward keeps the default collision penalty (the evaluations
+    report the default reward, with the run's r3).
+    """
+    config = config or {}
+    return {'planner_params': PlannerParams(
+                end_condition=config.get('end_condition', PlannerParams.end_condition)),
+            'idm_params': IDMParams(model=config.get('traffic_model', IDMParams.model)),
+            'reward_params': RewardParams(
+                r3_form=config.get('r3_form', RewardParams.r3_form))}
+
+
+def policy_config(policy):
+    """The training config dict a policy's file carries (empty when it has none)."""
+    return (getattr(policy, 'metadata', None) or {}).get('config') or {}
+
+
 def evaluate_policy(policy, scenario, observation, n_episodes=100, seed_base=EVAL_SEED_BASE,
                     scenario_overrides=None, shield_params=None, **env_kwargs):
     """Greedy episodes of ``policy`` (a :class:`~decision_node.agent.Policy`) on fixed seeds.
 
     With ``shield_params`` the greedy choice is restricted to the shield's safe actions;
     ``env_kwargs`` go to the environments (e.g. ``scenario_params``, ``planner_params``);
-    ``observation_params`` defaults to the policy's own (:func:`observation_params_of`).
+    ``observation_params`` defaults to the policy's own (:func:`observation_params_of`), and
+    the planner, traffic and reward parameters to those it was trained with
+    (:func:`env_options`).
     """
     env_kwargs.setdefault('observation_params', observation_params_of(policy, observation))
+    for key, value in env_options(policy_config(policy)).items():
+        env_kwargs.setdefault(key, value)
     seeds = [seed_base + k for k in range(n_episodes)]
     if shield_params is None:
         act = policy.act

@@ -28,6 +28,15 @@ SEEDS = (0, 1, 2)
 SCENARIO_PRESET = {'overtake': 'fast', 'oncoming': 'oncoming'}
 """The ``highway-train --preset`` of each scenario's runs (``PRESETS`` in ``config.py``)."""
 
+TARGETS = {
+    'project': {'root': 'runs/reproduce', 'presets': SCENARIO_PRESET},
+    'paper': {'root': 'runs/reproduce-paper',
+              'presets': {'overtake': 'paper_strict', 'oncoming': 'paper_strict'}},
+}
+"""What ``--target`` trains: ``project`` the project's presets (the shipped policies),
+``paper`` the paper as printed (``paper_strict``: Table II and the paper's text) in a root of
+its own, reported as a column beside the others and never shipped."""
+
 
 PAPER_TABLE_III = {  # overtake: completion %, avg reward, avg velocity m/s; best (mean)
     'full': ('100 (73.66)', '-857 (-4639)', '31.97 (29.97)'),
@@ -52,9 +61,13 @@ def run_dir(root, scenario, observation, seed):
     return pathlib.Path(root) / f'{scenario}-{observation}-s{seed}'
 
 
-def train_argv(root, scenario, observation, seed, total_steps):
-    """The ``highway-train`` flags of one run (both engines train exactly this)."""
-    return ['--preset', SCENARIO_PRESET[scenario], '--scenario', scenario, '--observation',
+def train_argv(root, scenario, observation, seed, total_steps, preset=None):
+    """The ``highway-train`` flags of one run (both engines train exactly this).
+
+    ``preset`` defaults to the scenario's :data:`SCENARIO_PRESET`.
+    """
+    return ['--preset', preset or SCENARIO_PRESET[scenario], '--scenario', scenario,
+            '--observation',
             observation, '--seed', str(seed), '--total-steps', str(total_steps), '--out-dir',
             str(run_dir(root, scenario, observation, seed)), '--no-progress']
 
@@ -65,14 +78,14 @@ def finished(out, total_steps):
     return done.exists() and json.loads(done.read_text())['total_steps'] >= total_steps
 
 
-def _train_one(root, scenario, observation, seed, total_steps):
+def _train_one(root, scenario, observation, seed, total_steps, preset=None):
     out = run_dir(root, scenario, observation, seed)
     if finished(out, total_steps):
         return str(out), 0.0, 'skipped (finished)'
     # --resume: an interrupted run continues from its checkpoint, and a shorter finished one
     # is trained on to total_steps (a run of another configuration is refused, not replaced).
     cmd = [sys.executable, '-m', 'decision_node.train',
-           *train_argv(root, scenario, observation, seed, total_steps), '--resume']
+           *train_argv(root, scenario, observation, seed, total_steps, preset), '--resume']
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     # One BLAS/OpenMP thread per run: the runs share the cores, and numpy's threaded matmuls
@@ -97,8 +110,9 @@ def cmd_run(args):
     print(f'highway-reproduce: {len(jobs)} runs ({sum(steps[s, o] for s, o, _ in jobs):,} env '
           f'steps in all), {args.workers} at a time, into {args.root}')
     failed = 0
+    presets = TARGETS[args.target]['presets']
     with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futures = [pool.submit(_train_one, args.root, s, o, seed, steps[s, o])
+        futures = [pool.submit(_train_one, args.root, s, o, seed, steps[s, o], presets[s])
                    for s, o, seed in jobs]
         for k, fut in enumerate(concurrent.futures.as_completed(futures), 1):
             out, wall, status = fut.result()
@@ -112,7 +126,8 @@ def _run_on_ray(args, jobs, steps):
     from .ray_runs import EngineError, run_trials, trial_outcomes
 
     todo = [(run_dir(args.root, s, o, seed).name,
-             train_argv(args.root, s, o, seed, steps[s, o])) for s, o, seed in jobs
+             train_argv(args.root, s, o, seed, steps[s, o], TARGETS[args.target]['presets'][s]))
+            for s, o, seed in jobs
             if not finished(run_dir(args.root, s, o, seed), steps[s, o])]
     print(f'highway-reproduce: {len(jobs)} runs, {len(jobs) - len(todo)} finished, '
           f'{len(todo)} as Ray Tune trials ({args.address or "local Ray"}), into {args.root}')
@@ -151,8 +166,12 @@ def main(argv=None):
     sub = parser.add_subparsers(dest='command', required=True)
     for name in ('run', 'report'):
         p = sub.add_parser(name)
-        p.add_argument('--root', type=pathlib.Path, default=pathlib.Path('runs/reproduce'),
-                       help='folder of the training runs')
+        p.add_argument('--target', choices=sorted(TARGETS), default='project',
+                       help="what to reproduce: 'project' (the project's presets) or "
+                            "'paper' (the paper as printed, preset paper_strict)")
+        p.add_argument('--root', type=pathlib.Path, default=None,
+                       help='folder of the training runs (default: runs/reproduce, '
+                            'runs/reproduce-paper for --target paper)')
         p.add_argument('--scenarios', nargs='+', choices=SCENARIOS, default=list(SCENARIOS))
         p.add_argument('--observations', nargs='+', choices=OBSERVATIONS,
                        default=list(OBSERVATIONS))
@@ -170,6 +189,8 @@ def main(argv=None):
     report.add_argument('--ship', action=argparse.BooleanOptionalAction, default=True,
                         help='copy the best policies into decision_node/policies/')
     args = parser.parse_args(argv)
+    if args.root is None:
+        args.root = pathlib.Path(TARGETS[args.target]['root'])
     if args.command == 'run':
         args.workers_given, args.workers = args.workers is not None, args.workers or 2
         return cmd_run(args)

@@ -24,6 +24,7 @@ The agent also trains on any Gymnasium environment with a Box observation and a 
 action space (``--env-id CartPole-v1``).
 """
 
+from dataclasses import replace
 import json
 import pathlib
 import sys
@@ -35,13 +36,13 @@ import yaml
 
 from highway_gym import ENV_IDS
 from highway_gym.observations import ObservationParams
-from highway_gym.reward import RewardParams
 from highway_gym.shield import ShieldParams
 
 from .agent import NetworkSpec, epsilon_greedy, save_checkpoint
 from .buffers import NStepAccumulator, ReplayBuffer, store
 from .config import PRESETS, TrainConfig, config_from_args, train_args
-from .evaluation import EVAL_SEED_BASE, evaluate_env, evaluate_policy, train_seeds
+from .evaluation import (EVAL_SEED_BASE, env_options, evaluate_env, evaluate_policy,
+                         train_seeds)
 from .logger import TrainLogger
 from .run_state import (RunDirError, RunProgress, StopRequest, load_run, prepare_run_dir,
                         save_run)
@@ -142,8 +143,7 @@ def make_envs(config):
                             vectorization_mode='vector_entry_point',
                             observation=config.observation,
                             shield_params=ShieldParams() if config.shield else None,
-                            reward_params=RewardParams(
-                                collision_penalty=config.collision_penalty),
+                            **_env_options(config, train=True),
                             observation_params=ObservationParams(
                                 oncoming_last=config.oncoming_last))
     if not isinstance(envs.single_observation_space, gym.spaces.Box):
@@ -153,6 +153,15 @@ def make_envs(config):
         raise ValueError(f'{config.env_id}: the action space must be Discrete, got '
                          f'{envs.single_action_space}')
     return envs
+
+
+def _env_options(config, train=False):
+    """The run's planner, traffic and reward parameters (training: its collision penalty)."""
+    options = env_options(config.as_dict())
+    if train:
+        options['reward_params'] = replace(options['reward_params'],
+                                           collision_penalty=config.collision_penalty)
+    return options
 
 
 def _resume(path, obs, learner, buffer, envs, rng, nstep, resuming):
@@ -224,7 +233,8 @@ def _evaluate(policy, config):
                                 config.eval_episodes,
                                 shield_params=ShieldParams() if config.shield else None,
                                 observation_params=ObservationParams(
-                                    oncoming_last=config.oncoming_last))
+                                    oncoming_last=config.oncoming_last),
+                                **_env_options(config))
     return result.as_dict()
 
 

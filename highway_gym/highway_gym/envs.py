@@ -38,6 +38,7 @@ from highway_common.scenarios import get_scenario
 from highway_common.world import (EGO_LENGTH, EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X,
                                   VEH_Y, EpisodeStatus)
 from planner_node.quintic import PlannerParams, solve_quintic
+from sim_node.idm import IDMParams
 from sim_node.render import render_frame
 from sim_node.simulator import HighwaySim, step_env
 
@@ -123,7 +124,8 @@ class HighwayCore:
     def __init__(self, num_envs=1, scenario='overtake', observation='full',
                  scenario_params=None, planner_params=PlannerParams(),
                  controller_params=ControllerParams(), observation_params=None,
-                 reward_params=RewardParams(), d_max=5, shield_params=None):
+                 reward_params=RewardParams(), d_max=5, shield_params=None,
+                 idm_params=IDMParams()):
         self.scenario = scenario_params if scenario_params is not None else get_scenario(scenario)
         # ``observation`` names the kind; ``observation_params`` may tune the other fields.
         self.obs_params = replace(observation_params or ObservationParams(), kind=observation)
@@ -131,7 +133,7 @@ class HighwayCore:
         self.controller_params = controller_params
         self.reward_params = reward_params
         self.codec = ActionCodec(self.scenario.n_lanes, d_max)
-        self.sim = HighwaySim(self.scenario, num_envs)
+        self.sim = HighwaySim(self.scenario, num_envs, idm_params)
         self.num_envs = num_envs
         self.obs_shape = self.obs_params.shape(self.scenario.n_vehicles, self.scenario.n_lanes)
         self.ep_return = np.zeros(num_envs)

@@ -11,7 +11,12 @@ Eq. 11 prints ``+ 0.12 * a_y**2`` while the text calls the term a penalty on lat
 acceleration; eq. 13 prints ``-0.1 * mean(v_non**2)`` while the text says a high speed of the
 other cars is rewarded. A reward for the others' raw speed hardly depends on the ego, so r3
 penalises the speed the ego takes away from them: the squared shortfall from their desired
-speed, over the same-direction cars (docs/paper_conformance.md). ``d_lat`` is the distance of
+speed, over the same-direction cars (docs/paper_conformance.md): a substitution, not a sign
+fix. ``RewardParams.r3_form`` switches to the printed formula: 'speed' is
+``r3 = +0.1 * mean(v_i**2)`` over every other car (oncoming ones included, as the printed
+v_non), the printed magnitude with the sign the text describes (a high speed of the others
+is rewarded); 'speed_negative' is the print taken literally, ``-0.1 * mean(v_i**2)``.
+``d_lat`` is the distance of
 the ego to the nearest lane centre [m]: r2 is +5 on a centre and negative half-way (-1.73 at
 1.75 m).
 """
@@ -20,8 +25,12 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from highway_common.jit import float_fields, kernel
+from highway_common.jit import kernel
 from highway_common.world import EGO_AX, EGO_AY, EGO_VX, EGO_Y, VEH_VDES, VEH_VX
+
+
+R3_FORMS = ('shortfall', 'speed', 'speed_negative')
+"""Values of ``RewardParams.r3_form``."""
 
 
 @dataclass(frozen=True)
@@ -57,23 +66,44 @@ class RewardParams:
     discounted value of any continuation (stuck at 60 km/h: about -2,800 at gamma 0.99), or a
     crash is the better way to end an episode that is going badly."""
 
+    r3_form: str = 'shortfall'
+    """Form of r3: 'shortfall' (-w mean((v_des_i - v_i)^2) over the same-direction cars,
+    the default), 'speed' (+w mean(v_i^2) over all other cars: eq. 13 with the sign the
+    text gives, the others' speed rewarded) or 'speed_negative' (-w mean(v_i^2), eq. 13's
+    sign as printed); w is others_weight."""
+
     def __post_init__(self):
+        if self.r3_form not in R3_FORMS:
+            raise ValueError(f'RewardParams.r3_form must be one of {R3_FORMS}, '
+                             f'got {self.r3_form!r}')
         for f in fields(self):
             value = getattr(self, f.name)
-            if not np.isfinite(value):
+            if f.name != 'r3_form' and not np.isfinite(value):
                 raise ValueError(f'RewardParams.{f.name} must be finite, got {value!r}')
 
-
-
     def kernel_args(self):
-        """The fields as a float tuple, in declaration order, for the compiled functions."""
-        return float_fields(self)
+        """The weights as a float tuple, then the index of ``r3_form`` in :data:`R3_FORMS`."""
+        weights = tuple(float(getattr(self, f.name)) for f in fields(self)
+                        if f.name != 'r3_form')
+        return weights + (R3_FORMS.index(self.r3_form),)
 
 
 @kernel
 def lane_distance_m(y_m, lane_width_m):
     """Distance [m] of the lateral position ``y_m`` to the nearest lane centre."""
     return abs(y_m - lane_width_m * np.floor(y_m / lane_width_m) - 0.5 * lane_width_m)
+
+
+@kernel
+def others_speed_term(b, veh, present, weight):
+    """Eq. 13 as printed, ``weight * mean(v_i^2)`` over the present other cars of env ``b``."""
+    total = 0.0
+    count = 0
+    for j in range(veh.shape[1]):
+        if present[b, j]:
+            total += veh[b, j, VEH_VX] ** 2
+            count += 1
+    return weight * total / max(count, 1)
 
 
 @kernel
@@ -84,18 +114,22 @@ def reward_env(b, ego, veh, present, v_max_mps, lane_width_m, completed, crashed
     ``weights`` is ``RewardParams.kernel_args()``; ``completed`` and ``crashed`` refer to the
     step just taken.
     """
-    w_lat, w_speed, w_long, lane_q, lane_l, lane_c, w_others, bonus_c, penalty_c = weights
+    w_lat, w_speed, w_long, lane_q, lane_l, lane_c, w_others, bonus_c, penalty_c, r3_form = (
+        weights)
     r1 = (-w_lat * ego[b, EGO_AY] ** 2 - w_speed * (v_max_mps - ego[b, EGO_VX])
           - w_long * ego[b, EGO_AX] ** 2)
     d_lat = lane_distance_m(ego[b, EGO_Y], lane_width_m)
     r2 = lane_q * d_lat * d_lat - lane_l * d_lat + lane_c
-    shortfall = 0.0
-    count = 0
-    for j in range(veh.shape[1]):
-        if present[b, j] and veh[b, j, VEH_VX] >= 0.0:
-            shortfall += (veh[b, j, VEH_VDES] - veh[b, j, VEH_VX]) ** 2
-            count += 1
-    r3 = -w_others * shortfall / max(count, 1)
+    if r3_form == 0:
+        shortfall = 0.0
+        count = 0
+        for j in range(veh.shape[1]):
+            if present[b, j] and veh[b, j, VEH_VX] >= 0.0:
+                shortfall += (veh[b, j, VEH_VDES] - veh[b, j, VEH_VX]) ** 2
+                count += 1
+        r3 = -w_others * shortfall / max(count, 1)
+    else:
+        r3 = others_speed_term(b, veh, present, w_others if r3_form == 1 else -w_others)
     bonus = (bonus_c if completed else 0.0) - (penalty_c if crashed else 0.0)
     out[b, 0] = r1
     out[b, 1] = r2

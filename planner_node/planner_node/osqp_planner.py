@@ -23,7 +23,8 @@ from highway_common.path import N_COEFFS, QuinticPath
 from .quintic import PlannerParams, hessian, plan_batch
 
 N_EQUALITIES = 5
-"""Boundary conditions: y, y', y'' at the start; y, y' at the end."""
+"""Boundary conditions: y, y', y'' at the start; y, y' at the end (and y'' = 0 at the end
+with ``PlannerParams.end_condition = 'zero_curvature'``, a sixth row)."""
 
 
 @dataclass(frozen=True)
@@ -71,17 +72,20 @@ def _bernstein_to_monomial():
     return m
 
 
-def equality_matrix():
+def equality_matrix(zero_curvature=False):
     """Return the (5, 6) matrix E of the boundary conditions E @ c = b.
 
-    The rows are q(0), q'(0), q''(0), q(1) and q'(1) (:mod:`planner_node.quintic`).
+    The rows are q(0), q'(0), q''(0), q(1) and q'(1) (:mod:`planner_node.quintic`); with
+    ``zero_curvature`` a sixth row q''(1) makes it (6, 6) and invertible.
     """
-    e = np.zeros((N_EQUALITIES, N_COEFFS))
+    e = np.zeros((N_EQUALITIES + int(zero_curvature), N_COEFFS))
     e[0, 0] = 1.0                                # q(0)
     e[1, 1] = 1.0                                # q'(0)
     e[2, 2] = 2.0                                # q''(0)
     e[3, :] = 1.0                                # q(1)
     e[4, :] = np.arange(N_COEFFS, dtype=float)   # q'(1)
+    if zero_curvature:
+        e[5, 2:] = [2.0, 6.0, 12.0, 20.0]        # q''(1)
     return e
 
 
@@ -110,12 +114,16 @@ class OsqpQuinticPlanner:
     def __init__(self, params=PlannerParams()):
         """Build the sparse OSQP problem; P and A are constant, only l and u change."""
         self.params = params
+        self._zero_curvature = params.end_condition == 'zero_curvature'
         s_k, d2 = _collocation_d2(params.n_collocation)
-        self._d2 = d2
+        # With q''(1) = 0 an equality, the bound row at s = 1 would duplicate it (a degenerate
+        # KKT system) and holds anyway: it is left out.
+        self._d2 = d2[:-1] if self._zero_curvature else d2
+        self._equalities = equality_matrix(self._zero_curvature)
         # Corridor rows q(s_k) = V @ c at the interior points: at s = 0 and 1 the equalities
         # already fix q, and duplicated rows would make the KKT system degenerate.
         self._values = s_k[1:-1, None] ** np.arange(N_COEFFS)[None, :]
-        a_dense = np.vstack([equality_matrix(), d2, self._values])
+        a_dense = np.vstack([self._equalities, self._d2, self._values])
         # OSQP works on Bernstein control points b (c = M b): they are lateral offsets in
         # metres of similar size, far better conditioned than the monomial c_3..c_5, which
         # grow large and cancel when the corridor or the bound is active.
@@ -152,14 +160,16 @@ class OsqpQuinticPlanner:
             return self._infeasible(values, 'too_long', 0.0)
 
         u_bound = float(_bound_u(length, v_mps, self.params))
-        b_eq = np.array([0.0, dy0 * length, ddy0_pm * length**2, y_target_m - y0_m, 0.0])
+        b_eq = np.array([0.0, dy0 * length, ddy0_pm * length**2, y_target_m - y0_m, 0.0,
+                         0.0][:self._equalities.shape[0]])
         k = self.params.n_collocation
+        n_bound = self._d2.shape[0]
         h = y_target_m - y0_m
         tol = self.params.feasibility_tol
         q_lo = min(0.0, h) - self.params.overshoot_m - tol
         q_hi = max(0.0, h) + self.params.overshoot_m + tol
-        lower = np.concatenate([b_eq, np.full(k, -u_bound), np.full(k - 2, q_lo)])
-        upper = np.concatenate([b_eq, np.full(k, u_bound), np.full(k - 2, q_hi)])
+        lower = np.concatenate([b_eq, np.full(n_bound, -u_bound), np.full(k - 2, q_lo)])
+        upper = np.concatenate([b_eq, np.full(n_bound, u_bound), np.full(k - 2, q_hi)])
 
         start = time.perf_counter()
         # Start every solve as a fresh solver would: OSQP adapts rho while it solves and warm
@@ -189,7 +199,7 @@ class OsqpQuinticPlanner:
         # u_bound already holds the relative slack; the check adds a slack of the same size
         # again to absorb OSQP's own tolerances (1e-10 by default) but nothing coarser.
         tol = self.params.feasibility_tol
-        eq_err = np.abs(equality_matrix() @ c - b_eq)
+        eq_err = np.abs(self._equalities @ c - b_eq)
         if np.any(eq_err > tol * np.maximum(1.0, np.abs(b_eq))):
             return False
         q = self._values @ c

@@ -18,7 +18,9 @@ The planner solves, for the six coefficients c, the quadratic program
 
 The start conditions match the current state, so lateral acceleration is continuous at a
 replan; the end conditions put the car on the lane centre, aligned. The end curvature is the
-one free degree of freedom the objective chooses. The inequality is |v^2 y''| <= a_max at K
+one free degree of freedom the objective chooses; ``PlannerParams.end_condition =
+'zero_curvature'`` fixes it instead with the paper's sixth condition q''(1) = 0, and the
+bounds below then only accept or reject that path. The inequality is |v^2 y''| <= a_max at K
 collocation points (between them it can exceed a_max slightly, about 1 % with K = 16). The
 small relative slack tol (`PlannerParams.feasibility_tol`) makes a bound met with equality
 feasible; both solvers use it, so they solve the same QP. The corridor (overshoot
@@ -47,6 +49,10 @@ from highway_common.path import N_COEFFS, QuinticPath
 # Null direction of the five equalities, n(s) = s^3 - 2 s^4 + s^5 (n, n', n'' vanish at 0;
 # n, n' vanish at 1).
 _NULL_DIRECTION = np.array([0.0, 0.0, 0.0, 1.0, -2.0, 1.0])
+
+
+END_CONDITIONS = ('free_curvature', 'zero_curvature')
+"""Values of ``PlannerParams.end_condition``; ``kernel_args`` passes the index."""
 
 
 @dataclass(frozen=True)
@@ -87,11 +93,16 @@ class PlannerParams:
     past the target lane (and off the road) is infeasible instead. 0.7 m keeps a 2 m wide
     car on a road of 3.5 m lanes."""
 
+    end_condition: str = 'free_curvature'
+    """End of the path: 'free_curvature' (q''(1) left to the objective, the project's
+    default) or 'zero_curvature' (the paper's six boundary conditions, q''(1) = 0: the path
+    is then fully determined, and the collocation bounds are checks that reject it)."""
+
     def kernel_args(self):
         """What :func:`solve_quintic` needs, as a tuple."""
         return (float(self.lat_accel_max_mps2), int(self.n_collocation),
                 float(self.min_length_m), float(self.v_eps_mps), float(self.feasibility_tol),
-                float(self.overshoot_m))
+                float(self.overshoot_m), END_CONDITIONS.index(self.end_condition))
 
     def __post_init__(self):
         """Reject values the planner cannot use, naming the field."""
@@ -104,6 +115,9 @@ class PlannerParams:
         _require_nonnegative_float(self, 'osqp_eps_rel')
         _require_int(self, 'n_collocation', minimum=2)
         _require_int(self, 'osqp_max_iter', minimum=1)
+        if self.end_condition not in END_CONDITIONS:
+            raise ValueError(f'PlannerParams.end_condition must be one of {END_CONDITIONS}, '
+                             f'got {self.end_condition!r}')
         if not isinstance(self.osqp_polish, (bool, np.bool_)):
             # ValueError (not TypeError) for every bad field: one except clause in a node's
             # parameter loading catches them all.
@@ -224,8 +238,12 @@ def solve_quintic(x0_m, y0_m, dy0, ddy0_pm, x_target_m, y_target_m, v_mps, args,
     The objective is a t^2 + 2 b t + const with a = n^T P n = 12/35, b = n^T P c_p, minimised
     at t* = -b / a. Each collocation bound (|q''(s_k)| <= U and the corridor on q(s_k)) is an
     interval for t; t = clip(t*, lo, hi) over their intersection.
+
+    With the zero-curvature end (``end_condition`` 'zero_curvature', the paper's sixth
+    condition q''(1) = 0) t is fixed instead: q''(1) = 2 c2 + 6 c3 + 12 c4 + 2 t = 0, and the
+    path is feasible when that t lies in [lo, hi] (the bounds become checks).
     """
-    a_max, n_coll, min_length, v_eps, tol, overshoot = args
+    a_max, n_coll, min_length, v_eps, tol, overshoot, end_condition = args
     for i in range(N_COEFFS):
         out[i] = 0.0
     length = x_target_m - x0_m
@@ -260,8 +278,13 @@ def solve_quintic(x0_m, y0_m, dy0, ddy0_pm, x_target_m, y_target_m, v_mps, args,
         nv = s * s * s * (1.0 - s) * (1.0 - s)                  # n(s)
         lo, hi, fine = _interval(lo, hi, qp, nv, q_lo - tol, q_hi + tol)
         ok = ok and fine
-    feasible = ok and lo <= hi
-    t = min(max(t_star, lo), hi) if feasible else t_star
+    if end_condition == 1:
+        t_star = -(c2 + 3.0 * c3 + 6.0 * c4)
+        feasible = ok and lo <= t_star <= hi
+        t = t_star
+    else:
+        feasible = ok and lo <= hi
+        t = min(max(t_star, lo), hi) if feasible else t_star
     out[1] = c1
     out[2] = c2
     out[3] = c3 + t

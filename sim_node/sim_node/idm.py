@@ -1,17 +1,27 @@
-"""Intelligent Driver Model for the non-ego cars, vectorised over a batch of environments.
+"""Longitudinal model of the non-ego cars (IDM or eq. 10), vectorised over a batch.
 
 Every same-direction car follows the nearest car ahead that overlaps it laterally, the ego
 included, so an ego that cuts in makes the car behind brake (which the reward's r3 term sees).
 Oncoming cars drive at constant speed: they are the hazard the decision layer has to time.
+
+The default model is the Intelligent Driver Model. ``IDMParams.model = 'eq10'`` drives the
+cars with the paper's eq. 10 instead (sec. III.A: the non-ego cars move "as described in
+section II.D"): ``min(alpha (v_des - v), alpha (v_lead - v) + alpha^2 / 4 (gap - d_s))``
+with ``d_s = s0 + T v``, clipped to the limits, the same law as the ego's controller
+(``controller_node.longitudinal.eq10_accel``) with each car's desired speed as its v_max.
 """
 
-from dataclasses import dataclass, fields
+from dataclasses import astuple, dataclass, fields
 import math
 
 import numpy as np
 
-from highway_common.jit import float_fields, kernel
+from highway_common.jit import kernel
 from highway_common.world import VEH_LENGTH, VEH_VDES, VEH_WIDTH, VEH_Y
+
+
+TRAFFIC_MODELS = ('idm', 'eq10')
+"""Values of ``IDMParams.model``."""
 
 
 @dataclass(frozen=True)
@@ -39,18 +49,43 @@ class IDMParams:
     lateral_margin_m: float = 0.3
     """Two cars interact when their lateral overlap exceeds minus this margin [m]."""
 
+    model: str = 'idm'
+    """Longitudinal model of the same-direction cars: 'idm' (the fields above) or 'eq10'
+    (the paper's eq. 10 controller with the eq10_* fields below, sec. III.A)."""
+
+    eq10_alpha_per_s: float = 1.0
+    """Gain alpha of eq. 10 for the 'eq10' model [1/s] (the ego controller's default)."""
+
+    eq10_standstill_gap_m: float = 5.0
+    """Safety distance at standstill of the 'eq10' model, bumper to bumper [m]."""
+
+    eq10_time_gap_s: float = 1.0
+    """Time gap of the 'eq10' model's safety distance d_s = s0 + T v [s]."""
+
+    eq10_accel_max_mps2: float = 2.0
+    """Largest acceleration of the 'eq10' model [m/s^2]."""
+
+    eq10_decel_max_mps2: float = 8.0
+    """Largest deceleration of the 'eq10' model, a positive number [m/s^2]."""
+
     def __post_init__(self):
+        if self.model not in TRAFFIC_MODELS:
+            raise ValueError(f'IDMParams.model must be one of {TRAFFIC_MODELS}, '
+                             f'got {self.model!r}')
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name == 'model':
+                continue
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f'IDMParams.{f.name} must be finite and >= 0, got {value!r}')
-        for name in ('accel_max_mps2', 'decel_comfort_mps2', 'delta'):
+        for name in ('accel_max_mps2', 'decel_comfort_mps2', 'delta', 'eq10_alpha_per_s'):
             if getattr(self, name) <= 0:
                 raise ValueError(f'IDMParams.{name} must be > 0, got {getattr(self, name)}')
 
     def kernel_args(self):
-        """The fields as a float tuple, in declaration order, for the compiled functions."""
-        return float_fields(self)
+        """The fields as a tuple in declaration order, ``model`` as its TRAFFIC_MODELS index."""
+        return tuple(TRAFFIC_MODELS.index(v) if f.name == 'model' else float(v)
+                     for f, v in zip(fields(self), astuple(self)))
 
 
 @kernel
@@ -59,9 +94,13 @@ def idm_accel(v_mps, v_desired_mps, gap_m, v_lead_mps, params):
 
     ``params`` is ``IDMParams.kernel_args()``. The interaction term uses the bumper-to-bumper
     gap, floored at 0.1 m; the result is clipped to [-decel_limit, accel_max]. A car whose
-    desired speed is 0 stays stopped (the IDM's free term would start it at a_max).
+    desired speed is 0 stays stopped (the IDM's free term would start it at a_max). With
+    ``model`` 'eq10' it returns :func:`eq10_traffic_accel` instead.
     """
-    a_max, b_comf, b_limit, time_gap, s0, delta, _ = params
+    if params[7] == 1:
+        return eq10_traffic_accel(v_mps, v_desired_mps, gap_m, v_lead_mps, params)
+    a_max, b_comf, b_limit, time_gap, s0, delta = (params[0], params[1], params[2], params[3],
+                                                   params[4], params[5])
     v = max(v_mps, 0.0)
     if v_desired_mps > 0.0:
         free = 1.0 - (v / v_desired_mps) ** delta
@@ -72,6 +111,24 @@ def idm_accel(v_mps, v_desired_mps, gap_m, v_lead_mps, params):
         s_star = s0 + v * time_gap + v * (v - v_lead_mps) / (2.0 * math.sqrt(a_max * b_comf))
         interaction = (max(s_star, s0) / max(gap_m, 0.1)) ** 2
     return min(max(a_max * (free - interaction), -b_limit), a_max)
+
+
+@kernel
+def eq10_traffic_accel(v_mps, v_desired_mps, gap_m, v_lead_mps, params):
+    """Eq. 10 acceleration [m/s^2] of a car at speed ``v`` behind a leader ``gap_m`` ahead.
+
+    ``params`` is ``IDMParams.kernel_args()`` (its eq10_* fields). The free-road term
+    ``alpha (v_des - v)`` and, with a leader (``gap_m`` < +inf), the following term
+    ``alpha (v_lead - v) + alpha^2 / 4 (gap - s0 - T v)``: the smaller wins, clipped to
+    [-decel_max, accel_max].
+    """
+    alpha, s0, time_gap, a_max, b_max = params[8], params[9], params[10], params[11], params[12]
+    acc = alpha * (v_desired_mps - v_mps)
+    if gap_m < np.inf:
+        d_s = s0 + time_gap * v_mps
+        follow = alpha * (v_lead_mps - v_mps) + 0.25 * alpha * alpha * (gap_m - d_s)
+        acc = min(acc, follow)
+    return min(max(acc, -b_max), a_max)
 
 
 @kernel
