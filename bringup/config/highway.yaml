@@ -30,6 +30,12 @@ highway_sim:
       standstill_gap_m: 2.0
       delta: 4.0
       lateral_margin_m: 0.3
+      model: idm
+      eq10_alpha_per_s: 1.0
+      eq10_standstill_gap_m: 5.0
+      eq10_time_gap_s: 1.0
+      eq10_accel_max_mps2: 2.0
+      eq10_decel_max_mps2: 8.0
 dqn_policy:
   ros__parameters:
     use_sim_time: true
@@ -70,6 +76,7 @@ trajectory_planner:
       osqp_max_iter: 20000
       osqp_polish: true
       overshoot_m: 0.7
+      end_condition: free_curvature
 longitudinal_controller:
   ros__parameters:
     use_sim_time: true

@@ -171,8 +171,11 @@ def node_overrides(args, files, record):
         # The previous tick's path was published before this tick existed: waiting for it is
         # bounded by its delivery, and a shorter wait would let the load decide the action.
         policy['path_wait_s'] = LOCKSTEP_PATH_WAIT_S
-    return {'dqn_policy': policy, 'trajectory_planner': {**common, 'solver': args.solver},
-            'longitudinal_controller': common, 'highway_sim': sim}
+    from decision_node.registry import trained_node_parameters   # the policy's path end, traffic
+    trained = trained_node_parameters(args.policy, args.scenario, args.shield)
+    planner = {**common, 'solver': args.solver, **trained['trajectory_planner']}
+    return {'dqn_policy': policy, 'trajectory_planner': planner,
+            'longitudinal_controller': common, 'highway_sim': {**sim, **trained['highway_sim']}}
 
 
 def start_graph(graph, params, overrides, files, record):

@@ -15,9 +15,7 @@ import pathlib
 import yaml
 
 from highway_gym import ENV_IDS
-from highway_gym.reward import R3_FORMS
-from planner_node.quintic import END_CONDITIONS
-from sim_node.idm import TRAFFIC_MODELS
+from highway_gym.options import END_CONDITIONS, R3_FORMS, TRAFFIC_MODELS
 
 from .task_presets import TASK_PRESETS, task_preset
 

@@ -18,7 +18,7 @@ from highway_gym.shield import ShieldParams
 from sim_node.render import filmstrip, label, save_png
 
 from .baselines import RuleBasedPolicy
-from .evaluation import observation_params_of
+from .evaluation import env_options, observation_params_of, policy_config
 from .registry import best_shipped, load_policy
 
 
@@ -30,10 +30,13 @@ class _Driver:
         if name == 'rule':
             self.label, self.observation = 'rule-based driver', 'full'
             self.obs_params = None
+            self.env_options = {}
             return
         self.policy, trained_on, self.observation = load_policy(name)
         self.label = f'DQN policy {name} (trained on {trained_on}, {self.observation} view)'
         self.obs_params = observation_params_of(self.policy, self.observation)
+        # The planner, traffic and reward the policy was trained with.
+        self.env_options = env_options(policy_config(self.policy))
 
     def bind(self, env):
         if self.label.startswith('rule'):
@@ -113,7 +116,7 @@ def main(argv=None):
     shield = args.shield and driver.rule is None and not driver.label.startswith('rule')
     env = HighwayEnv(args.scenario, driver.observation, render_mode='rgb_array',
                      shield_params=ShieldParams() if shield else None,
-                     observation_params=driver.obs_params)
+                     observation_params=driver.obs_params, **driver.env_options)
     driver.bind(env)
     every = max(1, int(round(args.frame_every / env.core.scenario.dt_s)))
     print(f'highway-demo: {args.episodes} episodes of {args.scenario!r}, {driver.label}, '

@@ -39,7 +39,7 @@ from highway_ros.timers import cancel_timer, steady_timer
 from highway_ros.traffic import episode_of_msg, vehicles_of_cloud, world_of
 
 from .agent import CheckpointError
-from .evaluation import observation_params_of
+from .evaluation import env_options, observation_params_of, policy_config
 from .registry import best_shipped, load_policy
 
 MAX_OBSERVATION = 1e6
@@ -111,7 +111,11 @@ class DqnPolicyNode(TickInputs, Node):
         self.obs_params = declare_dataclass(self, ObservationParams, 'observation', base_obs,
                                             skip=('kind', 'oncoming_last'))
         self.codec = ActionCodec(self.scenario.n_lanes, d_max)
-        self.shield = (Shield(self.scenario, shield_params=self.shield_params, d_max=d_max)
+        # The shield's rollout plans and predicts with what the policy was trained with.
+        trained = env_options(policy_config(self.policy))
+        self.shield = (Shield(self.scenario, trained['planner_params'],
+                              shield_params=self.shield_params, d_max=d_max,
+                              idm_params=trained['idm_params'])
                        if self.shield_params.enabled else None)
         if self.policy.spec.n_actions != self.codec.n_actions:
             raise ValueError(f'policy {policy_name!r} has {self.policy.spec.n_actions} actions, '

@@ -31,7 +31,8 @@ from highway_gym.params_file import load_params_file
 from highway_gym.shield import ShieldParams
 
 from .agent import CheckpointError
-from .evaluation import TEST_SEED_BASE, evaluate_env, evaluate_policy, observation_params_of
+from .evaluation import (TEST_SEED_BASE, env_options, evaluate_env, evaluate_policy,
+                         observation_params_of, policy_config)
 from .registry import load_policy
 
 
@@ -156,10 +157,16 @@ def _node_settings(path, scenario, policy, observation, overrides):
     if overrides:
         params['scenario'] = replace(params['scenario'], **overrides)
     shield = params['shield']
-    # The list order is the policy's, like the kind (not a deployment setting).
+    # The list order is the policy's, like the kind (not a deployment setting); so are the
+    # path's end condition, the other cars' model and r3 (what it was trained with).
     own = observation_params_of(policy, observation)
+    trained = env_options(policy_config(policy))
+    planner = replace(params['planner'],
+                      end_condition=trained['planner_params'].end_condition)
     return shield, {'scenario_params': params['scenario'],
-                    'planner_params': params['planner'],
+                    'planner_params': planner,
+                    'idm_params': trained['idm_params'],
+                    'reward_params': trained['reward_params'],
                     'controller_params': params['controller'],
                     'observation_params': replace(params['observation'],
                                                   oncoming_last=own.oncoming_last)}

@@ -14,9 +14,7 @@ import numpy as np
 from highway_common.world import EpisodeStatus
 from highway_gym.envs import HighwayVecEnv
 from highway_gym.observations import ObservationParams
-from highway_gym.reward import RewardParams
-from planner_node.quintic import PlannerParams
-from sim_node.idm import IDMParams
+from highway_gym.options import env_options
 
 TRAIN_SEED_BASE = 0
 """Training environment i of a run with seed s starts from seed s * 10_000 + i."""
@@ -122,23 +120,6 @@ def observation_params_of(policy, kind):
     """
     config = (getattr(policy, 'metadata', None) or {}).get('config') or {}
     return ObservationParams(kind=kind, oncoming_last=bool(config.get('oncoming_last', False)))
-
-
-def env_options(config):
-    """The planner, traffic and reward parameters a training config (a dict) names.
-
-    Returns ``planner_params``, ``idm_params`` and ``reward_params`` as keyword arguments of
-    the environments: the path end condition, the other cars' model and the form of r3 the
-    policy was trained with. A config without the fields (an older checkpoint) or ``None``
-    gives today's defaults. The reward keeps the default collision penalty (the evaluations
-    report the default reward, with the run's r3).
-    """
-    config = config or {}
-    return {'planner_params': PlannerParams(
-                end_condition=config.get('end_condition', PlannerParams.end_condition)),
-            'idm_params': IDMParams(model=config.get('traffic_model', IDMParams.model)),
-            'reward_params': RewardParams(
-                r3_form=config.get('r3_form', RewardParams.r3_form))}
 
 
 def policy_config(policy):

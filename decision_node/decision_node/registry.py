@@ -53,6 +53,27 @@ def resolve_policy(name_or_path):
                           f'(shipped: {", ".join(shipped_policies()) or "none"})')
 
 
+def trained_node_parameters(name_or_path, scenario, shield=False):
+    """The node parameters that must match how a policy was trained, as ``{node: {...}}``.
+
+    The planner's path end condition and the simulator's traffic model come from the
+    policy's training config (today's defaults for a config without them). ``name_or_path``
+    '' means the node's default, the best shipped policy of ``scenario`` (``shield``: the
+    shielded one). Raises :class:`CheckpointError` for a policy that cannot be read.
+    """
+    from .agent import read_checkpoint
+    from .evaluation import env_options
+
+    name = name_or_path or best_shipped(scenario, shield)
+    config = {}
+    if name:
+        config = read_checkpoint(resolve_policy(name))[1].get('config') or {}
+    options = env_options(config)
+    return {'trajectory_planner': {
+                'planner.end_condition': options['planner_params'].end_condition},
+            'highway_sim': {'idm.model': options['idm_params'].model}}
+
+
 def load_policy(name_or_path):
     """Load a :class:`Policy` by shipped name or path; returns (policy, scenario, observation)."""
     policy = Policy.load(resolve_policy(name_or_path))

@@ -7,7 +7,8 @@ import pathlib
 import numpy as np
 
 from .agent import Policy
-from .evaluation import TEST_SEED_BASE, evaluate_policy, observation_params_of, selection_key
+from .evaluation import (TEST_SEED_BASE, env_options, evaluate_policy, observation_params_of,
+                         policy_config, selection_key)
 
 OBS_LABEL = {'full': 'Fully observable', 'limited': 'Limited view', 'grid': 'Grid'}
 OBS_COLOR = {'full': 'tab:blue', 'limited': 'tab:green', 'grid': 'tab:red'}
@@ -101,7 +102,8 @@ def _agent_paths(policies, scenario, seed):
 
     out = {}
     for obs, policy in policies.items():
-        env = HighwayEnv(scenario, obs, observation_params=observation_params_of(policy, obs))
+        env = HighwayEnv(scenario, obs, observation_params=observation_params_of(policy, obs),
+                         **env_options(policy_config(policy)))
         o, _ = env.reset(seed=seed)
         xs, ys = [0.0], [env.core.sim.world().ego_y_m[0]]
         while True:
@@ -146,7 +148,8 @@ def _overtake_frames(policy, scenario, observation, seed, path):
     from .demo import filmstrip
 
     env = HighwayEnv(scenario, observation, render_mode='rgb_array',
-                     observation_params=observation_params_of(policy, observation))
+                     observation_params=observation_params_of(policy, observation),
+                     **env_options(policy_config(policy)))
     o, _ = env.reset(seed=seed)
     frames = []
     step = 0

@@ -226,6 +226,27 @@ def _interval(lo, hi, g, m, lower, upper):
 
 
 @kernel
+def _bounds_on_t(c1, c2, c3, c4, h, u_bound, n_coll, tol, overshoot):
+    """The interval [lo, hi] of t where the collocation bounds hold; (lo, hi, ok)."""
+    q_lo = min(0.0, h) - overshoot
+    q_hi = max(0.0, h) + overshoot
+    lo = -np.inf
+    hi = np.inf
+    ok = True
+    for k in range(n_coll):
+        s = k / (n_coll - 1)
+        g = 2.0 * c2 + s * (6.0 * c3 + s * 12.0 * c4)           # q_p''(s)
+        m = s * (6.0 + s * (-24.0 + s * 20.0))                  # n''(s)
+        lo, hi, fine = _interval(lo, hi, g, m, -u_bound, u_bound)
+        ok = ok and fine
+        qp = s * (c1 + s * (c2 + s * (c3 + s * c4)))            # q_p(s)
+        nv = s * s * s * (1.0 - s) * (1.0 - s)                  # n(s)
+        lo, hi, fine = _interval(lo, hi, qp, nv, q_lo - tol, q_hi + tol)
+        ok = ok and fine
+    return lo, hi, ok
+
+
+@kernel
 def solve_quintic(x0_m, y0_m, dy0, ddy0_pm, x_target_m, y_target_m, v_mps, args, out):
     """Solve one quintic QP in closed form; write c_0..c_5 into ``out`` (6,).
 
@@ -263,21 +284,7 @@ def solve_quintic(x0_m, y0_m, dy0, ddy0_pm, x_target_m, y_target_m, v_mps, args,
     t_star = -b / _NULL_CURVATURE
     v_safe = max(abs(v_mps), v_eps)
     u_bound = (1.0 + tol) * a_max * length * length / (v_safe * v_safe)
-    q_lo = min(0.0, h) - overshoot
-    q_hi = max(0.0, h) + overshoot
-    lo = -np.inf
-    hi = np.inf
-    ok = True
-    for k in range(n_coll):
-        s = k / (n_coll - 1)
-        g = 2.0 * c2 + s * (6.0 * c3 + s * 12.0 * c4)           # q_p''(s)
-        m = s * (6.0 + s * (-24.0 + s * 20.0))                  # n''(s)
-        lo, hi, fine = _interval(lo, hi, g, m, -u_bound, u_bound)
-        ok = ok and fine
-        qp = s * (c1 + s * (c2 + s * (c3 + s * c4)))            # q_p(s)
-        nv = s * s * s * (1.0 - s) * (1.0 - s)                  # n(s)
-        lo, hi, fine = _interval(lo, hi, qp, nv, q_lo - tol, q_hi + tol)
-        ok = ok and fine
+    lo, hi, ok = _bounds_on_t(c1, c2, c3, c4, h, u_bound, n_coll, tol, overshoot)
     if end_condition == 1:
         t_star = -(c2 + 3.0 * c3 + 6.0 * c4)
         feasible = ok and lo <= t_star <= hi
