@@ -64,3 +64,29 @@ def test_a_collision_costs_more_than_any_continuation():
 def test_bad_weights_name_the_field():
     with pytest.raises(ValueError, match='speed_weight'):
         RewardParams(speed_weight=float('nan'))
+
+
+def test_r3_as_printed_rewards_the_others_speed_over_every_other_car():
+    # Eq. 13's 0.1 mean(v_non^2) over all other cars, oncoming ones included: (400+484+400)/3.
+    others = [(20.0, 23.0), (22.0, 22.0), (-20.0, 20.0)]
+    speed = terms(world_with(others=others), params=RewardParams(r3_form='speed'))
+    assert speed['r3'] == pytest.approx(0.1 * (400.0 + 484.0 + 400.0) / 3)     # 42.8
+    literal = terms(world_with(others=others), params=RewardParams(r3_form='speed_negative'))
+    assert literal['r3'] == pytest.approx(-42.8)
+    assert speed['total'] == pytest.approx(5.0 + 42.8)
+
+
+def test_a_small_slowdown_costs_about_4_per_step_as_printed_against_0_2_as_a_shortfall():
+    # One car at its desired 15 m/s, then 1.41 m/s slower (sqrt(2): 0.2 as a shortfall).
+    slow = 15.0 - np.sqrt(2.0)
+    before = terms(world_with(others=[(15.0, 15.0)]), params=RewardParams(r3_form='speed'))
+    after = terms(world_with(others=[(slow, 15.0)]), params=RewardParams(r3_form='speed'))
+    assert before['r3'] - after['r3'] == pytest.approx(0.1 * (225.0 - slow**2))   # 4.04
+    assert before['r3'] - after['r3'] == pytest.approx(4.04, abs=0.01)
+    assert terms(world_with(others=[(slow, 15.0)]))['r3'] == pytest.approx(-0.2)
+
+
+def test_the_default_r3_is_the_shortfall_and_a_bad_form_names_the_field():
+    assert RewardParams().r3_form == 'shortfall' and RewardParams().kernel_args()[-1] == 0
+    with pytest.raises(ValueError, match='RewardParams.r3_form'):
+        RewardParams(r3_form='speed_squared')

@@ -1,0 +1,81 @@
+"""The paper-as-printed options in the training config, its checkpoints and their consumers."""
+
+import torch
+
+from decision_node.agent import NetworkSpec, Policy, QNetwork, save_checkpoint
+from decision_node.config import PRESETS, TrainConfig, config_from_args
+from decision_node.evaluation import evaluate_policy
+from decision_node.registry import shipped_policies, trained_node_parameters
+from decision_node.reproduce import TARGETS
+from decision_node.train import make_envs
+from highway_gym.options import env_options
+
+PAPER = {'end_condition': 'zero_curvature', 'traffic_model': 'eq10', 'r3_form': 'speed'}
+
+
+def test_paper_strict_is_table_ii_with_every_option_at_the_papers_text():
+    assert PRESETS['paper_strict'] == PAPER          # nothing else: Table II is the default
+    config = config_from_args(['--preset', 'paper_strict'])
+    assert {k: getattr(config, k) for k in PAPER} == PAPER
+    default = TrainConfig()
+    assert (default.end_condition, default.traffic_model, default.r3_form) == (
+        'free_curvature', 'idm', 'shortfall')
+    assert TARGETS['paper']['root'] == 'runs/reproduce-paper'
+    assert set(TARGETS['paper']['presets'].values()) == {'paper_strict'}
+
+
+def test_the_options_reach_the_training_environments():
+    envs = make_envs(TrainConfig(scenario='oncoming', observation='full', num_envs=2,
+                                 collision_penalty=7000.0, **PAPER))
+    core = envs.unwrapped.core
+    assert core.planner_params.end_condition == 'zero_curvature'
+    assert core.sim.idm_params.model == 'eq10'
+    assert core.shield._args[2] == core.sim.idm_params.kernel_args()   # shield predicts it
+    assert core.shield._args[0][-1] == 1                               # and plans it
+    assert (core.reward_params.r3_form, core.reward_params.collision_penalty) == ('speed',
+                                                                                  7000.0)
+    plain = make_envs(TrainConfig(num_envs=1)).unwrapped.core
+    assert plain.planner_params.end_condition == 'free_curvature'
+    assert plain.sim.idm_params.model == 'idm' and plain.reward_params.r3_form == 'shortfall'
+
+
+def _lane_keeper(tmp_path, name, config):
+    """A checkpoint whose zero network always picks action 0 (lane 0, d = 1: keep the lane)."""
+    net = QNetwork(NetworkSpec((13,), 11))
+    with torch.no_grad():
+        for p in net.parameters():
+            p.zero_()
+    path = tmp_path / f'{name}.safetensors'
+    save_checkpoint(path, net, {'config': config})
+    return path
+
+
+def test_a_checkpoint_carries_the_options_and_one_without_them_drives_as_today(tmp_path):
+    paper = TrainConfig(scenario='overtake', observation='full', **PAPER).as_dict()
+    old = {k: v for k, v in TrainConfig(scenario='overtake', observation='full').as_dict()
+           .items() if k not in PAPER}
+    paper_path, old_path = _lane_keeper(tmp_path, 'paper', paper), _lane_keeper(tmp_path,
+                                                                                'old', old)
+    assert env_options(Policy.load(old_path).metadata['config']) == env_options(None)
+    with_paper, _ = evaluate_policy(Policy.load(paper_path), 'overtake', 'full', 3)
+    as_today, _ = evaluate_policy(Policy.load(old_path), 'overtake', 'full', 3)
+    # Same lane keeping: the printed r3 (+0.1 mean v^2 of the others, about 30 a step) is the
+    # difference the evaluation sees.
+    assert as_today.completion_pct == with_paper.completion_pct == 0.0
+    assert with_paper.mean_return - as_today.mean_return > 5000.0
+    # highway-run starts the planner and the simulator as the policy was trained.
+    assert trained_node_parameters(str(paper_path), 'overtake') == {
+        'trajectory_planner': {'planner.end_condition': 'zero_curvature'},
+        'highway_sim': {'idm.model': 'eq10'}}
+    assert trained_node_parameters(str(old_path), 'overtake') == {
+        'trajectory_planner': {'planner.end_condition': 'free_curvature'},
+        'highway_sim': {'idm.model': 'idm'}}
+
+
+def test_the_shipped_policies_were_trained_with_todays_defaults():
+    for name in shipped_policies():
+        assert trained_node_parameters(name, 'oncoming') == {
+            'trajectory_planner': {'planner.end_condition': 'free_curvature'},
+            'highway_sim': {'idm.model': 'idm'}}, name
+    assert trained_node_parameters('', 'oncoming', shield=True)['highway_sim'] == {
+        'idm.model': 'idm'}
