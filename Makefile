@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 PACKAGES := highway_common highway_ros sim_node planner_node controller_node highway_gym decision_node bringup
 PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xml)
 
-.PHONY: setup xvfb demo test test-core lint colcon bench reproduce clean
+.PHONY: setup xvfb demo test test-core lint colcon bench reproduce reproduce-paper clean
 
 ## setup: create .venv and install the pinned dependencies and the eight packages (idempotent)
 setup: $(STAMP)
@@ -56,6 +56,12 @@ bench: setup
 reproduce: setup
 	$(VENV)/bin/highway-reproduce run
 	$(VENV)/bin/highway-reproduce report
+
+## reproduce-paper: the same 18 runs with the paper as printed (preset paper_strict: Table II
+## and the paper's text) into runs/reproduce-paper, then its section of docs/results.md
+reproduce-paper: setup
+	$(VENV)/bin/highway-reproduce run --target paper
+	$(VENV)/bin/highway-reproduce report --target paper
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log out

@@ -66,16 +66,27 @@ def _trajectory_figure(path):
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    from planner_node.quintic import PlannerParams, plan_batch
+    from planner_node.quintic import PlannerParams
+
+    fig, (ax_y, ax_a) = plt.subplots(1, 2, figsize=(12, 3.6))
+    trajectory_panels(ax_y, ax_a, PlannerParams())
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def trajectory_panels(ax_y, ax_a, params):
+    """Fig. 3: the lane change at 120 km/h for d = 1..5 and its lateral acceleration."""
+    from dataclasses import replace
+
+    from planner_node.quintic import plan_batch
 
     v = 120.0 / 3.6
-    params = PlannerParams()
-    fig, (ax_y, ax_a) = plt.subplots(1, 2, figsize=(12, 3.6))
     for d in range(1, 6):
         x_t = v * d
         path_d, feasible = plan_batch(0.0, 1.75, 0.0, 0.0, x_t, 5.25, v, params)
         free, _ = plan_batch(0.0, 1.75, 0.0, 0.0, x_t, 5.25, v,
-                             PlannerParams(lat_accel_max_mps2=1e9))
+                             replace(params, lat_accel_max_mps2=1e9))
         shown = path_d if feasible[0] else free
         x = np.linspace(0.0, 180.0, 400)
         y, _, ddy = shown.evaluate(x[None, :])
@@ -91,9 +102,6 @@ def _trajectory_figure(path):
     for ax in (ax_y, ax_a):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _agent_paths(policies, scenario, seed):

@@ -9,6 +9,8 @@ from its checkpoint on another), or ``--engine processes``: ``--workers`` local 
 ``docs/results.md`` with the paper's Tables III and IV beside ours, draws the figures into
 ``docs/figures/``, and copies the best policy of each (scenario, observation) into
 ``decision_node/policies/`` with a JSON sidecar of its config and figures.
+With ``--target paper`` both train and report the paper as printed (preset ``paper_strict``)
+in ``runs/reproduce-paper``: a section of ``docs/results.md`` of its own, nothing shipped.
 """
 
 import argparse
@@ -187,13 +189,18 @@ def main(argv=None):
     report.add_argument('--episodes', type=int, default=100, help='test episodes per agent')
     report.add_argument('--docs', type=pathlib.Path, default=pathlib.Path('docs'))
     report.add_argument('--ship', action=argparse.BooleanOptionalAction, default=True,
-                        help='copy the best policies into decision_node/policies/')
+                        help='copy the best policies into decision_node/policies/ (never '
+                             'with --target paper)')
     args = parser.parse_args(argv)
     if args.root is None:
         args.root = pathlib.Path(TARGETS[args.target]['root'])
     if args.command == 'run':
         args.workers_given, args.workers = args.workers is not None, args.workers or 2
         return cmd_run(args)
+    if args.target == 'paper':
+        from .report_paper import write_paper_report
+
+        return write_paper_report(args, PAPER_TABLE_III, PAPER_TABLE_IV, run_dir)
     from .report import write_report
 
     return write_report(args, PAPER_TABLE_III, PAPER_TABLE_IV, run_dir, shutil)
