@@ -1,5 +1,6 @@
 """The paper-as-printed options in the training config, its checkpoints and their consumers."""
 
+import pytest
 import torch
 
 from decision_node.agent import NetworkSpec, Policy, QNetwork, save_checkpoint
@@ -79,3 +80,47 @@ def test_the_shipped_policies_were_trained_with_todays_defaults():
             'highway_sim': {'idm.model': 'idm'}}, name
     assert trained_node_parameters('', 'oncoming', shield=True)['highway_sim'] == {
         'idm.model': 'idm'}
+
+
+@pytest.mark.slow
+def test_the_paper_report_adds_its_column_and_keeps_the_projects_figures(tmp_path):
+    import argparse
+    import csv
+    import pathlib
+
+    from decision_node.logger import COLUMNS
+    from decision_node.report_paper import SECTION, project_figures, write_paper_report
+    from decision_node.reproduce import PAPER_TABLE_III, PAPER_TABLE_IV, run_dir
+
+    results = pathlib.Path('docs/results.md').read_text()
+    today = project_figures(results, 'Table III: overtake scenario')
+    assert set(today) == {'Fully observable', 'Limited view', 'Grid'}
+    assert all(len(cells) == 3 for cells in today.values())
+    docs = tmp_path / 'docs'
+    docs.mkdir()
+    (docs / 'results.md').write_text(results)
+    root = tmp_path / 'runs'
+    folder = run_dir(root, 'overtake', 'full', 0)
+    folder.mkdir(parents=True)
+    config = TrainConfig(scenario='overtake', observation='full', **PAPER).as_dict()
+    (folder / 'best.safetensors').write_bytes(
+        _lane_keeper(tmp_path, 'keeper', config).read_bytes())
+    with open(folder / 'progress.csv', 'w', newline='') as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerow({c: 1.0 for c in COLUMNS})
+    args = argparse.Namespace(root=root, scenarios=['overtake'], observations=['full'],
+                              seeds=[0], episodes=2, docs=docs)
+    for _ in range(2):                                   # a second report replaces its section
+        assert write_paper_report(args, PAPER_TABLE_III, PAPER_TABLE_IV, run_dir) == 0
+    text = (docs / 'results.md').read_text()
+    assert text.count(SECTION) == 1
+    assert text.partition(SECTION)[0].rstrip('\n') == results.rstrip('\n')   # nothing else
+    row = next(line for line in text.partition(SECTION)[2].splitlines()
+               if line.startswith('| Fully observable'))
+    cells = [c.strip() for c in row.strip('|').split('|')]
+    assert cells[1:4] == today['Fully observable']                  # the project's figures
+    assert cells[4] == '0.0 (0.0)'                                  # the lane keeper's
+    assert cells[7:] == list(PAPER_TABLE_III['full'])               # the paper's
+    assert '1 (stopped)' in text                                    # no done file: stopped
+    assert (docs / 'figures' / 'trajectories_end_conditions.png').stat().st_size > 10_000
