@@ -124,3 +124,24 @@ def test_the_paper_report_adds_its_column_and_keeps_the_projects_figures(tmp_pat
     assert cells[7:] == list(PAPER_TABLE_III['full'])               # the paper's
     assert '1 (stopped)' in text                                    # no done file: stopped
     assert (docs / 'figures' / 'trajectories_end_conditions.png').stat().st_size > 10_000
+
+
+def test_highway_evaluate_with_the_nodes_params_file_keeps_the_policys_options(tmp_path):
+    import json
+    import pathlib
+
+    from decision_node.evaluate import _node_settings, main
+
+    params = pathlib.Path(__file__).resolve().parents[2] / 'bringup' / 'config' / 'highway.yaml'
+    paper = _lane_keeper(tmp_path, 'paper', TrainConfig(scenario='overtake', observation='full',
+                                                        **PAPER).as_dict())
+    _, kwargs = _node_settings(params, 'overtake', Policy.load(paper), 'full', None)
+    assert kwargs['planner_params'].end_condition == 'zero_curvature'   # not the file's
+    assert kwargs['idm_params'].model == 'eq10' and kwargs['reward_params'].r3_form == 'speed'
+    old = _lane_keeper(tmp_path, 'old', TrainConfig(scenario='overtake',
+                                                    observation='full').as_dict())
+    assert main([str(paper), str(old), '--episodes', '2', '--scenario', 'overtake',
+                 '--params-file', str(params),
+                 '--no-shield', '--json-file', str(tmp_path / 'r.json')]) == 0
+    rows = json.loads((tmp_path / 'r.json').read_text())
+    assert rows[0]['mean_return'] - rows[1]['mean_return'] > 5000.0    # the printed r3
