@@ -59,15 +59,19 @@ def trained_node_parameters(name_or_path, scenario, shield=False):
     The planner's path end condition and the simulator's traffic model come from the
     policy's training config (today's defaults for a config without them). ``name_or_path``
     '' means the node's default, the best shipped policy of ``scenario`` (``shield``: the
-    shielded one). Raises :class:`CheckpointError` for a policy that cannot be read.
+    shielded one). A policy that cannot be read gives no parameters: the ``dqn_policy`` node
+    loading it reports why.
     """
     from .agent import read_checkpoint
     from .evaluation import env_options
 
     name = name_or_path or best_shipped(scenario, shield)
     config = {}
-    if name:
-        config = read_checkpoint(resolve_policy(name))[1].get('config') or {}
+    try:
+        if name:
+            config = read_checkpoint(resolve_policy(name))[1].get('config') or {}
+    except CheckpointError:
+        return {'trajectory_planner': {}, 'highway_sim': {}}
     options = env_options(config)
     return {'trajectory_planner': {
                 'planner.end_condition': options['planner_params'].end_condition},

@@ -90,7 +90,9 @@ def _table(args, results, scenario, paper, today):
     return lines + ['']
 
 
-def _every_run(results):
+def _every_run(args, results):
+    missing = [f'{s}-{o}-s{seed}' for s in args.scenarios for o in args.observations
+               for seed in args.seeds if (s, o, seed) not in results]
     lines = ['### Every paper-as-printed agent on the test episodes', '',
              '| scenario | observation | seed | env steps trained | completion % | '
              'collision % | timeout % | avg. reward | avg. velocity m/s | selected at step |',
@@ -102,6 +104,8 @@ def _every_run(results):
         lines.append(f'| {scenario} | {obs} | {seed} | {trained} | {t["completion_pct"]:.0f} | '
                      f'{t["collision_pct"]:.0f} | {t["timeout_pct"]:.0f} | '
                      f'{t["mean_return"]:.0f} | {t["mean_speed_mps"]:.2f} | {r["step"]} |')
+    if missing:
+        lines += ['', f'Not trained (no checkpoint yet, not in the tables): {", ".join(missing)}.']
     return lines + ['']
 
 
@@ -160,7 +164,7 @@ def write_paper_report(args, paper_iii, paper_iv, run_dir):
         name = f'training_paper_{scenario}.png'
         _training_figure(curves, f'{scenario} (paper as printed)', figures / name, 100)
         lines += [f'![training, {scenario}, paper as printed](figures/{name})', '']
-    lines += _every_run(results)
+    lines += _every_run(args, results)
     end_condition_figure(figures / 'trajectories_end_conditions.png')
     lines += ['![trajectories for both end conditions]'
               '(figures/trajectories_end_conditions.png)', '',
