@@ -171,8 +171,8 @@ def node_overrides(args, files, record):
         # The previous tick's path was published before this tick existed: waiting for it is
         # bounded by its delivery, and a shorter wait would let the load decide the action.
         policy['path_wait_s'] = LOCKSTEP_PATH_WAIT_S
-    from decision_node.registry import trained_node_parameters   # the policy's path end, traffic
-    trained = trained_node_parameters(args.policy, args.scenario, args.shield)
+    from decision_node.trained_with import trained_node_parameters  # its path end, traffic
+    trained = trained_node_parameters(args.policy)
     planner = {**common, 'solver': args.solver, **trained['trajectory_planner']}
     return {'dqn_policy': policy, 'trajectory_planner': planner,
             'longitudinal_controller': common, 'highway_sim': {**sim, **trained['highway_sim']}}

@@ -10,9 +10,7 @@ import pathlib
 
 from .agent import CheckpointError, Policy
 from .evaluation import selection_key
-
-POLICY_DIR = pathlib.Path(__file__).resolve().parent / 'policies'
-"""Where the shipped policies live: ``<scenario>-<observation>.safetensors`` + ``.json``."""
+from .trained_with import POLICY_DIR
 
 
 def shipped_policies():
@@ -51,31 +49,6 @@ def resolve_policy(name_or_path):
         return candidate
     raise CheckpointError(f'{name_or_path!r} is neither a checkpoint file nor a shipped policy '
                           f'(shipped: {", ".join(shipped_policies()) or "none"})')
-
-
-def trained_node_parameters(name_or_path, scenario, shield=False):
-    """The node parameters that must match how a policy was trained, as ``{node: {...}}``.
-
-    The planner's path end condition and the simulator's traffic model come from the
-    policy's training config (today's defaults for a config without them). ``name_or_path``
-    '' means the node's default, the best shipped policy of ``scenario`` (``shield``: the
-    shielded one). A policy that cannot be read gives no parameters: the ``dqn_policy`` node
-    loading it reports why.
-    """
-    from .agent import read_checkpoint
-    from .evaluation import env_options
-
-    name = name_or_path or best_shipped(scenario, shield)
-    config = {}
-    try:
-        if name:
-            config = read_checkpoint(resolve_policy(name))[1].get('config') or {}
-    except CheckpointError:
-        return {'trajectory_planner': {}, 'highway_sim': {}}
-    options = env_options(config)
-    return {'trajectory_planner': {
-                'planner.end_condition': options['planner_params'].end_condition},
-            'highway_sim': {'idm.model': options['idm_params'].model}}
 
 
 def load_policy(name_or_path):

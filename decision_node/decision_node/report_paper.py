@@ -115,11 +115,11 @@ def end_condition_figure(path):
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    from planner_node.quintic import END_CONDITIONS, PlannerParams
+    from highway_gym.options import END_CONDITIONS, env_options
 
     fig, axes = plt.subplots(2, 2, figsize=(12, 7.0))
     for (ax_y, ax_a), end in zip(axes, END_CONDITIONS):
-        trajectory_panels(ax_y, ax_a, PlannerParams(end_condition=end))
+        trajectory_panels(ax_y, ax_a, env_options({'end_condition': end})['planner_params'])
         ax_y.set_title(f'{end}: lane change at 120 km/h, x_T = v d')
         ax_a.set_title(f"{end}: v^2 y'', bound 5 m/s^2 (dashed)")
     fig.tight_layout()

@@ -6,9 +6,10 @@ import torch
 from decision_node.agent import NetworkSpec, Policy, QNetwork, save_checkpoint
 from decision_node.config import PRESETS, TrainConfig, config_from_args
 from decision_node.evaluation import evaluate_policy
-from decision_node.registry import shipped_policies, trained_node_parameters
+from decision_node.registry import shipped_policies
 from decision_node.reproduce import TARGETS
 from decision_node.train import make_envs
+from decision_node.trained_with import trained_node_parameters, training_config
 from highway_gym.options import env_options
 
 PAPER = {'end_condition': 'zero_curvature', 'traffic_model': 'eq10', 'r3_form': 'speed'}
@@ -64,22 +65,25 @@ def test_a_checkpoint_carries_the_options_and_one_without_them_drives_as_today(t
     # difference the evaluation sees.
     assert as_today.completion_pct == with_paper.completion_pct == 0.0
     assert with_paper.mean_return - as_today.mean_return > 5000.0
-    # highway-run starts the planner and the simulator as the policy was trained.
-    assert trained_node_parameters(str(paper_path), 'overtake') == {
+    # highway-run starts the planner and the simulator as the policy was trained (read from
+    # the file's header, without torch); a config without the fields leaves their defaults.
+    assert trained_node_parameters(str(paper_path)) == {
         'trajectory_planner': {'planner.end_condition': 'zero_curvature'},
         'highway_sim': {'idm.model': 'eq10'}}
-    assert trained_node_parameters(str(old_path), 'overtake') == {
-        'trajectory_planner': {'planner.end_condition': 'free_curvature'},
-        'highway_sim': {'idm.model': 'idm'}}
+    none = {'trajectory_planner': {}, 'highway_sim': {}}
+    assert trained_node_parameters(str(old_path)) == none
+    assert trained_node_parameters('') == none
+    assert trained_node_parameters(str(tmp_path / 'missing.safetensors')) == none
+    (tmp_path / 'junk.safetensors').write_bytes(b'\xff' * 20)
+    assert training_config(tmp_path / 'junk.safetensors') == {}
 
 
 def test_the_shipped_policies_were_trained_with_todays_defaults():
+    # So the nodes' defaults are right for them (highway-run passes nothing for '').
     for name in shipped_policies():
-        assert trained_node_parameters(name, 'oncoming') == {
-            'trajectory_planner': {'planner.end_condition': 'free_curvature'},
-            'highway_sim': {'idm.model': 'idm'}}, name
-    assert trained_node_parameters('', 'oncoming', shield=True)['highway_sim'] == {
-        'idm.model': 'idm'}
+        config = training_config(name)
+        assert config['scenario'] in ('overtake', 'oncoming'), name
+        assert env_options(config) == env_options(None), name
 
 
 @pytest.mark.slow
