@@ -37,7 +37,7 @@ def project_figures(text, title):
             inside = line == f'## {title}'
         elif inside and line.startswith('| ') and not line.startswith('| Observation'):
             cells = [c.strip() for c in line.strip('|').split('|')]
-            rows[cells[0]] = cells[1:4]
+            rows.setdefault(cells[0], cells[1:4])      # the first table of the section
     return rows
 
 
