@@ -96,7 +96,8 @@ def test_the_paper_report_adds_its_column_and_keeps_the_projects_figures(tmp_pat
     from decision_node.report_paper import SECTION, project_figures, write_paper_report
     from decision_node.reproduce import PAPER_TABLE_III, PAPER_TABLE_IV, run_dir
 
-    results = pathlib.Path('docs/results.md').read_text()
+    # The file as the project's report leaves it (without a paper section of its own).
+    results = pathlib.Path('docs/results.md').read_text().partition(SECTION)[0].rstrip() + '\n'
     today = project_figures(results, 'Table III: overtake scenario')
     assert set(today) == {'Fully observable', 'Limited view', 'Grid'}
     assert all(len(cells) == 3 for cells in today.values())
