@@ -11,6 +11,7 @@ import argparse
 import dataclasses
 from dataclasses import dataclass, field
 import pathlib
+import textwrap
 
 import yaml
 
@@ -157,6 +158,7 @@ _FAST = {'target_update_steps': 2_000, 'eval_every': 10_000}
 PRESETS = {
     'paper': {},
     'fast': {**_FAST, 'learner': 'auto', 'num_envs': 64, 'batch_size': 128, 'train_every': 64},
+    'overtake': _FAST,
     'oncoming': {**_FAST, 'n_step': 10, 'learning_rate_end': 1e-5, 'collision_penalty': 20_000.0,
                  'reward_scale': 0.0005, 'oncoming_last': True, 'eval_episodes': 200},
     **TASK_PRESETS,
@@ -171,7 +173,9 @@ policy call, with one update of batch 128 per 64 env steps (Table II's two sampl
 step), on the compiled learner where it applies (``learner: auto``): 3-27 times the env
 steps/s of 16 environments and batch 32 on the torch learner (docs/benchmarks.md, a loaded
 machine), with the first evaluation at 100 % completion about as early in env steps on each
-of 3 seeds. ``oncoming`` (the oncoming runs of
+of 3 seeds. ``overtake`` (the overtake runs of ``make reproduce``, which made the shipped
+overtake policies and docs/results.md) is ``fast`` as it was before that: the 2,000-step
+target sync on 16 environments, batch 32 and the torch learner. ``oncoming`` (the oncoming runs of
 ``make reproduce``) adds 10-step returns (the crash that follows a late pull-out reaches that
 decision in one update), a learning rate decaying linearly to 1e-5 (the evaluations stop
 swinging between never overtaking and crashing), a training collision penalty of 20,000 (with
@@ -242,6 +246,13 @@ def _preset_help():
             + '; '.join(f'{name}: {flags(v)}' for name, v in PRESETS.items()))
 
 
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """The description as written; the flags' help wrapped without splitting ``--a-flag``."""
+
+    def _split_lines(self, text, width):
+        return textwrap.wrap(' '.join(text.split()), width, break_on_hyphens=False)
+
+
 def train_args(argv=None, prog='highway-train', description=HELP):
     """Parse the command line: ``(TrainConfig, options)``.
 
@@ -250,7 +261,7 @@ def train_args(argv=None, prog='highway-train', description=HELP):
     ``options`` carries ``resume`` and ``overwrite`` (how to treat an existing run folder).
     """
     parser = argparse.ArgumentParser(prog=prog, description=description,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=_HelpFormatter)
     parser.add_argument('--config', type=pathlib.Path,
                         help='YAML file of configuration fields, named like the flags with '
                              'underscores (the flags given win)')

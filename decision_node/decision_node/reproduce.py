@@ -27,7 +27,7 @@ SCENARIOS = ('overtake', 'oncoming')
 OBSERVATIONS = ('full', 'limited', 'grid')
 SEEDS = (0, 1, 2)
 
-SCENARIO_PRESET = {'overtake': 'fast', 'oncoming': 'oncoming'}
+SCENARIO_PRESET = {'overtake': 'overtake', 'oncoming': 'oncoming'}
 """The ``highway-train --preset`` of each scenario's runs (``PRESETS`` in ``config.py``)."""
 
 TARGETS = {
