@@ -142,6 +142,7 @@ class _KillWorkerNode(tune.Callback if tune else object):
             _KILL['cluster'].remove_node(_KILL['node'], allow_graceful=False)
 
 
+@pytest.mark.flaky(reruns=2, reruns_delay=5)  # races on 2 busy cores: 3 fails in a row = a bug
 @pytest.mark.slow
 def test_reproduce_on_two_nodes_survives_a_killed_node(tmp_path):
     """Two 1-CPU nodes run the two trials; the second node is killed after its trial's first

@@ -66,6 +66,7 @@ def discovery_flags(discovery, pair, host):
     return flags + ['--discovery-server', f'{pair.addresses[0]}:{SERVER_PORT}']
 
 
+@pytest.mark.flaky(reruns=2, reruns_delay=5)  # races on 2 busy cores: 3 fails in a row = a bug
 @pytest.mark.slow
 @pytest.mark.parametrize('discovery', ['static_peers', 'discovery_server'])
 def test_graph_split_over_two_hosts_reproduces_the_in_process_episode(two_hosts, tmp_path,

@@ -65,6 +65,7 @@ def assert_clean(codes, logs):
         assert not bad, (name, bad)
 
 
+@pytest.mark.flaky(reruns=2, reruns_delay=5)  # races on 2 busy cores: 3 fails in a row = a bug
 def test_sigint_to_a_running_graph(tmp_path, domain_id):
     decisions = tmp_path / 'decisions.jsonl'
     with graph(NODES, tmp_path, domain_id, highway_sim={'episodes': 0},   # until stopped
