@@ -1,0 +1,256 @@
+"""Lane changes of the same-direction cars: MOBIL decisions and rate-limited lateral motion.
+
+MOBIL (Kesting, Treiber and Helbing, "Minimizing overall braking induced by lane changes")
+lets a car c change to an adjacent lane when the change is safe for the car n that would
+follow it there and when its own gain in IDM acceleration, plus a politeness share of the
+gains of the cars behind it, beats a threshold::
+
+    safe:      a_n' >= -b_safe   and both bumper gaps (to the new leader, to n) >= min_gap
+    incentive: a_c' - a_c + p ((a_n' - a_n) + (a_o' - a_o)) > a_th + a_bias   (to the left)
+                                                             > a_th - a_bias   (to the right)
+
+Primes mark the accelerations after the change, o is the car that follows c now. The keep-right
+bias makes the rule asymmetric (the European one): with a_bias > a_th a car on a free road
+returns to the lane on its right. Lane 0 is the rightmost lane. Accelerations come from
+:func:`sim_node.idm.idm_accel` with the simulator's IDM parameters; the ego takes part as a car
+of its own speed, size and a desired speed that the caller gives.
+
+A decision only writes the lane centre a car heads for (``VEH_TARGET_Y``); :func:`lateral_step`
+then moves it there over a finite time, rate-limited first order, so a car never jumps across
+a lane. ``docs/traffic.md`` describes the model for users.
+"""
+
+from dataclasses import dataclass, fields
+import math
+
+import numpy as np
+
+from highway_common.jit import kernel
+from highway_common.world import (VEH_LENGTH, VEH_TARGET_Y, VEH_VDES, VEH_VX, VEH_VY, VEH_WIDTH,
+                                  VEH_X, VEH_Y)
+
+from .idm import idm_accel
+
+NO_CAR = -1
+"""Neighbour index meaning: no such car."""
+
+EGO = -2
+"""Neighbour index meaning: the ego."""
+
+LANE_TOL_M = 1e-6
+"""A car whose y is within this of its target lane centre is not changing lane [m]."""
+
+
+@dataclass(frozen=True)
+class MobilParams:
+    """Parameters of the MOBIL lane changes and the lateral motion of the other cars."""
+
+    politeness: float = 0.3
+    """Politeness factor p: the weight of the followers' acceleration gains (>= 0)."""
+
+    threshold_mps2: float = 0.2
+    """Changing threshold a_th: the least net acceleration gain a change needs [m/s^2]."""
+
+    safe_decel_mps2: float = 4.0
+    """Safe deceleration b_safe: the hardest the new follower may have to brake [m/s^2]."""
+
+    keep_right_bias_mps2: float = 0.2
+    """Keep-right bias a_bias: a change to the right needs an incentive above a_th - a_bias,
+    one to the left above a_th + a_bias [m/s^2]."""
+
+    lateral_speed_mps: float = 1.0
+    """Largest lateral speed |vy| of a lane change [m/s] (> 0)."""
+
+    lateral_gain_per_s: float = 1.0
+    """Gain of the lateral motion: vy = clip(gain * (target_y - y), +-lateral_speed) [1/s]."""
+
+    min_gap_m: float = 2.0
+    """Bumper-to-bumper gap a change needs to the new leader and to the new follower [m]."""
+
+    decision_interval_steps: int = 5
+    """Steps between two decisions of a car: slot i decides on steps with
+    (step + i) % interval == 0, so the cars take turns (at 5 Hz, 5 is once a second)."""
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == 'decision_interval_steps':
+                if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
+                        or value < 1:
+                    raise ValueError(f'MobilParams.{f.name} must be an integer >= 1, '
+                                     f'got {value!r}')
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
+                    or not math.isfinite(value) or value < 0:
+                raise ValueError(f'MobilParams.{f.name} must be finite and >= 0, '
+                                 f'got {value!r}')
+        for name in ('lateral_speed_mps', 'lateral_gain_per_s'):
+            if getattr(self, name) <= 0:
+                raise ValueError(f'MobilParams.{name} must be > 0, got {getattr(self, name)}')
+
+    def kernel_args(self):
+        """The fields as a tuple in declaration order (floats; the interval as an int)."""
+        return tuple(int(getattr(self, f.name)) if f.name == 'decision_interval_steps'
+                     else float(getattr(self, f.name)) for f in fields(self))
+
+
+@kernel
+def _kinematics(k, ex, ev, el, ego_v_des, veh):
+    """(x, speed, desired speed, length) of car ``k``, or of the ego when ``k`` is EGO."""
+    if k == EGO:
+        return ex, ev, ego_v_des, el
+    return veh[k, VEH_X], veh[k, VEH_VX], veh[k, VEH_VDES], veh[k, VEH_LENGTH]
+
+
+@kernel
+def _accel_behind(f, lead, ex, ev, el, ego_v_des, veh, idm):
+    """IDM acceleration [m/s^2] of car ``f`` (an index or EGO) behind ``lead`` (or NO_CAR)."""
+    fx, fv, fvd, fl = _kinematics(f, ex, ev, el, ego_v_des, veh)
+    if lead == NO_CAR:
+        return idm_accel(fv, fvd, np.inf, 0.0, idm)
+    lx, lv, _, ll = _kinematics(lead, ex, ev, el, ego_v_des, veh)
+    return idm_accel(fv, fvd, lx - fx - 0.5 * (ll + fl), lv, idm)
+
+
+@kernel
+def _lane_neighbours(i, lane_y, ex, ey, ev, el, ew, veh, present, margin):
+    """Car ``i``'s leader and follower in the lane centred at ``lane_y`` [m].
+
+    Returns (leader, leader gap, follower, follower gap, blocked): indices (EGO, NO_CAR) and
+    bumper-to-bumper gaps [m] (+inf without a car). A car belongs to the lane when its y or
+    the lane centre it heads for overlaps car ``i`` placed at ``lane_y`` (half widths plus
+    ``margin``), so two cars cannot start into the same gap from both sides. ``blocked``: an
+    oncoming car in the lane has not yet passed car ``i``.
+    """
+    xi, wi, li = veh[i, VEH_X], veh[i, VEH_WIDTH], veh[i, VEH_LENGTH]
+    lead, lead_gap, fol, fol_gap = NO_CAR, np.inf, NO_CAR, np.inf
+    blocked = False
+    if abs(ey - lane_y) < 0.5 * (ew + wi) + margin:
+        if ex > xi:
+            lead, lead_gap = EGO, ex - xi - 0.5 * (el + li)
+        else:
+            fol, fol_gap = EGO, xi - ex - 0.5 * (el + li)
+    for j in range(veh.shape[0]):
+        if j == i or not present[j]:
+            continue
+        reach = 0.5 * (veh[j, VEH_WIDTH] + wi) + margin
+        if min(abs(veh[j, VEH_Y] - lane_y), abs(veh[j, VEH_TARGET_Y] - lane_y)) >= reach:
+            continue
+        xj, half_l = veh[j, VEH_X], 0.5 * (veh[j, VEH_LENGTH] + li)
+        if veh[j, VEH_VX] < 0.0:
+            blocked = blocked or xj + half_l > xi
+        elif xj > xi:
+            if xj - xi - half_l < lead_gap:
+                lead, lead_gap = j, xj - xi - half_l
+        elif xi - xj - half_l < fol_gap:
+            fol, fol_gap = j, xi - xj - half_l
+    return lead, lead_gap, fol, fol_gap, blocked
+
+
+@kernel
+def _change_incentive(i, lane_y, a_c, followers_gain, ex, ey, ev, el, ew, ego_v_des, veh,
+                      present, idm, mobil):
+    """MOBIL incentive [m/s^2] of car ``i`` for the lane centred at ``lane_y``; -inf if unsafe.
+
+    ``a_c`` is the car's acceleration now and ``followers_gain`` its old follower's a_o' - a_o.
+    """
+    politeness, b_safe, min_gap = mobil[0], mobil[2], mobil[6]
+    lead, lead_gap, fol, fol_gap, blocked = _lane_neighbours(i, lane_y, ex, ey, ev, el, ew,
+                                                             veh, present, idm[6])
+    if blocked or lead_gap < min_gap or fol_gap < min_gap:
+        return -np.inf
+    a_c_new = _accel_behind(i, lead, ex, ev, el, ego_v_des, veh, idm)
+    gain = followers_gain
+    if fol != NO_CAR:
+        a_n_new = _accel_behind(fol, i, ex, ev, el, ego_v_des, veh, idm)
+        if a_n_new < -b_safe:
+            return -np.inf
+        gain += a_n_new - _accel_behind(fol, lead, ex, ev, el, ego_v_des, veh, idm)
+    return a_c_new - a_c + politeness * gain
+
+
+@kernel
+def _decide_car(i, ex, ey, ev, el, ew, ego_v_des, veh, present, usable_lanes, lane_w, idm,
+                mobil):
+    """The lane car ``i`` changes to (an index in [0, usable_lanes)), or -1 to keep its own."""
+    lane = int(np.floor(veh[i, VEH_TARGET_Y] / lane_w))
+    if lane < 0 or lane >= usable_lanes:
+        return -1
+    lead, _, fol, _, _ = _lane_neighbours(i, veh[i, VEH_TARGET_Y], ex, ey, ev, el, ew, veh,
+                                          present, idm[6])
+    a_c = _accel_behind(i, lead, ex, ev, el, ego_v_des, veh, idm)
+    old_gain = 0.0
+    if fol != NO_CAR:
+        old_gain = (_accel_behind(fol, lead, ex, ev, el, ego_v_des, veh, idm)
+                    - _accel_behind(fol, i, ex, ev, el, ego_v_des, veh, idm))
+    best_lane, best_margin = -1, 0.0
+    for side in (-1, 1):                  # -1: to the right (lane 0 is the rightmost)
+        target = lane + side
+        if target < 0 or target >= usable_lanes:
+            continue
+        incentive = _change_incentive(i, (target + 0.5) * lane_w, a_c, old_gain, ex, ey, ev,
+                                      el, ew, ego_v_des, veh, present, idm, mobil)
+        margin = incentive - (mobil[1] + side * mobil[3])
+        if margin > best_margin:
+            best_lane, best_margin = target, margin
+    return best_lane
+
+
+@kernel
+def mobil_decide(step, ex, ey, ev, el, ew, ego_v_des, veh, present, usable_lanes, lane_w, idm,
+                 mobil):
+    """MOBIL lane-change decisions of the cars of one environment; returns how many started.
+
+    ``step`` is the environment's decision step count; the ego is at x ``ex``, y ``ey`` [m],
+    speed ``ev`` [m/s], length ``el``, width ``ew`` [m] and counts as a car with desired speed
+    ``ego_v_des`` [m/s]. ``veh`` (N, 8) and ``present`` (N,) are the environment's cars, lanes
+    0 .. ``usable_lanes`` - 1 of width ``lane_w`` [m] carry the same-direction traffic,
+    ``idm`` is ``IDMParams.kernel_args()`` and ``mobil`` ``MobilParams.kernel_args()``.
+
+    A present same-direction car (vx >= 0) that is not changing lane (y within LANE_TOL_M of
+    its target) and whose turn it is ((step + i) % interval == 0) looks at the lanes left and
+    right of its own within the usable ones; when a change is safe and its incentive beats
+    the threshold of its side (the better margin wins when both do), the new lane's centre is
+    written into ``veh[i, VEH_TARGET_Y]``. Oncoming and absent cars are never touched.
+    """
+    interval = mobil[7]
+    started = 0
+    for i in range(veh.shape[0]):
+        if not present[i] or veh[i, VEH_VX] < 0.0 or (step + i) % interval != 0:
+            continue
+        if abs(veh[i, VEH_Y] - veh[i, VEH_TARGET_Y]) >= LANE_TOL_M:
+            continue
+        target = _decide_car(i, ex, ey, ev, el, ew, ego_v_des, veh, present, usable_lanes,
+                             lane_w, idm, mobil)
+        if target >= 0:
+            veh[i, VEH_TARGET_Y] = (target + 0.5) * lane_w
+            started += 1
+    return started
+
+
+@kernel
+def lateral_step(veh, present, dt, mobil):
+    """Move each present car of one environment ``dt`` seconds toward its VEH_TARGET_Y.
+
+    Rate-limited first order: vy = clip(gain * (target_y - y), +-lateral_speed), y += vy dt,
+    never past the target; a car within LANE_TOL_M of it is put exactly on it. VEH_VY gets the
+    step's mean lateral speed [m/s] (0 once on target). So |dy| <= lateral_speed * dt per call.
+    """
+    lat_speed, gain = mobil[4], mobil[5]
+    for i in range(veh.shape[0]):
+        if not present[i]:
+            continue
+        err = veh[i, VEH_TARGET_Y] - veh[i, VEH_Y]
+        if abs(err) < LANE_TOL_M:
+            veh[i, VEH_Y] = veh[i, VEH_TARGET_Y]
+            veh[i, VEH_VY] = 0.0
+            continue
+        vy = min(max(gain * err, -lat_speed), lat_speed)
+        if abs(vy) * dt >= abs(err):
+            veh[i, VEH_Y] = veh[i, VEH_TARGET_Y]
+            veh[i, VEH_VY] = err / dt
+            continue
+        veh[i, VEH_Y] += vy * dt
+        veh[i, VEH_VY] = vy
+        if abs(veh[i, VEH_TARGET_Y] - veh[i, VEH_Y]) < LANE_TOL_M:
+            veh[i, VEH_Y] = veh[i, VEH_TARGET_Y]

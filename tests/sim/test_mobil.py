@@ -1,0 +1,230 @@
+"""MOBIL lane changes and the lateral motion of the other cars, on hand-made scenes."""
+
+import numpy as np
+import pytest
+
+from highway_common.world import (VEH_COLUMNS, VEH_LENGTH, VEH_TARGET_Y, VEH_VDES, VEH_VX,
+                                  VEH_VY, VEH_WIDTH, VEH_X, VEH_Y)
+from sim_node.idm import IDMParams, idm_accel
+from sim_node.mobil import MobilParams, lateral_step, mobil_decide
+
+IDM = IDMParams().kernel_args()
+LANE_W_M = 3.5
+LENGTH_M, WIDTH_M = 5.0, 2.0
+DT_S = 0.2
+EVERY_STEP = MobilParams(decision_interval_steps=1)
+FAR_EGO = (-1000.0, 0.5 * LANE_W_M, 0.0)      # the ego parked far behind, out of every scene
+
+
+def lane_y(lane):
+    return (lane + 0.5) * LANE_W_M
+
+
+def scene(*cars, n=None):
+    """(veh, present) of cars given as (x, lane, vx, v_desired), each on its lane centre."""
+    veh = np.zeros((n or len(cars), VEH_COLUMNS))
+    present = np.zeros(veh.shape[0], dtype=bool)
+    for i, (x, lane, vx, v_des) in enumerate(cars):
+        veh[i, [VEH_X, VEH_Y, VEH_VX, VEH_VDES, VEH_LENGTH, VEH_WIDTH]] = (
+            x, lane_y(lane), vx, v_des, LENGTH_M, WIDTH_M)
+        veh[i, VEH_TARGET_Y] = veh[i, VEH_Y]
+        present[i] = True
+    return veh, present
+
+
+def decide(veh, present, mobil=EVERY_STEP, step=0, usable_lanes=2, ego=FAR_EGO,
+           ego_v_des=30.0):
+    ex, ey, ev = ego
+    return mobil_decide(step, ex, ey, ev, LENGTH_M, WIDTH_M, ego_v_des, veh, present,
+                        usable_lanes, LANE_W_M, IDM, mobil.kernel_args())
+
+
+def target_lane(veh, i):
+    return int(np.floor(veh[i, VEH_TARGET_Y] / LANE_W_M))
+
+
+# Car 0 drives at 20 m/s; car 1, 40 m behind it (bumper to bumper) in lane 0, wants 30 m/s.
+SLOW_LEADER = (45.0, 0, 20.0, 20.0)
+FAST_FOLLOWER = (0.0, 0, 30.0, 30.0)
+# Its turn, not the leader's (which would move over to let it pass, politely).
+FOLLOWER_TURN = {'mobil': MobilParams(), 'step': 4}
+
+
+def test_a_car_behind_a_slower_one_changes_to_the_free_left_lane():
+    veh, present = scene(SLOW_LEADER, FAST_FOLLOWER)
+    assert decide(veh, present, **FOLLOWER_TURN) == 1
+    assert veh[1, VEH_TARGET_Y] == lane_y(1)
+    assert veh[1, VEH_Y] == lane_y(0)                # it only heads there: no jump
+    assert veh[0, VEH_TARGET_Y] == lane_y(0)
+
+
+@pytest.mark.parametrize('x_m', [0.0, 4.0, -5.0])
+def test_no_change_next_to_a_car_in_the_left_lane(x_m):
+    veh, present = scene(SLOW_LEADER, FAST_FOLLOWER, (x_m, 1, 30.0, 30.0))
+    assert decide(veh, present, **FOLLOWER_TURN) == 0
+    assert veh[1, VEH_TARGET_Y] == lane_y(0)
+
+
+def test_no_change_next_to_the_ego():
+    veh, present = scene(SLOW_LEADER, FAST_FOLLOWER)
+    assert decide(veh, present, ego=(2.0, lane_y(1), 30.0), **FOLLOWER_TURN) == 0
+    assert decide(veh, present, ego=(200.0, lane_y(1), 30.0), **FOLLOWER_TURN) == 1
+
+
+def test_no_change_when_the_new_follower_would_brake_harder_than_b_safe():
+    fast_behind = (-17.0, 1, 36.0, 36.0)                 # a 12 m gap, 6 m/s faster
+    a_after = idm_accel(36.0, 36.0, 12.0, 30.0, IDM)
+    assert a_after < -MobilParams().safe_decel_mps2
+    veh, present = scene(SLOW_LEADER, FAST_FOLLOWER, fast_behind)
+    assert decide(veh, present, **FOLLOWER_TURN) == 0
+    # The same car far enough back leaves a safe gap.
+    veh, present = scene(SLOW_LEADER, FAST_FOLLOWER, (-150.0, 1, 36.0, 36.0))
+    assert decide(veh, present, **FOLLOWER_TURN) == 1
+
+
+def test_politeness_weighs_the_new_followers_braking():
+    # Lane 0: car 1 at 25 m/s (wants 30) 55 m behind a 25 m/s car; lane 1: car 2, 25 m/s,
+    # 30 m behind car 1 (bumper to bumper). Changing frees car 1 a little and makes car 2 brake.
+    cars = ((60.0, 0, 25.0, 25.0), (0.0, 0, 25.0, 30.0), (-35.0, 1, 25.0, 25.0))
+    own_gain = idm_accel(25.0, 30.0, np.inf, 0.0, IDM) - idm_accel(25.0, 30.0, 55.0, 25.0, IDM)
+    follower_gain = idm_accel(25.0, 25.0, 30.0, 25.0, IDM) - 0.0
+    left_threshold = MobilParams().threshold_mps2 + MobilParams().keep_right_bias_mps2
+    assert -MobilParams().safe_decel_mps2 < follower_gain < -0.5     # moderate braking
+    assert own_gain > left_threshold > own_gain + follower_gain
+    for politeness, changes in ((0.0, 1), (1.0, 0)):
+        veh, present = scene(*cars)
+        mobil = MobilParams(politeness=politeness, decision_interval_steps=3)
+        assert decide(veh, present, mobil, step=2) == changes, politeness    # car 1's turn
+        assert target_lane(veh, 1) == changes
+
+
+def test_keep_right_a_car_on_a_free_road_returns_to_the_right_lane():
+    biased = MobilParams(threshold_mps2=0.1, keep_right_bias_mps2=0.3,
+                         decision_interval_steps=1)
+    veh, present = scene((0.0, 1, 30.0, 30.0))
+    assert decide(veh, present, biased) == 1
+    assert target_lane(veh, 0) == 0
+    # With a_bias <= a_th (the defaults) a free road gives no reason to move.
+    veh, present = scene((0.0, 1, 30.0, 30.0))
+    assert decide(veh, present, EVERY_STEP) == 0
+    # A slow leader close ahead in the right lane keeps it where it is.
+    veh, present = scene((0.0, 1, 30.0, 30.0), (30.0, 0, 20.0, 20.0))
+    assert decide(veh, present, biased, step=0) == 0
+    assert target_lane(veh, 0) == 1
+
+
+def test_decisions_are_staggered_over_the_slots():
+    mobil = MobilParams(decision_interval_steps=5)
+    log = []
+    for step in range(10):
+        veh, present = scene(SLOW_LEADER, FAST_FOLLOWER, n=6)    # slots 2-5 empty
+        log.append((decide(veh, present, mobil, step=step), target_lane(veh, 0),
+                    target_lane(veh, 1)))
+    # Slot 1 (the fast follower) changes on steps 4 and 9 only; slot 0 (the slow leader) on 0
+    # and 5, when it moves over to let the follower pass (politeness, the default p = 0.3).
+    assert [s for s, (_, _, lane) in enumerate(log) if lane == 1] == [4, 9]
+    assert [s for s, (_, lane, _) in enumerate(log) if lane == 1] == [0, 5]
+    assert [s for s, (n, _, _) in enumerate(log) if n] == [0, 4, 5, 9]
+
+
+def test_lateral_motion_is_rate_limited_first_order_and_ends_on_the_lane_centre():
+    mobil = MobilParams()
+    veh, present = scene(SLOW_LEADER, FAST_FOLLOWER)
+    assert decide(veh, present, **FOLLOWER_TURN) == 1
+    ys, vys = [veh[1, VEH_Y]], []
+    for _ in range(200):
+        lateral_step(veh, present, DT_S, mobil.kernel_args())
+        ys.append(veh[1, VEH_Y])
+        vys.append(veh[1, VEH_VY])
+    dy = np.diff(ys)
+    assert np.all(dy >= 0.0) and np.all(dy <= mobil.lateral_speed_mps * DT_S + 1e-12)
+    assert vys[0] == mobil.lateral_speed_mps                # 3.5 m away: the rate limit
+    assert ys[-1] == lane_y(1) and vys[-1] == 0.0
+    # 1 m/s while gain * error >= 1 m/s (13 steps take it from 3.5 m to 0.9 m off), then
+    # first order: the error shrinks by 1 - gain * dt = 0.8 a step.
+    assert np.all(np.array(vys[:13]) == mobil.lateral_speed_mps)
+    assert lane_y(1) - ys[13] == pytest.approx(0.9)
+    assert lane_y(1) - ys[13 + 15] == pytest.approx(0.9 * 0.8 ** 15, rel=1e-9)
+    assert veh[0, VEH_Y] == lane_y(0) and veh[0, VEH_VY] == 0.0
+
+
+def test_a_stiff_lateral_gain_never_overshoots_the_lane_centre():
+    mobil = MobilParams(lateral_gain_per_s=20.0, lateral_speed_mps=3.0)    # gain * dt = 4
+    veh, present = scene(SLOW_LEADER, FAST_FOLLOWER)
+    veh[1, VEH_TARGET_Y] = lane_y(1)
+    ys = [veh[1, VEH_Y]]
+    for _ in range(5):
+        lateral_step(veh, present, DT_S, mobil.kernel_args())
+        ys.append(veh[1, VEH_Y])
+    assert ys == pytest.approx([1.75, 2.35, 2.95, 3.55, 4.15, 4.75])     # at 3 m/s
+    for _ in range(3):
+        lateral_step(veh, present, DT_S, mobil.kernel_args())
+        ys.append(veh[1, VEH_Y])
+    assert ys[-3] == ys[-1] == lane_y(1)                # 0.5 m left: it lands, does not jump
+    assert veh[1, VEH_VY] == 0.0
+
+
+def random_scene(rng):
+    """Up to 20 cars on 2-4 lanes, same-direction in the usable lanes, oncoming above them."""
+    n_lanes = int(rng.integers(2, 5))
+    usable = int(rng.integers(1, n_lanes + 1))
+    n = int(rng.integers(1, 21))
+    veh = np.zeros((n, VEH_COLUMNS))
+    present = rng.random(n) < 0.9
+    oncoming = (rng.random(n) < 0.2) & (usable < n_lanes)
+    oncoming_lane = usable + rng.integers(0, max(n_lanes - usable, 1), n)
+    lanes = np.where(oncoming, oncoming_lane, rng.integers(0, usable, n))
+    veh[:, VEH_X] = rng.uniform(-100.0, 300.0, n)
+    veh[:, VEH_Y] = lane_y(lanes)
+    veh[:, VEH_VDES] = rng.uniform(15.0, 35.0, n)
+    veh[:, VEH_VX] = np.where(oncoming, -veh[:, VEH_VDES], rng.uniform(10.0, 35.0, n))
+    veh[:, VEH_LENGTH] = rng.uniform(4.0, 6.0, n)
+    veh[:, VEH_WIDTH] = rng.uniform(1.6, 2.2, n)
+    veh[:, VEH_TARGET_Y] = veh[:, VEH_Y]
+    ego = (rng.uniform(-100.0, 300.0), lane_y(rng.integers(0, n_lanes)), rng.uniform(0, 30))
+    return veh, present, usable, ego
+
+
+def test_random_scenes_no_car_leaves_the_road_and_none_teleports():
+    rng = np.random.default_rng(11)
+    mobil = MobilParams(politeness=0.1, threshold_mps2=0.05, keep_right_bias_mps2=0.1)
+    args = mobil.kernel_args()
+    bound = mobil.lateral_speed_mps * DT_S + 1e-12
+    changes = 0
+    for _ in range(200):
+        veh, present, usable, ego = random_scene(rng)
+        same = present & (veh[:, VEH_VX] >= 0.0)
+        fixed = veh[~same].copy()
+        ex = ego[0]
+        for step in range(500):
+            y_before = veh[:, VEH_Y].copy()
+            changes += mobil_decide(step, ex, ego[1], ego[2], LENGTH_M, WIDTH_M, 30.0, veh,
+                                    present, usable, LANE_W_M, IDM, args)
+            lateral_step(veh, present, DT_S, args)
+            veh[:, VEH_X] += veh[:, VEH_VX] * DT_S                  # constant speeds
+            ex += ego[2] * DT_S
+            lanes = np.floor(veh[same, VEH_TARGET_Y] / LANE_W_M)
+            assert np.all((lanes >= 0) & (lanes < usable))
+            y = veh[same, VEH_Y]
+            assert np.all((y >= lane_y(0)) & (y <= lane_y(usable - 1)))
+            assert np.all(np.abs(veh[:, VEH_Y] - y_before) <= bound)
+        moved = veh[~same]
+        assert np.array_equal(moved[:, [VEH_Y, VEH_TARGET_Y, VEH_VY]],
+                              fixed[:, [VEH_Y, VEH_TARGET_Y, VEH_VY]])
+    assert changes > 200                                   # the scenes did change lanes
+
+
+@pytest.mark.parametrize('field, value', [('politeness', -0.1), ('lateral_speed_mps', 0.0),
+                                          ('decision_interval_steps', 0),
+                                          ('decision_interval_steps', 2.5),
+                                          ('min_gap_m', float('nan')),
+                                          ('lateral_gain_per_s', -1.0)])
+def test_bad_parameters_name_the_field(field, value):
+    with pytest.raises(ValueError, match=f'MobilParams.{field}'):
+        MobilParams(**{field: value})
+
+
+def test_kernel_args_follow_the_declaration_order():
+    args = MobilParams(politeness=0.5, decision_interval_steps=3).kernel_args()
+    assert args == (0.5, 0.2, 4.0, 0.2, 1.0, 1.0, 2.0, 3)
+    assert isinstance(args[-1], int)
