@@ -148,25 +148,39 @@ def _lane_neighbours(i, lane_y, ex, ey, ev, el, ew, veh, present, margin):
 
 
 @kernel
-def _change_incentive(i, lane_y, a_c, followers_gain, ex, ey, ev, el, ew, ego_v_des, veh,
-                      present, idm, mobil):
-    """MOBIL incentive [m/s^2] of car ``i`` for the lane centred at ``lane_y``; -inf if unsafe.
+def _target_lane_terms(i, lane_y, ex, ey, ev, el, ew, ego_v_des, veh, present, idm, mobil):
+    """(a_c', a_n' - a_n) of car ``i`` changing to the lane centred at ``lane_y`` [m/s^2].
 
-    ``a_c`` is the car's acceleration now and ``followers_gain`` its old follower's a_o' - a_o.
+    a_c' is -inf when the change is unsafe: an oncoming car ahead in the lane, a bumper gap
+    below ``min_gap_m`` or a new follower that would brake harder than ``safe_decel_mps2``.
+    The cheap gap checks come first: most refusals cost no IDM evaluation.
     """
-    politeness, b_safe, min_gap = mobil[0], mobil[2], mobil[6]
     lead, lead_gap, fol, fol_gap, blocked = _lane_neighbours(i, lane_y, ex, ey, ev, el, ew,
                                                              veh, present, idm[6])
-    if blocked or lead_gap < min_gap or fol_gap < min_gap:
-        return -np.inf
-    a_c_new = _accel_behind(i, lead, ex, ev, el, ego_v_des, veh, idm)
-    gain = followers_gain
+    if blocked or lead_gap < mobil[6] or fol_gap < mobil[6]:
+        return -np.inf, 0.0
+    follower_gain = 0.0
     if fol != NO_CAR:
         a_n_new = _accel_behind(fol, i, ex, ev, el, ego_v_des, veh, idm)
-        if a_n_new < -b_safe:
-            return -np.inf
-        gain += a_n_new - _accel_behind(fol, lead, ex, ev, el, ego_v_des, veh, idm)
-    return a_c_new - a_c + politeness * gain
+        if a_n_new < -mobil[2]:
+            return -np.inf, 0.0
+        follower_gain = a_n_new - _accel_behind(fol, lead, ex, ev, el, ego_v_des, veh, idm)
+    return _accel_behind(i, lead, ex, ev, el, ego_v_des, veh, idm), follower_gain
+
+
+@kernel
+def _own_lane_terms(i, ex, ey, ev, el, ew, ego_v_des, veh, present, idm):
+    """(a_c, a_o' - a_o) of car ``i`` in its own lane [m/s^2].
+
+    a_c is its acceleration now, a_o' - a_o what its follower o would gain if it left.
+    """
+    lead, _, fol, _, _ = _lane_neighbours(i, veh[i, VEH_TARGET_Y], ex, ey, ev, el, ew, veh,
+                                          present, idm[6])
+    a_c = _accel_behind(i, lead, ex, ev, el, ego_v_des, veh, idm)
+    if fol == NO_CAR:
+        return a_c, 0.0
+    return a_c, (_accel_behind(fol, lead, ex, ev, el, ego_v_des, veh, idm)
+                 - _accel_behind(fol, i, ex, ev, el, ego_v_des, veh, idm))
 
 
 @kernel
@@ -176,20 +190,21 @@ def _decide_car(i, ex, ey, ev, el, ew, ego_v_des, veh, present, usable_lanes, la
     lane = int(np.floor(veh[i, VEH_TARGET_Y] / lane_w))
     if lane < 0 or lane >= usable_lanes:
         return -1
-    lead, _, fol, _, _ = _lane_neighbours(i, veh[i, VEH_TARGET_Y], ex, ey, ev, el, ew, veh,
-                                          present, idm[6])
-    a_c = _accel_behind(i, lead, ex, ev, el, ego_v_des, veh, idm)
-    old_gain = 0.0
-    if fol != NO_CAR:
-        old_gain = (_accel_behind(fol, lead, ex, ev, el, ego_v_des, veh, idm)
-                    - _accel_behind(fol, i, ex, ev, el, ego_v_des, veh, idm))
     best_lane, best_margin = -1, 0.0
+    own_known, a_c, old_gain = False, 0.0, 0.0
     for side in (-1, 1):                  # -1: to the right (lane 0 is the rightmost)
         target = lane + side
         if target < 0 or target >= usable_lanes:
             continue
-        incentive = _change_incentive(i, (target + 0.5) * lane_w, a_c, old_gain, ex, ey, ev,
-                                      el, ew, ego_v_des, veh, present, idm, mobil)
+        a_c_new, new_gain = _target_lane_terms(i, (target + 0.5) * lane_w, ex, ey, ev, el, ew,
+                                               ego_v_des, veh, present, idm, mobil)
+        if a_c_new == -np.inf:
+            continue
+        if not own_known:
+            a_c, old_gain = _own_lane_terms(i, ex, ey, ev, el, ew, ego_v_des, veh, present,
+                                            idm)
+            own_known = True
+        incentive = a_c_new - a_c + mobil[0] * (new_gain + old_gain)
         margin = incentive - (mobil[1] + side * mobil[3])
         if margin > best_margin:
             best_lane, best_margin = target, margin
