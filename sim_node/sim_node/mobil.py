@@ -130,20 +130,23 @@ def _lane_neighbours(i, lane_y, ex, ey, ev, el, ew, veh, present, margin):
             lead, lead_gap = EGO, ex - xi - 0.5 * (el + li)
         else:
             fol, fol_gap = EGO, xi - ex - 0.5 * (el + li)
+    # Without branches (selects and non-short-circuit &, |): which lane a car is in is
+    # random to the branch predictor, and this loop is most of a decision's cost.
     for j in range(veh.shape[0]):
-        if j == i or not present[j]:
-            continue
+        xj = veh[j, VEH_X]
         reach = 0.5 * (veh[j, VEH_WIDTH] + wi) + margin
-        if min(abs(veh[j, VEH_Y] - lane_y), abs(veh[j, VEH_TARGET_Y] - lane_y)) >= reach:
-            continue
-        xj, half_l = veh[j, VEH_X], 0.5 * (veh[j, VEH_LENGTH] + li)
-        if veh[j, VEH_VX] < 0.0:
-            blocked = blocked or xj + half_l > xi
-        elif xj > xi:
-            if xj - xi - half_l < lead_gap:
-                lead, lead_gap = j, xj - xi - half_l
-        elif xi - xj - half_l < fol_gap:
-            fol, fol_gap = j, xi - xj - half_l
+        half_l = 0.5 * (veh[j, VEH_LENGTH] + li)
+        member = present[j] & (j != i) & ((abs(veh[j, VEH_Y] - lane_y) < reach)
+                                          | (abs(veh[j, VEH_TARGET_Y] - lane_y) < reach))
+        oncoming = veh[j, VEH_VX] < 0.0
+        blocked = blocked | (member & oncoming & (xj + half_l > xi))
+        same = member & ~oncoming
+        new_lead = same & (xj > xi) & (xj - xi - half_l < lead_gap)
+        lead = j if new_lead else lead
+        lead_gap = xj - xi - half_l if new_lead else lead_gap
+        new_fol = same & (xj <= xi) & (xi - xj - half_l < fol_gap)
+        fol = j if new_fol else fol
+        fol_gap = xi - xj - half_l if new_fol else fol_gap
     return lead, lead_gap, fol, fol_gap, blocked
 
 
