@@ -31,7 +31,7 @@ def test_the_cache_folder_is_named_after_the_kernel_sources():
     sources = jit.kernel_sources()
     # Kernel modules of four packages, and what they import (the world's column numbers).
     for module in ('sim_node.simulator', 'planner_node.quintic', 'controller_node.longitudinal',
-                   'highway_gym.envs', 'highway_common.world', 'highway_common.path'):
+                   'highway_gym.step', 'highway_common.world', 'highway_common.path'):
         assert module in sources
     for module in ('decision_node.train', 'decision_node.report', 'decision_node.agent',
                    'sim_node.highway_sim_node', 'highway_gym.params_file'):

@@ -51,7 +51,9 @@ def in_process_fingerprint(scenario, kind, shield, seed=SEED):
         if terminated or truncated:
             break
     state = env.core.sim.state
-    for array in (state.ego[0], state.vehicles[0]):
+    # The vehicle columns that existed when the episodes were pinned (x .. width); the two
+    # added later (lateral speed, target lane centre) are zero and the car's y there.
+    for array in (state.ego[0], state.vehicles[0][:, :6]):
         digest.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
     return {'digest': digest.hexdigest(), 'steps': len(actions), 'status': int(info['status']),
             'final_ego': [float(v) for v in state.ego[0]]}

@@ -151,7 +151,7 @@ def road_entity(state, stamp):
     x_ego = state.ego[0] if state.ego is not None else 0.0
     x0, x1 = x_ego - ROAD_BEHIND_M, x_ego + ROAD_AHEAD_M
     points = []
-    for lane in range(state.scenario.n_lanes + 1):
+    for lane in range(state.scenario.max_lanes + 1):
         y = lane * state.scenario.lane_width_m
         points += [Point3(x=x0, y=y, z=0.0), Point3(x=x1, y=y, z=0.0)]
     line = LinePrimitive(type=LinePrimitiveLineType.LineList, thickness=0.15, points=points,

@@ -68,7 +68,7 @@ class LongitudinalControllerNode(TickInputs, Node):
         self.subscribe_ticks({
             'odometry': (Odometry, 'ego/odometry', lambda m: ego_of_odometry(m, bounds)),
             'objects': (PointCloud2, 'traffic/objects',
-                        lambda m: vehicles_of_cloud(m, n, bounds)),
+                        lambda m: vehicles_of_cloud(m, n, bounds, self.scenario.lane_width_m)),
             'episode': (DiagnosticStatus, 'sim/episode', episode_of_msg),
         })
         self.create_subscription(Path, 'planning/trajectory', self.on_path, QOS)
@@ -108,7 +108,7 @@ class LongitudinalControllerNode(TickInputs, Node):
         stale_ns = self.stale_ticks * self.window.dt_ns
         ends = {t: end for t, (_, end) in self.paths.items()}
         targets, source = lane_targets(ends, stamp, stale_ns, ego[0], ego[1],
-                                       s.lane_width_m, s.n_lanes)
+                                       s.lane_width_m, s.max_lanes)
         self.report(source)
         # 3. Eq. 10 towards each target; the smallest command wins.
         accel = min(self.command(ego, vehicles, present, target) for target in targets)

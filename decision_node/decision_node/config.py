@@ -36,10 +36,22 @@ def _f(default, help_text):
 class TrainConfig:
     """One training run. Defaults follow the paper's Table II where it gives a value."""
 
-    scenario: str = _f('overtake', "scenario: 'overtake' or 'oncoming'")
+    scenario: str = _f('overtake', "scenario: 'overtake', 'oncoming' (the paper's), 'highway' "
+                                   "or 'mixed'")
+    scenario_overrides: dict = field(default_factory=dict, metadata={
+        'help': 'ScenarioParams fields to change (ranges as [low, high]); set with '
+                '--scenario-config FILE.yaml and --scenario-set FIELD=VALUE'})
+    train_configs: int = _f(0, "train on this many fixed configurations of the scenario's "
+                               'distribution (0: a new one every episode)')
     observation: str = _f('limited', "observation: 'full', 'limited' or 'grid'")
     oncoming_last: bool = _f(False, 'list observations: the oncoming cars after the '
                                     'same-direction ones')
+    vehicle_capacity: int = _f(-1, "list observations: vehicle slots K (the K nearest cars; "
+                                   "-1: the scenario's most cars)")
+    lane_capacity: int = _f(-1, "lanes of the grid and of the actions (-1: the scenario's "
+                                'most lanes)')
+    road_features: bool = _f(False, "list observations: append the ego's distances to the "
+                                    'road edges')
     env_id: str = _f('', 'any Gymnasium env id (Box obs, Discrete actions) instead of the '
                          'highway scenario')
     seed: int = _f(0, 'run seed: networks, exploration and training episodes')
@@ -96,6 +108,15 @@ class TrainConfig:
         if not self.env_id and self.scenario not in ENV_IDS:
             raise ValueError(f'TrainConfig.scenario must be one of {sorted(ENV_IDS)}, '
                              f'got {self.scenario!r}')
+        if not isinstance(self.scenario_overrides, dict):
+            raise ValueError('TrainConfig.scenario_overrides must be a mapping of '
+                             'ScenarioParams fields')
+        if self.train_configs < 0:
+            raise ValueError(f'TrainConfig.train_configs must be >= 0, got {self.train_configs}')
+        for name in ('vehicle_capacity', 'lane_capacity'):
+            if getattr(self, name) < 1 and getattr(self, name) != -1:
+                raise ValueError(f"TrainConfig.{name} must be >= 1 (or -1: the scenario's), "
+                                 f'got {getattr(self, name)}')
         if self.observation not in ('full', 'limited', 'grid'):
             raise ValueError(f"TrainConfig.observation must be 'full', 'limited' or 'grid', "
                              f'got {self.observation!r}')
@@ -149,7 +170,9 @@ class TrainConfig:
         return values
 
 
-HIGHWAY_ONLY = ('scenario', 'observation', 'oncoming_last', 'collision_penalty', 'shield')
+HIGHWAY_ONLY = ('scenario', 'observation', 'oncoming_last', 'collision_penalty', 'shield',
+                'scenario_overrides', 'train_configs', 'vehicle_capacity', 'lane_capacity',
+                'road_features')
 """The TrainConfig fields that a run on ``env_id`` ignores (left out of its config)."""
 
 
@@ -162,6 +185,10 @@ PRESETS = {
     'oncoming': {**_FAST, 'n_step': 10, 'learning_rate_end': 1e-5, 'collision_penalty': 20_000.0,
                  'reward_scale': 0.0005, 'oncoming_last': True, 'eval_episodes': 200},
     **TASK_PRESETS,
+    'mixed': {**_FAST, 'learner': 'auto', 'num_envs': 64, 'batch_size': 128, 'train_every': 64,
+              'scenario': 'mixed', 'road_features': True, 'oncoming_last': True, 'n_step': 10,
+              'learning_rate_end': 1e-5, 'collision_penalty': 20_000.0,
+              'reward_scale': 0.0005, 'eval_episodes': 200, 'total_steps': 2_000_000},
     'paper_strict': {'end_condition': 'zero_curvature', 'traffic_model': 'eq10',
                      'r3_form': 'speed'},
 }
@@ -185,6 +212,10 @@ observations with the oncoming cars after the same-direction ones, and 200 evalu
 (100 cannot tell 1 % collisions from none). docs/paper_conformance.md has the measurements.
 The presets named by a Gymnasium env id (``CartPole-v1``...) are :data:`TASK_PRESETS`, which
 ``--env-id`` picks by itself.
+
+``mixed`` trains the generalists on the ``mixed`` distribution: ``fast``'s batching and the
+``oncoming`` preset's learning settings (the oncoming cars are in the mixture), the road block
+in the list observations (the lane count varies), 2,000,000 env steps (docs/generalization.md).
 
 ``paper_strict`` is the paper as printed: Table II exactly, and every option that departs from
 its text switched to the text: the zero-curvature path end, the other cars on eq. 10, and
@@ -274,7 +305,15 @@ def train_args(argv=None, prog='highway-train', description=HELP):
     parser.add_argument('--overwrite', action='store_true',
                         help='start again from scratch in --out-dir, removing the old '
                              'checkpoint, policies and logs')
+    parser.add_argument('--scenario-config', type=pathlib.Path,
+                        help='YAML mapping of ScenarioParams fields applied to --scenario '
+                             '(ranges as [low, high], variants as a list of mappings)')
+    parser.add_argument('--scenario-set', action='append', default=[], metavar='FIELD=VALUE',
+                        help='one ScenarioParams field, VALUE in YAML (n_slow=[1,4]); '
+                             'repeatable, applied after --scenario-config')
     for f in dataclasses.fields(TrainConfig):
+        if f.name == 'scenario_overrides':
+            continue
         default = '' if f.default == '' else f' (default: {f.default})'
         if type(f.default) is bool:
             parser.add_argument(flag_of(f.name), action=argparse.BooleanOptionalAction,
@@ -290,8 +329,11 @@ def train_args(argv=None, prog='highway-train', description=HELP):
         unknown = sorted(set(loaded) - known)
         if unknown:
             parser.error(f'{args.config}: unknown TrainConfig fields {unknown}')
-    options = ('config', 'preset', 'resume', 'overwrite')
+    options = ('config', 'preset', 'resume', 'overwrite', 'scenario_config', 'scenario_set')
     given = {k: v for k, v in vars(args).items() if v is not None and k not in options}
+    overrides = _scenario_overrides(parser, args, loaded.get('scenario_overrides'))
+    if overrides:
+        given['scenario_overrides'] = overrides
     # Without --preset, an env id with a task preset picks it; else Table II.
     preset = args.preset or task_preset(given.get('env_id', loaded.get('env_id', '')))
     values = {**PRESETS[preset or 'paper'], **loaded, **given}
@@ -300,6 +342,28 @@ def train_args(argv=None, prog='highway-train', description=HELP):
                                                          overwrite=args.overwrite)
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))
+
+
+def _scenario_overrides(parser, args, loaded):
+    """The scenario fields of --config, then --scenario-config, then --scenario-set."""
+    overrides = dict(loaded or {})
+    if args.scenario_config is not None:
+        try:
+            data = yaml.safe_load(args.scenario_config.read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            parser.error(f'{args.scenario_config}: {exc}')
+        if not isinstance(data, dict):
+            parser.error(f'{args.scenario_config}: expected a mapping of ScenarioParams fields')
+        overrides.update(data)
+    for item in args.scenario_set:
+        key, sep, value = item.partition('=')
+        if not sep or not key:
+            parser.error(f'--scenario-set {item!r}: expected FIELD=VALUE')
+        try:
+            overrides[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            parser.error(f'--scenario-set {item!r}: {exc}')
+    return overrides
 
 
 def config_from_args(argv=None, prog='highway-train', description=HELP):

@@ -25,7 +25,7 @@ from sensor_msgs.msg import PointCloud2
 import torch
 
 from highway_common.path import QuinticPath
-from highway_common.world import EpisodeStatus
+from highway_common.world import NO_GOAL, VEH_COLUMNS, EpisodeStatus
 from highway_gym.actions import ActionCodec
 from highway_gym.observations import ObservationParams, observe
 from highway_gym.shield import Shield, ShieldParams
@@ -90,7 +90,7 @@ class DqnPolicyNode(TickInputs, Node):
         self.subscribe_ticks({
             'odometry': (Odometry, 'ego/odometry', lambda m: ego_of_odometry(m, bounds)),
             'objects': (PointCloud2, 'traffic/objects',
-                        lambda m: vehicles_of_cloud(m, n, bounds)),
+                        lambda m: vehicles_of_cloud(m, n, bounds, self.scenario.lane_width_m)),
             'episode': (DiagnosticStatus, 'sim/episode', decode_episode),
         })
         if self.shield is not None:
@@ -109,18 +109,22 @@ class DqnPolicyNode(TickInputs, Node):
         # The kind and the list order are the policy's (what its network learned).
         base_obs = observation_params_of(self.policy, kind or 'full')
         self.obs_params = declare_dataclass(self, ObservationParams, 'observation', base_obs,
-                                            skip=('kind', 'oncoming_last'))
-        self.codec = ActionCodec(self.scenario.n_lanes, d_max)
+                                            skip=('kind', 'oncoming_last', 'vehicle_capacity',
+                                                  'lane_capacity', 'road_features'))
+        s = self.scenario
+        self.obs_params = self.obs_params.resolved(s.n_vehicles, s.max_lanes)
+        self.codec = ActionCodec(self.obs_params.lane_capacity, d_max)
         # The shield's rollout plans and predicts with what the policy was trained with.
         trained = env_options(policy_config(self.policy))
         self.shield = (Shield(self.scenario, trained['planner_params'],
                               shield_params=self.shield_params, d_max=d_max,
-                              idm_params=trained['idm_params'])
+                              idm_params=trained['idm_params'],
+                              lane_capacity=self.codec.n_lanes)
                        if self.shield_params.enabled else None)
         if self.policy.spec.n_actions != self.codec.n_actions:
             raise ValueError(f'policy {policy_name!r} has {self.policy.spec.n_actions} actions, '
                              f'the codec {self.codec.n_actions}')
-        expected = self.obs_params.shape(self.scenario.n_vehicles, self.scenario.n_lanes)
+        expected = self.obs_params.shape(s.n_vehicles, s.max_lanes)
         if tuple(self.policy.spec.obs_shape) != tuple(expected):
             raise ValueError(f'policy {policy_name!r} takes observations of shape '
                              f'{tuple(self.policy.spec.obs_shape)}, the scenario gives '
@@ -132,10 +136,11 @@ class DqnPolicyNode(TickInputs, Node):
     def warm_up(self):
         """Run the policy and the shield once, so that no tick waits for numba or torch."""
         s = self.scenario
-        world = world_of((0.0, 1.75, 30.0, 0.0), np.zeros((s.n_vehicles, 6)),
+        world = world_of((0.0, 1.75, 30.0, 0.0), np.zeros((s.n_vehicles, VEH_COLUMNS)),
                          np.zeros(s.n_vehicles, bool), (1.0, 1.75), s.vehicle_length_m,
-                         s.vehicle_width_m)
-        self.policy.act(observe(world, self.obs_params, s.n_lanes, s.lane_width_m, s.ego_lane))
+                         s.vehicle_width_m, n_lanes=s.max_lanes)
+        self.policy.act(observe(world, self.obs_params, s.max_lanes, s.lane_width_m,
+                                s.ego_lane))
         if self.shield is not None:
             self.shield.mask(world, QuinticPath.straight(0.0, 1.75))
 
@@ -218,8 +223,15 @@ class DqnPolicyNode(TickInputs, Node):
             return None
         vehicles, present = tick['objects']
         current = (episode['path_end_x_m'], episode['path_end_y_m'])
+        lanes = episode.get('n_lanes', s.max_lanes)
+        goal = episode.get('goal_x_m', NO_GOAL)
+        if (not isinstance(lanes, int) or not 1 <= lanes <= s.max_lanes
+                or not isinstance(goal, (int, float)) or np.isnan(goal)):
+            self.health.reject(f'sim/episode: n_lanes {lanes!r} or goal_x_m {goal!r} is not a '
+                               f'road of this scenario (1..{s.max_lanes} lanes); no target')
+            return None
         world = world_of(ego, vehicles, present, current, s.vehicle_length_m,
-                         s.vehicle_width_m, episode['step'])
+                         s.vehicle_width_m, episode['step'], n_lanes=lanes, goal_x_m=goal)
         return episode, ego, current, world
 
     def shield_path(self, stamp, step, ego, current, waited):
@@ -249,7 +261,7 @@ class DqnPolicyNode(TickInputs, Node):
     def act(self, world, valid):
         """(greedy action, action taken within ``valid``) for a world; None: inputs absurd."""
         s = self.scenario
-        obs = observe(world, self.obs_params, s.n_lanes, s.lane_width_m, s.ego_lane)
+        obs = observe(world, self.obs_params, s.max_lanes, s.lane_width_m, s.ego_lane)
         if not np.all(np.abs(obs) < MAX_OBSERVATION):
             # Finite but absurd inputs (positions of 1e300 m) would make the Q-values NaN.
             self.health.reject(f'observation out of range (|value| >= {MAX_OBSERVATION:g}); '

@@ -12,8 +12,10 @@ import gymnasium as gym
 import numpy as np
 
 from highway_common.world import EpisodeStatus
+from highway_gym.actions import ActionCodec
 from highway_gym.envs import HighwayVecEnv
-from highway_gym.observations import ObservationParams
+from highway_gym.observations import (EGO_FEATURES, ROAD_FEATURES, VEHICLE_FEATURES,
+                                      ObservationParams)
 from highway_gym.options import env_options
 
 TRAIN_SEED_BASE = 0
@@ -24,6 +26,18 @@ EVAL_SEED_BASE = 1_000_000_000
 
 TEST_SEED_BASE = 2_000_000_000
 """Test episode k (highway-evaluate) uses seed TEST_SEED_BASE + k."""
+
+TRAIN_CONFIG_BASE = 3_000_000_000
+"""A run trained on N configurations (``TrainConfig.train_configs``) uses the configuration
+seeds TRAIN_CONFIG_BASE + i, i < N. Evaluation and test episodes draw a configuration of
+their own from their seed (``sim_node.sampling.config_seed_of``), so they are held out."""
+
+
+def train_config_seeds(n_configs):
+    """The configuration seeds of a run trained on ``n_configs`` configurations (0: all)."""
+    if n_configs < 0:
+        raise ValueError(f'train_configs must be >= 0, got {n_configs}')
+    return [TRAIN_CONFIG_BASE + i for i in range(n_configs)]
 
 
 def train_seeds(run_seed, num_envs):
@@ -115,11 +129,35 @@ def summarize(episodes):
 def observation_params_of(policy, kind):
     """The :class:`ObservationParams` ``policy`` was trained with, for observation ``kind``.
 
-    The list order (``oncoming_last``) is part of what a network learned; checkpoints carry
-    it in their training config, and older ones, without the field, used the default.
+    The list order (``oncoming_last``) and the road block are part of what a network
+    learned; checkpoints carry them in their training config, and older ones, without the
+    fields, used the defaults. The capacities come from the network itself: its input size
+    gives the list's vehicle slots and the grid's lanes, its action count the lanes of the
+    action codec (eq. 5), so the policy gets its own observation on any scenario.
     """
-    config = (getattr(policy, 'metadata', None) or {}).get('config') or {}
-    return ObservationParams(kind=kind, oncoming_last=bool(config.get('oncoming_last', False)))
+    return observation_params_for(policy_config(policy), kind, getattr(policy, 'spec', None))
+
+
+def observation_params_for(config, kind, spec=None):
+    """:func:`observation_params_of` from a training config dict and a ``NetworkSpec``."""
+    config = config or {}
+    params = ObservationParams(kind=kind, oncoming_last=bool(config.get('oncoming_last', False)),
+                               road_features=bool(config.get('road_features', False)),
+                               vehicle_capacity=int(config.get('vehicle_capacity', -1)),
+                               lane_capacity=int(config.get('lane_capacity', -1)))
+    if spec is None:
+        return params
+    d_max = ActionCodec().d_max
+    lanes = max((int(spec.n_actions) - 1) // d_max, 1)
+    if kind == 'grid' and len(spec.obs_shape) == 3:
+        return ObservationParams(**{**asdict(params), 'lane_capacity': int(spec.obs_shape[1])})
+    extra = ((EGO_FEATURES if params.ego_features else 0)
+             + (ROAD_FEATURES if params.road_features else 0))
+    slots = (int(spec.obs_shape[0]) - extra) // VEHICLE_FEATURES
+    if len(spec.obs_shape) != 1 or slots < 1:
+        return params
+    return ObservationParams(**{**asdict(params), 'vehicle_capacity': slots,
+                                'lane_capacity': lanes})
 
 
 def policy_config(policy):
@@ -138,6 +176,7 @@ def evaluate_policy(policy, scenario, observation, n_episodes=100, seed_base=EVA
     (:func:`env_options`).
     """
     env_kwargs.setdefault('observation_params', observation_params_of(policy, observation))
+    env_kwargs.setdefault('fewer_lanes_ok', True)     # a policy of fewer lanes still drives
     for key, value in env_options(policy_config(policy)).items():
         env_kwargs.setdefault(key, value)
     seeds = [seed_base + k for k in range(n_episodes)]

@@ -35,14 +35,13 @@ import torch
 import yaml
 
 from highway_gym import ENV_IDS
-from highway_gym.observations import ObservationParams
 from highway_gym.shield import ShieldParams
 
 from .agent import NetworkSpec, epsilon_greedy, save_checkpoint
 from .buffers import NStepAccumulator, ReplayBuffer, store
 from .config import PRESETS, TrainConfig, config_from_args, train_args
 from .evaluation import (EVAL_SEED_BASE, env_options, evaluate_env, evaluate_policy,
-                         train_seeds)
+                         observation_params_for, train_config_seeds, train_seeds)
 from .logger import TrainLogger
 from .run_state import (RunDirError, RunProgress, StopRequest, load_run, prepare_run_dir,
                         save_run)
@@ -142,10 +141,12 @@ def make_envs(config):
         envs = gym.make_vec(ENV_IDS[config.scenario], num_envs=config.num_envs,
                             vectorization_mode='vector_entry_point',
                             observation=config.observation,
+                            scenario_overrides=config.scenario_overrides or None,
+                            config_seeds=train_config_seeds(config.train_configs),
                             shield_params=ShieldParams() if config.shield else None,
                             **_env_options(config, train=True),
-                            observation_params=ObservationParams(
-                                oncoming_last=config.oncoming_last))
+                            observation_params=observation_params_for(config.as_dict(),
+                                                                      config.observation))
     if not isinstance(envs.single_observation_space, gym.spaces.Box):
         raise ValueError(f'{config.env_id}: the observation space must be a Box, got '
                          f'{envs.single_observation_space}')
@@ -231,9 +232,10 @@ def _evaluate(policy, config):
         return evaluate_generic(policy, config.env_id, config.eval_episodes)
     result, _ = evaluate_policy(policy, config.scenario, config.observation,
                                 config.eval_episodes,
+                                scenario_overrides=config.scenario_overrides or None,
                                 shield_params=ShieldParams() if config.shield else None,
-                                observation_params=ObservationParams(
-                                    oncoming_last=config.oncoming_last),
+                                observation_params=observation_params_for(
+                                    config.as_dict(), config.observation, policy.spec),
                                 **_env_options(config))
     return result.as_dict()
 

@@ -31,91 +31,21 @@ import gymnasium as gym
 from gymnasium.vector import AutoresetMode
 import numpy as np
 
-from controller_node.longitudinal import ControllerParams, eq10_accel, front_vehicle
-from highway_common.jit import kernel
-from highway_common.path import eval_quintic
+from controller_node.longitudinal import ControllerParams
 from highway_common.scenarios import get_scenario
-from highway_common.world import (EGO_LENGTH, EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X,
-                                  VEH_Y, EpisodeStatus)
-from planner_node.quintic import PlannerParams, solve_quintic
+from highway_common.world import EGO_VX
+from planner_node.quintic import PlannerParams
 from sim_node.idm import IDMParams
+from sim_node.mobil import MobilParams
 from sim_node.render import render_frame
-from sim_node.simulator import HighwaySim, step_env
+from sim_node.simulator import HighwaySim
 
 from .actions import ActionCodec
 from .observations import ObservationParams, observe
-from .reward import REWARD_TERMS, RewardParams, reward_env
+from .reward import REWARD_TERMS, RewardParams
 from .shield import Shield, ShieldParams
+from .step import _as_actions, decision_step
 from .viewer import Viewer
-
-
-@kernel
-def _decision_step(actions, keep_action, d_max, lane_w, v_max, ego, veh, present, px0, plen,
-                   py0, pc, step_count, target_x, target_y, planner_args, ctrl_args, idm_args,
-                   scen_args, reward_args, out_status, out_terminated, out_truncated,
-                   out_infeasible, out_accel, out_reward, out_terms, ep_return, ep_speed_sum):
-    """One decision step of every environment: target, plan, control, simulate, reward.
-
-    Returns the number of actions out of range (then nothing was stepped).
-    """
-    for b in range(ego.shape[0]):
-        if actions[b] < 0 or actions[b] > keep_action:
-            return 1
-    half_corridor = 0.5 * lane_w + ctrl_args[5]
-    coeffs = np.empty(6)
-    for b in range(ego.shape[0]):
-        # 1. Decode the action (eqs. 6, 7) and plan a path to its target point.
-        a = actions[b]
-        out_infeasible[b] = False
-        if a != keep_action:
-            lane = a // d_max
-            d = a % d_max + 1
-            x0, y0, v = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
-            y_target = (lane + 0.5) * lane_w
-            _, dy, ddy = eval_quintic(x0, px0[b], plen[b], py0[b], pc[b])
-            length, ok = solve_quintic(x0, y0, dy, ddy, x0 + v * d, y_target, v, planner_args,
-                                       coeffs)
-            if ok:
-                px0[b] = x0
-                plen[b] = length
-                py0[b] = y0
-                pc[b, :] = coeffs
-                target_x[b] = x0 + length
-                target_y[b] = y0 + coeffs.sum()
-            else:
-                out_infeasible[b] = True      # rejected: the current path is kept
-        # 2. Longitudinal control (eq. 10) towards the car ahead in the current/target lane.
-        gap, v_front = front_vehicle(ego[b, EGO_X], ego[b, EGO_Y], target_y[b],
-                                     ego[b, EGO_LENGTH], half_corridor, veh[b, :, VEH_X],
-                                     veh[b, :, VEH_Y], veh[b, :, VEH_VX], veh[b, :, VEH_LENGTH],
-                                     present[b])
-        acc = eq10_accel(ego[b, EGO_VX], v_max, gap, v_front, ctrl_args)
-        out_accel[b] = acc
-        # 3. Simulate 0.2 s, then the reward (eqs. 11-13) of the new state.
-        status = step_env(b, acc, ego, veh, present, px0, plen, py0, pc, step_count, idm_args,
-                          scen_args)
-        out_status[b] = status
-        crashed = status == EpisodeStatus.COLLISION or status == EpisodeStatus.OFF_ROAD
-        completed = status == EpisodeStatus.COMPLETED
-        out_terminated[b] = completed or crashed
-        out_truncated[b] = status == EpisodeStatus.TIMEOUT
-        out_reward[b] = reward_env(b, ego, veh, present, v_max, lane_w, completed, crashed,
-                                   reward_args, out_terms)
-        ep_return[b] += out_reward[b]
-        ep_speed_sum[b] += ego[b, EGO_VX]
-    return 0
-
-
-def _as_actions(actions, num_envs):
-    """Actions as an int64 array of shape (num_envs,); integral floats are accepted."""
-    acts = np.asarray(actions)
-    if acts.size != num_envs:
-        raise ValueError(f'expected {num_envs} actions, got shape {acts.shape}')
-    acts = acts.reshape(num_envs)
-    if not np.issubdtype(acts.dtype, np.integer):
-        if not np.issubdtype(acts.dtype, np.number) or np.any(acts != np.round(acts)):
-            raise ValueError(f'actions must be integers, got {actions!r}')
-    return acts.astype(np.int64)
 
 
 class HighwayCore:
@@ -125,21 +55,29 @@ class HighwayCore:
                  scenario_params=None, planner_params=PlannerParams(),
                  controller_params=ControllerParams(), observation_params=None,
                  reward_params=RewardParams(), d_max=5, shield_params=None,
-                 idm_params=IDMParams()):
+                 idm_params=IDMParams(), mobil_params=MobilParams(), config_seeds=(),
+                 fewer_lanes_ok=False):
         self.scenario = scenario_params if scenario_params is not None else get_scenario(scenario)
+        s = self.scenario
         # ``observation`` names the kind; ``observation_params`` may tune the other fields.
-        self.obs_params = replace(observation_params or ObservationParams(), kind=observation)
+        self.obs_params = replace(observation_params or ObservationParams(),
+                                  kind=observation).resolved(s.n_vehicles, s.max_lanes)
+        if self.obs_params.lane_capacity < s.max_lanes and not fewer_lanes_ok:
+            raise ValueError(f'ObservationParams.lane_capacity={self.obs_params.lane_capacity} '
+                             f"is below the scenario's {s.max_lanes} lanes (a policy could "
+                             'neither see nor reach the others)')
         self.planner_params = planner_params
         self.controller_params = controller_params
         self.reward_params = reward_params
-        self.codec = ActionCodec(self.scenario.n_lanes, d_max)
-        self.sim = HighwaySim(self.scenario, num_envs, idm_params)
+        self.codec = ActionCodec(self.obs_params.lane_capacity, d_max)
+        self.sim = HighwaySim(s, num_envs, idm_params, mobil_params, config_seeds)
         self.num_envs = num_envs
-        self.obs_shape = self.obs_params.shape(self.scenario.n_vehicles, self.scenario.n_lanes)
+        self.obs_shape = self.obs_params.shape(s.n_vehicles, s.max_lanes)
         self.ep_return = np.zeros(num_envs)
         self.ep_speed_sum = np.zeros(num_envs)
         self._args = (planner_params.kernel_args(), controller_params.kernel_args(),
-                      self.sim._idm_args, self.sim._scen_args, reward_params.kernel_args())
+                      self.sim._idm_args, self.sim._mobil_args, self.sim._scen_args,
+                      reward_params.kernel_args())
         # The shield is built on first use; ``shield_params`` marks it as part of the run.
         self.shield_params = shield_params
         self._shield = None
@@ -153,7 +91,7 @@ class HighwayCore:
         if self._shield is None:
             self._shield = Shield(self.scenario, self.planner_params, self.controller_params,
                                   self.shield_params or ShieldParams(), self.codec.d_max,
-                                  self.sim.idm_params)
+                                  self.sim.idm_params, self.codec.n_lanes)
         return self._shield
 
     def action_mask(self, indices=None):
@@ -169,7 +107,7 @@ class HighwayCore:
         world = self.sim.world()
         if indices is not None:
             world = world.take(indices)
-        return observe(world, self.obs_params, s.n_lanes, s.lane_width_m, s.ego_lane)
+        return observe(world, self.obs_params, s.max_lanes, s.lane_width_m, s.ego_lane)
 
     def reset(self, indices=None, seeds=None):
         """Start new episodes in ``indices`` (default all), optionally re-seeded."""
@@ -198,7 +136,7 @@ class HighwayCore:
         reward = np.empty(b)
         terms = np.empty((b, len(REWARD_TERMS)))
         st = sim.state
-        bad = _decision_step(acts, self.codec.keep_action, self.codec.d_max, s.lane_width_m,
+        bad = decision_step(acts, self.codec.keep_action, self.codec.d_max, s.lane_width_m,
                              s.v_max_mps, *sim.kernel_args(), st.target_x_m, st.target_y_m,
                              *self._args, status, terminated, truncated, infeasible, accel,
                              reward, terms, self.ep_return, self.ep_speed_sum)
@@ -222,11 +160,18 @@ class HighwayCore:
                 'path_x0_m': path.x0_m, 'path_length_m': path.length_m, 'path_y0_m': path.y0_m,
                 'path_coeffs': path.coeffs, 'seeds': sim.seeds, 'episodes': sim.episodes,
                 'status': sim.status, 'ep_return': self.ep_return,
-                'ep_speed_sum': self.ep_speed_sum}
+                'ep_speed_sum': self.ep_speed_sum, 'n_lanes': st.n_lanes,
+                'goal_x_m': st.goal_x_m, 'traffic_lanes': sim.traffic_lanes}
 
     def set_state(self, state):
-        """Restore :meth:`get_state` output in place (names and shapes must match)."""
+        """Restore :meth:`get_state` output in place (names and shapes must match).
+
+        A state saved before episodes had their own roads lacks ``n_lanes``, ``goal_x_m`` and
+        ``traffic_lanes``; those keep this batch's (a fixed scenario's) values.
+        """
         for name, array in self.get_state().items():
+            if name not in state and name in ('n_lanes', 'goal_x_m', 'traffic_lanes'):
+                continue
             value = np.asarray(state[name])
             if value.shape != array.shape:
                 raise ValueError(f'state {name!r} has shape {value.shape}, expected '

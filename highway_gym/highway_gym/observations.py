@@ -1,12 +1,18 @@
 """The policy's three observations of the world (paper sec. II.C), vectorised over a batch.
 
-* ``full``: a fixed-size list of every other vehicle, relative to the ego (eq. 4):
+* ``full``: a fixed-size list of the other vehicles, relative to the ego (eq. 4):
   ``(present, (x_i - x_ego) / x_scale, (y_i - y_ego) / w, (v_i - v_ego) / v_scale)``, nearest
-  first, absent slots zero.
+  first, absent slots zero. The list has ``vehicle_capacity`` slots (K): with more cars
+  than K the policy sees the K nearest, with fewer the rest are absent.
 * ``limited``: the same list, but a car farther than ``view_range_m`` (150 m, Table I) along
   the road is not seen.
-* ``grid``: two layers of ``n_lanes x n_cells`` cells, the ego in the middle column: occupancy
-  and velocity (``(v_i - v_ego) / v_scale``) of the other cars, per lane and 5 m cell.
+* ``grid``: two layers of ``lane_capacity x n_cells`` cells, the ego in the middle column:
+  occupancy and velocity (``(v_i - v_ego) / v_scale``) of the other cars, per lane and 5 m
+  cell. Lanes the episode's road lacks read as off-road: occupied over their whole length.
+
+The capacities default to -1, the scenario's most cars and lanes, which are the sizes the
+paper scenarios always had; a policy's capacities are part of its checkpoint, so a policy
+sees the same observation on any scenario (``decision_node.evaluation.observation_params_of``).
 
 Eq. 4 leaves the ego out of the state. The list observations append an ego block, the ego's
 lateral offset from its initial lane, lateral speed, speed, and its current target relative to
@@ -15,7 +21,7 @@ that does otherwise (``ego_features=False`` gives the paper's list). The grid ma
 lanes in the occupancy layer with negative weights (docs/paper_conformance.md).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -30,6 +36,10 @@ VEHICLE_FEATURES = 4
 
 EGO_FEATURES = 5
 """Features of the ego block: lateral offset, lateral speed, speed, target dx, target dy."""
+
+ROAD_FEATURES = 2
+"""Features of the road block: the ego's distance to the right and to the left road edge, in
+lane widths (``ObservationParams.road_features``)."""
 
 
 @dataclass(frozen=True)
@@ -62,6 +72,18 @@ class ObservationParams:
     cars first and the oncoming cars (negative speed) after them, each group nearest first,
     so that a slot holds one kind of car while the cars pass each other."""
 
+    vehicle_capacity: int = -1
+    """K, slots of the list observations: the K nearest seen cars; -1: the scenario's most
+    cars (the paper scenarios' sizes)."""
+
+    lane_capacity: int = -1
+    """Lanes of the grid and of the action codec (eq. 5's L); lanes an episode lacks read as
+    off-road and their targets are infeasible; -1: the scenario's most lanes."""
+
+    road_features: bool = False
+    """Append the road block to the list observations: the ego's distance to each road edge
+    in lane widths (a road whose lane count varies per episode)."""
+
     def __post_init__(self):
         if self.kind not in OBSERVATIONS:
             raise ValueError(f'ObservationParams.kind must be one of {OBSERVATIONS}, '
@@ -70,6 +92,18 @@ class ObservationParams:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f'ObservationParams.{name} must be finite and > 0, got {value}')
+        for name in ('vehicle_capacity', 'lane_capacity'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or (value < 1 and value != -1):
+                raise ValueError(f'ObservationParams.{name} must be an integer >= 1 (or -1: '
+                                 f"the scenario's), got {value!r}")
+
+    def resolved(self, n_vehicles, n_lanes):
+        """These parameters with the -1 capacities replaced by ``n_vehicles`` and ``n_lanes``."""
+        return replace(self, vehicle_capacity=(self.vehicle_capacity if self.vehicle_capacity > 0
+                                                else int(n_vehicles)),
+                       lane_capacity=(self.lane_capacity if self.lane_capacity > 0
+                                      else int(n_lanes)))
 
     @property
     def grid_cells(self):
@@ -78,26 +112,32 @@ class ObservationParams:
         return 2 * half + 1
 
     def shape(self, n_vehicles, n_lanes):
-        """Shape of one observation."""
+        """Shape of one observation (``n_vehicles``, ``n_lanes``: where a capacity is -1)."""
+        p = self.resolved(n_vehicles, n_lanes)
         if self.kind == 'grid':
-            return (2, n_lanes, self.grid_cells)
-        return (n_vehicles * VEHICLE_FEATURES + (EGO_FEATURES if self.ego_features else 0),)
+            return (2, p.lane_capacity, self.grid_cells)
+        return (p.vehicle_capacity * VEHICLE_FEATURES
+                + (EGO_FEATURES if self.ego_features else 0)
+                + (ROAD_FEATURES if self.road_features else 0),)
 
 
 def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None):
     """Return the observations of a batch of worlds, float32 of shape (B, *params.shape(...)).
 
-    ``world`` is a ``highway_common.world.WorldState``; ``ego_lane`` is the lane index the ego
-    started in (its offset from that lane is in the ego block). ``out`` may be a preallocated
-    array of that shape.
+    ``world`` is a ``highway_common.world.WorldState`` (each episode's lane count is its
+    ``n_lanes``); ``n_lanes`` is the lane capacity where ``params.lane_capacity`` is -1, and
+    the world's vehicle slots are the capacity where ``vehicle_capacity`` is. ``ego_lane`` is
+    the lane index the ego started in (its offset from that lane is in the ego block).
+    ``out`` may be a preallocated array of that shape.
     """
+    params = params.resolved(world.n_vehicles, n_lanes)
     shape = (world.batch_size, *params.shape(world.n_vehicles, n_lanes))
     if out is None:
         out = np.empty(shape, dtype=np.float32)
     elif out.shape != shape or out.dtype != np.float32:
         raise ValueError(f'out must be float32 of shape {shape}, got {out.dtype} {out.shape}')
     if params.kind == 'grid':
-        _grid(world.ego, world.vehicles, world.present, n_lanes, float(lane_width_m),
+        _grid(world.ego, world.vehicles, world.present, world.n_lanes, float(lane_width_m),
               float(params.view_range_m), float(params.grid_cell_m), float(params.v_scale_mps),
               out)
     else:
@@ -106,13 +146,15 @@ def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None):
                       float(params.x_scale_m), float(params.v_scale_mps),
                       float(params.vy_scale_mps), float(lane_width_m),
                       float((ego_lane + 0.5) * lane_width_m), params.ego_features,
-                      params.oncoming_last, out)
+                      params.oncoming_last, params.vehicle_capacity, params.road_features,
+                      world.n_lanes, out)
     return out
 
 
 @kernel
 def _vehicle_list(ego, veh, present, target_x, target_y, limited, view_range, x_scale,
-                  v_scale, vy_scale, lane_w, lane_y, ego_features, oncoming_last, out):
+                  v_scale, vy_scale, lane_w, lane_y, ego_features, oncoming_last, capacity,
+                  road_features, n_lanes, out):
     n = veh.shape[1]
     key = np.empty(n)
     for b in range(ego.shape[0]):
@@ -124,10 +166,10 @@ def _vehicle_list(ego, veh, present, target_x, target_y, limited, view_range, x_
             if seen and oncoming_last and veh[b, j, VEH_VX] < 0.0:
                 key[j] += 1e9                           # after every same-direction car
         order = np.argsort(key, kind='mergesort')       # nearest first, stable
-        for k in range(n):
-            j = order[k]
+        for k in range(capacity):
+            j = order[min(k, n - 1)] if n > 0 else 0
             base = VEHICLE_FEATURES * k
-            if key[j] < np.inf:
+            if k < n and key[j] < np.inf:
                 out[b, base] = 1.0
                 out[b, base + 1] = (veh[b, j, VEH_X] - ex) / x_scale
                 out[b, base + 2] = (veh[b, j, VEH_Y] - ey) / lane_w
@@ -135,18 +177,23 @@ def _vehicle_list(ego, veh, present, target_x, target_y, limited, view_range, x_
             else:
                 for f in range(VEHICLE_FEATURES):
                     out[b, base + f] = 0.0
+        base = VEHICLE_FEATURES * capacity
         if ego_features:
-            base = VEHICLE_FEATURES * n
             out[b, base] = (ey - lane_y) / lane_w
             out[b, base + 1] = ego[b, EGO_VY] / vy_scale
             out[b, base + 2] = ev / v_scale
             out[b, base + 3] = min(max(target_x[b] - ex, 0.0), x_scale) / x_scale
             out[b, base + 4] = (target_y[b] - ey) / lane_w
+            base += EGO_FEATURES
+        if road_features:
+            out[b, base] = ey / lane_w
+            out[b, base + 1] = (n_lanes[b] * lane_w - ey) / lane_w
 
 
 @kernel
-def _grid(ego, veh, present, n_lanes, lane_w, view_range, cell, v_scale, out):
+def _grid(ego, veh, present, road_lanes, lane_w, view_range, cell, v_scale, out):
     n = veh.shape[1]
+    n_lanes = out.shape[2]
     cells = out.shape[3]
     centre = cells // 2
     out[:] = 0.0
@@ -165,7 +212,11 @@ def _grid(ego, veh, present, n_lanes, lane_w, view_range, cell, v_scale, out):
             for c in range(max(first, 0), min(last, cells - 1) + 1):
                 out[b, 0, lane, c] = 1.0
                 out[b, 1, lane, c] = dv
+        # Lanes this episode's road lacks: off-road, occupied from end to end.
+        for lane in range(road_lanes[b], n_lanes):
+            for c in range(cells):
+                out[b, 0, lane, c] = 1.0
         # The ego: negative occupancy in the lanes it covers, weighted by its lateral overlap.
-        for lane in range(n_lanes):
+        for lane in range(min(road_lanes[b], n_lanes)):
             w = 1.0 - abs(ey - (lane + 0.5) * lane_w) / lane_w
             out[b, 0, lane, centre] = -max(w, 0.0)

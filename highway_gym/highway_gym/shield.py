@@ -18,7 +18,12 @@ looks ahead:
 3. **Other cars.** Predicted at constant speed (``'constant_velocity'``, what a node knows from
    one snapshot) or with the IDM of the simulator (``'idm'``: same-direction cars follow the
    car ahead of them, the predicted ego included, towards the world's desired speeds;
-   oncoming cars keep their speed).
+   oncoming cars keep their speed). Laterally, a car keeping its lane stays in it, and a car
+   changing lanes (``VEH_TARGET_Y`` differs from its y) occupies the whole band from its y
+   to the centre of its target lane for the whole horizon. A lane change that starts later
+   is seen at the next decision; MOBIL starts none that would make the car's new follower,
+   the ego included, brake harder than its safe deceleration or that leaves less than its
+   minimum gap (docs/traffic.md, "What the shield assumes").
 4. **Conflict check.** At every step the ego's and each car's rectangles, enlarged by the
    longitudinal and lateral margins, are tested for overlap, swept over the step (the
    interval of relative x and the ego's lateral range within the step), so a head-on pass at
@@ -56,8 +61,8 @@ import numpy as np
 from controller_node.longitudinal import ControllerParams, eq10_accel, front_vehicle
 from highway_common.jit import kernel
 from highway_common.path import eval_quintic
-from highway_common.world import (EGO_LENGTH, EGO_VX, EGO_WIDTH, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX,
-                                  VEH_WIDTH, VEH_X, VEH_Y)
+from highway_common.world import (EGO_LENGTH, EGO_VX, EGO_WIDTH, EGO_X, EGO_Y, VEH_LENGTH,
+                                  VEH_TARGET_Y, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y)
 from planner_node.quintic import PlannerParams, solve_quintic
 from sim_node.idm import IDMParams, idm_accels
 
@@ -199,9 +204,10 @@ def _advance(b, t0, ex, ey, ev, el, ew, px0, plen, py0, c, target_y, veh, presen
             dx1 = xi_new - ex_new
             half_l = 0.5 * (veh[b, i, VEH_LENGTH] + el) + long_margin
             half_w = 0.5 * (veh[b, i, VEH_WIDTH] + ew) + lat_margin
-            car_y = veh[b, i, VEH_Y]
+            car_lo = min(veh[b, i, VEH_Y], veh[b, i, VEH_TARGET_Y])  # its band, lane change
+            car_hi = max(veh[b, i, VEH_Y], veh[b, i, VEH_TARGET_Y])  # included
             if (min(dx0, dx1) < half_l and max(dx0, dx1) > -half_l
-                    and y_lo < car_y + half_w and y_hi > car_y - half_w):
+                    and y_lo < car_hi + half_w and y_hi > car_lo - half_w):
                 conflict = True
             x[i] = xi_new
             v[i] = vi_new
@@ -213,7 +219,7 @@ def _advance(b, t0, ex, ey, ev, el, ew, px0, plen, py0, c, target_y, veh, presen
 
 @kernel
 def _first_conflict(b, ex0, ey0, ev0, el, ew, px0, plen, py0, c, target_y, veh, present,
-                    keep_action, d_max, lane_w, v_max, road_w, half_corridor, planner, ctrl,
+                    keep_action, d_max, lane_w, v_max, road_lanes, half_corridor, planner, ctrl,
                     idm, n_steps, n_commit, dt, long_margin, lat_margin, use_idm, x, v, acc,
                     x_commit, v_commit, escape):
     """Conflict time [s] of one candidate path: committed to, then with the best escape.
@@ -222,7 +228,9 @@ def _first_conflict(b, ex0, ey0, ev0, el, ew, px0, plen, py0, c, target_y, veh, 
     state reached, the path itself and every target action planned from there (the escapes)
     are rolled out to the horizon; the latest first conflict among them is returned (+inf:
     some continuation stays clear). With ``n_commit == n_steps`` the path alone is judged.
+    Escapes only target the ``road_lanes`` lanes of the episode's road.
     """
+    road_w = road_lanes * lane_w
     for i in range(veh.shape[1]):
         x[i] = veh[b, i, VEH_X]
         v[i] = veh[b, i, VEH_VX]
@@ -241,7 +249,7 @@ def _first_conflict(b, ex0, ey0, ev0, el, ew, px0, plen, py0, c, target_y, veh, 
     if best == np.inf:
         return best
     _, dy, ddy = eval_quintic(ex, px0, plen, py0, c)
-    for e in range(keep_action):
+    for e in range(min(keep_action, road_lanes * d_max)):
         length, ok = _plan_action(e, d_max, lane_w, ex, ey, dy, ddy, ev, planner, escape)
         if not ok:
             continue
@@ -258,12 +266,13 @@ def _first_conflict(b, ex0, ey0, ev0, el, ew, px0, plen, py0, c, target_y, veh, 
 
 
 @kernel
-def shield_batch(keep_action, d_max, lane_w, road_w, v_max, ego, veh, present, px0, plen,
+def shield_batch(keep_action, d_max, lane_w, road_lanes, v_max, ego, veh, present, px0, plen,
                  py0, pc, target_y, planner_args, ctrl_args, idm_args, shield_args, out_mask,
                  out_conflict_s):
     """Safe-action mask (B, A) and first conflict times [s] (B, A) of a batch.
 
-    ``ego`` (B, 8), ``veh`` (B, N, 6), ``present`` (B, N) are a ``WorldState``'s arrays,
+    ``ego`` (B, 8), ``veh`` (B, N, 8), ``present`` (B, N) are a ``WorldState``'s arrays,
+    ``road_lanes`` (B,) its episodes' lane counts (a target in a lane beyond is infeasible),
     ``px0, plen, py0, pc`` the current ``QuinticPath`` and ``target_y`` (B,) its end y [m].
     Action ``a < keep_action`` targets lane ``a // d_max`` at distance factor
     ``a % d_max + 1`` (eqs. 6, 7); ``keep_action`` keeps the current path. The parameter
@@ -289,20 +298,22 @@ def shield_batch(keep_action, d_max, lane_w, road_w, v_max, ego, veh, present, p
         # The keep action first: an unmasked infeasible target is judged as keep.
         t_keep = _first_conflict(b, ex, ey, ev, el, ew, px0[b], plen[b], py0[b], pc[b],
                                  target_y[b], veh, present, keep_action, d_max, lane_w, v_max,
-                                 road_w, half_corridor, planner_args, ctrl_args, idm_args,
+                                 road_lanes[b], half_corridor, planner_args, ctrl_args, idm_args,
                                  n_steps, n_commit, dt, long_margin, lat_margin, use_idm, x, v,
                                  acc, x_commit, v_commit, escape)
         out_conflict_s[b, keep_action] = t_keep
         _, dy, ddy = eval_quintic(ex, px0[b], plen[b], py0[b], pc[b])
         for a in range(keep_action):
-            length, ok = _plan_action(a, d_max, lane_w, ex, ey, dy, ddy, ev, planner_args,
-                                      coeffs)
+            length, ok = 0.0, False
+            if a // d_max < road_lanes[b]:
+                length, ok = _plan_action(a, d_max, lane_w, ex, ey, dy, ddy, ev, planner_args,
+                                          coeffs)
             if not ok:
                 out_conflict_s[b, a] = -np.inf if mask_infeasible else t_keep
                 continue
             out_conflict_s[b, a] = _first_conflict(
                 b, ex, ey, ev, el, ew, ex, length, ey, coeffs, ey + coeffs.sum(), veh, present,
-                keep_action, d_max, lane_w, v_max, road_w, half_corridor, planner_args,
+                keep_action, d_max, lane_w, v_max, road_lanes[b], half_corridor, planner_args,
                 ctrl_args, idm_args, n_steps, n_commit, dt, long_margin, lat_margin, use_idm,
                 x, v, acc, x_commit, v_commit, escape)
         latest = -np.inf
@@ -319,14 +330,15 @@ class Shield:
 
     def __init__(self, scenario_params, planner_params=PlannerParams(),
                  controller_params=ControllerParams(), shield_params=ShieldParams(), d_max=5,
-                 idm_params=IDMParams()):
+                 idm_params=IDMParams(), lane_capacity=None):
         """Build the shield of one scenario (its road, speed limit and action codec).
 
-        ``idm_params`` are used by the 'idm' prediction (the simulator's by default).
+        ``idm_params`` are used by the 'idm' prediction (the simulator's by default);
+        ``lane_capacity`` is the policy's (eq. 5's L; default the scenario's most lanes).
         """
         self.scenario = scenario_params
         self.params = shield_params
-        self.codec = ActionCodec(scenario_params.n_lanes, d_max)
+        self.codec = ActionCodec(lane_capacity or scenario_params.max_lanes, d_max)
         self._args = (planner_params.kernel_args(), controller_params.kernel_args(),
                       idm_params.kernel_args(), shield_params.kernel_args())
 
@@ -352,7 +364,7 @@ class Shield:
             return mask, conflict
         s = self.scenario
         shield_batch(self.codec.keep_action, self.codec.d_max, float(s.lane_width_m),
-                     float(s.road_width_m), float(s.v_max_mps), world.ego, world.vehicles,
+                     world.n_lanes, float(s.v_max_mps), world.ego, world.vehicles,
                      world.present, path.x0_m, path.length_m, path.y0_m, path.coeffs,
                      world.target_y_m, *self._args, mask, conflict)
         return mask, conflict

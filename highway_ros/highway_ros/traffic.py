@@ -11,8 +11,9 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 
-from highway_common.world import (EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X, EGO_Y, VEH_LENGTH,
-                                  VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y, EpisodeStatus,
+from highway_common.world import (EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X, EGO_Y,
+                                  NO_GOAL, VEH_COLUMNS, VEH_LENGTH, VEH_TARGET_Y, VEH_VDES,
+                                  VEH_VX, VEH_VY, VEH_WIDTH, VEH_X, VEH_Y, EpisodeStatus,
                                   WorldState)
 
 from .conversions import MAP_FRAME, MessageError, check_frame
@@ -32,15 +33,20 @@ EPISODE_NAME = 'highway_sim/episode'
 _CLOUD_DTYPE = np.dtype([(name, '<f8') for name in CLOUD_FIELDS])
 
 
+LANE_CHANGE_MPS = 0.05
+"""A car whose lateral speed exceeds this [m/s] is taken as changing lanes, towards the next
+lane centre in the direction it moves (the shield's lateral band)."""
+
+
 def cloud_msg(stamp_ns, vehicles, present):
-    """sensor_msgs/PointCloud2 of one environment's vehicles (N, 6) where ``present``."""
+    """sensor_msgs/PointCloud2 of one environment's vehicles (N, 8) where ``present``."""
     slots = np.flatnonzero(present)
     points = np.empty(len(slots), dtype=_CLOUD_DTYPE)
     points['id'] = slots
     points['x'] = vehicles[slots, VEH_X]
     points['y'] = vehicles[slots, VEH_Y]
     points['vx'] = vehicles[slots, VEH_VX]
-    points['vy'] = 0.0                         # traffic keeps its lane
+    points['vy'] = vehicles[slots, VEH_VY] if vehicles.shape[1] > VEH_VY else 0.0
     points['length'] = vehicles[slots, VEH_LENGTH]
     points['width'] = vehicles[slots, VEH_WIDTH]
     points['v_desired'] = vehicles[slots, VEH_VDES]
@@ -59,8 +65,11 @@ def cloud_msg(stamp_ns, vehicles, present):
     return msg
 
 
-def vehicles_of_cloud(msg, n_slots, bounds=None):
-    """Return (vehicles (N, 6), present (N,)) of a ``traffic/objects`` cloud, validated.
+def vehicles_of_cloud(msg, n_slots, bounds=None, lane_width_m=3.5):
+    """Return (vehicles (N, 8), present (N,)) of a ``traffic/objects`` cloud, validated.
+
+    A car moving laterally faster than LANE_CHANGE_MPS heads for the next lane centre (of
+    lanes ``lane_width_m`` wide) in the direction it moves; any other car keeps its y.
 
     Raises MessageError naming the field for a wrong frame, missing or non-float64 fields,
     sizes that do not add up (``row_step`` included), more points than ``n_slots`` (checked
@@ -78,7 +87,7 @@ def vehicles_of_cloud(msg, n_slots, bounds=None):
     cols = {name: column(name) for name in REQUIRED_FIELDS}
     _check_columns(cols, n_slots, bounds)
     slots = cols['id'].astype(np.int64)
-    vehicles = np.zeros((n_slots, 6))
+    vehicles = np.zeros((n_slots, VEH_COLUMNS))
     present = np.zeros(n_slots, dtype=bool)
     vehicles[slots, VEH_X] = cols['x']
     vehicles[slots, VEH_Y] = cols['y']
@@ -86,6 +95,12 @@ def vehicles_of_cloud(msg, n_slots, bounds=None):
     vehicles[slots, VEH_VDES] = cols['vx']
     vehicles[slots, VEH_LENGTH] = cols['length']
     vehicles[slots, VEH_WIDTH] = cols['width']
+    vy = cols['vy']
+    vehicles[slots, VEH_VY] = vy
+    lane = cols['y'] / lane_width_m - 0.5              # in lane numbers
+    target = np.where(vy > LANE_CHANGE_MPS, np.floor(lane + 1e-9) + 1.0,
+                      np.where(vy < -LANE_CHANGE_MPS, np.ceil(lane - 1e-9) - 1.0, lane))
+    vehicles[slots, VEH_TARGET_Y] = (target + 0.5) * lane_width_m
     present[slots] = True
     return vehicles, present
 
@@ -144,18 +159,24 @@ def _check_columns(cols, n_slots, bounds):
                            f'{limit})')
 
 
-def world_of(ego, vehicles, present, target_xy, length_m, width_m, step=0):
+def world_of(ego, vehicles, present, target_xy, length_m, width_m, step=0, n_lanes=2,
+             goal_x_m=NO_GOAL):
     """A WorldState of one environment from the decoded messages.
 
-    ``ego`` is (x, y, vx, vy) from the odometry; ``target_xy`` the end of the current path.
-    The ego's accelerations are not in the messages and are zero here (no observation or
-    controller reads them).
+    ``ego`` is (x, y, vx, vy) from the odometry; ``target_xy`` the end of the current path;
+    ``vehicles`` (N, 8) or the first 6 columns (the cars then keep their lanes); ``n_lanes``
+    and ``goal_x_m`` the episode's road. The ego's accelerations are not in the messages and
+    are zero here (no observation or controller reads them).
     """
-    world = WorldState.empty(1, len(present))
+    world = WorldState.empty(1, len(present), n_lanes)
+    world.goal_x_m[0] = goal_x_m
     world.ego[0, [EGO_X, EGO_Y, EGO_VX, EGO_VY]] = ego
     world.ego[0, EGO_LENGTH] = length_m
     world.ego[0, EGO_WIDTH] = width_m
-    world.vehicles[0] = vehicles
+    vehicles = np.asarray(vehicles, dtype=np.float64)
+    world.vehicles[0, :, :vehicles.shape[1]] = vehicles
+    if vehicles.shape[1] <= VEH_TARGET_Y:
+        world.vehicles[0, :, VEH_TARGET_Y] = world.vehicles[0, :, VEH_Y]
     world.present[0] = present
     world.target_x_m[0], world.target_y_m[0] = target_xy
     world.step[0] = step

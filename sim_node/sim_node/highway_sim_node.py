@@ -69,7 +69,7 @@ class HighwaySimNode(Node):
         # 2. The core: a batch of one environment.
         self.sim = HighwaySim(self.scenario, 1, self.idm)
         self.markers = MarkerWriter(self.scenario.n_vehicles, self.scenario.lane_width_m,
-                                    self.scenario.n_lanes)
+                                    self.scenario.max_lanes)
         self.episode = 0
         self.reset_episode()
         self.tick = 0
@@ -334,7 +334,8 @@ class HighwaySimNode(Node):
         values = {'episode': self.episode, 'seed': self.seed + self.episode,
                   'seed_episode': 0, 'step': steps, 'speed_mps': float(ego[EGO_VX]),
                   'path_end_x_m': self.path_end[0], 'path_end_y_m': self.path_end[1],
-                  'mean_speed_mps': self.speed_sum / max(steps, 1), 'x_m': float(ego[EGO_X])}
+                  'mean_speed_mps': self.speed_sum / max(steps, 1), 'x_m': float(ego[EGO_X]),
+                  'n_lanes': int(world.n_lanes[0]), 'goal_x_m': float(world.goal_x_m[0])}
         self.pub_episode.publish(episode_msg(stamp, self.scenario.name, values, status))
         if self.publish_markers:
             px, py = self.sim.path.sample(11)

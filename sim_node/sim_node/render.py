@@ -21,9 +21,11 @@ def render_frame(world, scenario, path, index=0, behind_m=50.0, ahead_m=200.0,
     """Draw environment ``index`` of a ``WorldState`` batch; returns an (H, W, 3) uint8 frame.
 
     ``path`` is the simulator's ``QuinticPath`` batch; the ego's planned path is drawn from the
-    ego to 20 m past its target point (straight beyond it).
+    ego to 20 m past its target point (straight beyond it). The road has the episode's lanes
+    (``world.n_lanes``).
     """
-    road_w = scenario.road_width_m
+    n_lanes = int(world.n_lanes[index])
+    road_w = n_lanes * scenario.lane_width_m
     width = int(round((behind_m + ahead_m) * px_per_m_x))
     height = int(round(road_w * px_per_m_y)) + 2 * margin_px
     img = np.empty((height, width, 3), dtype=np.uint8)
@@ -44,9 +46,9 @@ def render_frame(world, scenario, path, index=0, behind_m=50.0, ahead_m=200.0,
 
     fill(x_left, x_left + behind_m + ahead_m, 0.0, road_w, ROAD_RGB)
     line_half = 0.075
-    for k in range(scenario.n_lanes + 1):
+    for k in range(n_lanes + 1):
         y = k * scenario.lane_width_m
-        if k in (0, scenario.n_lanes):
+        if k in (0, n_lanes):
             fill(x_left, x_left + behind_m + ahead_m, y - line_half, y + line_half, LINE_RGB)
         else:
             start = np.floor(x_left / 12.0) * 12.0

@@ -48,7 +48,7 @@ def path_leaves_road(path, params):
     edges (``params`` is the ``ScenarioParams``) at 32 samples along it.
     """
     _, y = path.sample(32)
-    low, high = -0.5 * params.lane_width_m, (params.n_lanes + 0.5) * params.lane_width_m
+    low, high = -0.5 * params.lane_width_m, (params.max_lanes + 0.5) * params.lane_width_m
     return not np.all(np.isfinite(path.coeffs)) or np.any(y < low) or np.any(y > high)
 
 

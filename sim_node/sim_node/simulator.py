@@ -1,9 +1,12 @@
 """Batched highway simulator: B environments stepped together.
 
 The road is straight: x runs along it, y across it (map frame, metres), lane i has its centre
-at y = (i + 1/2) * lane_width. The ego follows its planned lateral path y(x) exactly (the
-paper's assumption, sec. II.D) and its longitudinal motion comes from an acceleration command
-(the controller's). The other cars follow the IDM or, when oncoming, drive at constant speed.
+at y = (i + 1/2) * lane_width; each episode has its own lane count (``WorldState.n_lanes``).
+The ego follows its planned lateral path y(x) exactly (the paper's assumption, sec. II.D) and
+its longitudinal motion comes from an acceleration command (the controller's). The other cars
+follow the IDM or, when oncoming, drive at constant speed; where the scenario has lane
+changes, same-direction cars decide them with MOBIL (``sim_node.mobil``) and move laterally
+at a bounded speed, continuously.
 
 The state lives in the packed arrays of :class:`~highway_common.world.WorldState`. One decision
 step of one environment is the compiled function :func:`step_env`; the batch API loops over
@@ -14,8 +17,9 @@ loops only over explicitly given seeds.
 Collisions are checked between the ego's and each car's axis-aligned rectangle, swept over the
 substep: the relative x motion is taken as linear within it, which gives the time window in
 which the rectangles overlap along x, and the ego's lateral position along its path over that
-window is checked against the car's. So a head-on pass at 56 m/s relative speed cannot tunnel
-through a 0.2 s step, and neither can an ego that leaves or enters the car's lane within it.
+window is checked against the car's lateral range over the substep (it moves too when it
+changes lanes). So a head-on pass at 56 m/s relative speed cannot tunnel through a 0.2 s
+step, and neither can an ego that leaves or enters the car's lane, or a car that cuts in.
 """
 
 import numpy as np
@@ -24,22 +28,25 @@ from highway_common.jit import kernel
 from highway_common.path import QuinticPath, eval_quintic
 from highway_common.scenarios import ScenarioParams
 from highway_common.world import (EGO_AX, EGO_AY, EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X,
-                                  EGO_Y, VEH_LENGTH, VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y,
-                                  EpisodeStatus, WorldState)
+                                  EGO_Y, VEH_LENGTH, VEH_TARGET_Y, VEH_VDES, VEH_VX, VEH_VY,
+                                  VEH_WIDTH, VEH_X, VEH_Y, EpisodeStatus, WorldState)
 
 from .idm import IDMParams, idm_accels
-from .sampling import check_seed, sample_episode, sampling_args
+from .mobil import MobilParams, lateral_step, mobil_decide
+from .sampling import (ROAD_COLUMNS, check_seed, config_seed_of,
+                       distribution_table, draw_config, sample_episode)
 
 
 def scenario_kernel_args(params):
     """The scenario values the compiled step needs, as a tuple (see :func:`step_env`)."""
-    return (float(params.road_width_m), float(params.lane_center_m(params.ego_lane)),
+    return (float(params.lane_width_m), float(params.lane_center_m(params.ego_lane)),
             float(params.completion_margin_m), float(params.completion_lateral_tol_m),
-            int(params.max_steps), float(params.dt_s), int(params.substeps))
+            int(params.max_steps), float(params.dt_s), int(params.substeps),
+            float(params.v_max_mps))
 
 
 @kernel
-def _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm):
+def _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm, lane_changes, mobil):
     """Advance environment ``b`` by ``dt`` seconds; return whether the ego collided."""
     n = veh.shape[1]
     ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
@@ -62,8 +69,11 @@ def _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm):
     ego[b, EGO_VY] = dy * ev_new
     ego[b, EGO_AX] = a_eff
     ego[b, EGO_AY] = ddy * ev_new * ev_new + dy * a_eff
-    # 3. The other cars (a forward car stops, it does not reverse), and the swept collision
-    #    check of each against the ego.
+    # 3. The other cars (a forward car stops, it does not reverse; a lane-changing one moves
+    #    towards its lane at a bounded lateral speed), and the swept collision check of each
+    #    against the ego, over the car's lateral range within the substep.
+    if lane_changes:
+        lateral_step(veh[b], present[b], dt, mobil)     # y += vy * dt, vy bounded
     hit = False
     for i in range(n):
         if not present[b, i]:
@@ -78,21 +88,27 @@ def _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm):
         if min(dx_before, dx_after) >= half_l or max(dx_before, dx_after) <= -half_l:
             continue              # no overlap along x within the substep (the common case)
         half_w = 0.5 * (veh[b, i, VEH_WIDTH] + ew)
-        if _swept_hit(dx_before, dx_after, half_l, veh[b, i, VEH_Y], half_w, ex, ev, a_eff, dt,
+        y_lo = y_hi = veh[b, i, VEH_Y]
+        if lane_changes:                                 # the car's y range over the substep
+            y_then = y_lo - veh[b, i, VEH_VY] * dt
+            y_lo = min(y_lo, y_then) - 1e-6
+            y_hi = max(y_hi, y_then) + 1e-6
+        if _swept_hit(dx_before, dx_after, half_l, y_lo, y_hi, half_w, ex, ev, a_eff, dt,
                       px0[b], plen[b], py0[b], pc[b]):
             hit = True
     return hit
 
 
 @kernel
-def _swept_hit(dx_before, dx_after, half_l, car_y, half_w, ex, ev, a_eff, dt, px0, plen, py0,
-               c):
+def _swept_hit(dx_before, dx_after, half_l, car_y_lo, car_y_hi, half_w, ex, ev, a_eff, dt, px0,
+               plen, py0, c):
     """Whether the ego and a car overlap at some time within a substep.
 
     ``dx_before``/``dx_after`` are the car's x minus the ego's at the start and end; the
     relative x motion is taken as linear in between. Within the window where the rectangles
     overlap along x, the ego's y comes from its path at its x then, at the start, middle and
-    end of the window (exact where y is monotonic over the window, which is a few metres).
+    end of the window (exact where y is monotonic over the window, which is a few metres),
+    against the car's lateral range [car_y_lo, car_y_hi] over the substep.
     """
     if min(dx_before, dx_after) >= half_l or max(dx_before, dx_after) <= -half_l:
         return False
@@ -109,18 +125,28 @@ def _swept_hit(dx_before, dx_after, half_l, car_y, half_w, ex, ev, a_eff, dt, px
         y = eval_quintic(ex + ev * t + 0.5 * a_eff * t * t, px0, plen, py0, c)[0]
         y_lo = min(y_lo, y)
         y_hi = max(y_hi, y)
-    return y_lo < car_y + half_w and y_hi > car_y - half_w
+    return y_lo < car_y_hi + half_w and y_hi > car_y_lo - half_w
 
 
 @kernel
-def _status(b, ego, veh, present, step_count, collided, scen):
-    """Episode status of environment ``b`` after a step (collision wins, then off road, ...)."""
-    road_w, lane_y, margin, lat_tol, max_steps, _, _ = scen
+def _status(b, ego, veh, present, step_count, collided, n_lanes, goal_x, scen):
+    """Episode status of environment ``b`` after a step (collision wins, then off road, ...).
+
+    An episode with a distance goal completes when the ego reaches it; one without, when the
+    ego has passed every same-direction car and is back in its initial lane (the paper's).
+    """
+    lane_w, lane_y, margin, lat_tol, max_steps = scen[0], scen[1], scen[2], scen[3], scen[4]
     if collided:
         return EpisodeStatus.COLLISION
     half_w = 0.5 * ego[b, EGO_WIDTH]
-    if ego[b, EGO_Y] - half_w < 0.0 or ego[b, EGO_Y] + half_w > road_w:
+    if ego[b, EGO_Y] - half_w < 0.0 or ego[b, EGO_Y] + half_w > n_lanes[b] * lane_w:
         return EpisodeStatus.OFF_ROAD
+    if goal_x[b] < np.inf:
+        if ego[b, EGO_X] >= goal_x[b]:
+            return EpisodeStatus.COMPLETED
+        if step_count[b] >= max_steps:
+            return EpisodeStatus.TIMEOUT
+        return EpisodeStatus.RUNNING
     rear = ego[b, EGO_X] - 0.5 * ego[b, EGO_LENGTH]
     passed = True
     for i in range(veh.shape[1]):
@@ -135,56 +161,85 @@ def _status(b, ego, veh, present, step_count, collided, scen):
 
 
 @kernel
-def step_env(b, acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, idm, scen):
+def step_env(b, acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, n_lanes, goal_x,
+             traffic_lanes, idm, mobil, scen):
     """One decision step of environment ``b`` with ego acceleration ``acc_cmd`` [m/s^2].
 
     Updates the packed state arrays in place and returns the ``EpisodeStatus`` value.
-    ``idm`` is ``IDMParams.kernel_args()``, ``scen`` is :func:`scenario_kernel_args`.
+    ``n_lanes``, ``goal_x`` (B,) are the episodes' roads, ``traffic_lanes`` (B,) the lanes
+    lane-changing cars may use (0: no lane changes). ``idm`` is ``IDMParams.kernel_args()``,
+    ``mobil`` ``MobilParams.kernel_args()``, ``scen`` :func:`scenario_kernel_args`.
     """
     substeps = scen[6]
     dt = scen[5] / substeps
+    lanes = traffic_lanes[b]
+    if lanes > 0:
+        # Lane-change decisions once per decision step, from the state at its start.
+        mobil_decide(step_count[b], ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX],
+                     ego[b, EGO_LENGTH], ego[b, EGO_WIDTH], scen[7], veh[b], present[b], lanes,
+                     scen[0], idm, mobil)
     collided = False
     for _ in range(substeps):
-        if _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm):
+        if _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm, lanes > 0,
+                    mobil):
             collided = True
     step_count[b] += 1
-    return _status(b, ego, veh, present, step_count, collided, scen)
+    return _status(b, ego, veh, present, step_count, collided, n_lanes, goal_x, scen)
 
 
 @kernel
-def _step_batch(acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, status, idm,
-                scen):
+def _step_batch(acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, n_lanes, goal_x,
+                traffic_lanes, status, idm, mobil, scen):
     for b in range(ego.shape[0]):
         status[b] = step_env(b, acc_cmd[b], ego, veh, present, px0, plen, py0, pc,
-                             step_count, idm, scen)
+                             step_count, n_lanes, goal_x, traffic_lanes, idm, mobil, scen)
     return status
 
 
 @kernel
-def _sample_batch(indices, seeds, episodes, args, vehicles):
+def _sample_batch(indices, seeds, episodes, config_seeds, table, cum_weights, ego_lane, lane_w,
+                  vehicles, present, road):
+    """Draw the episodes of the environments ``indices``: traffic into the state, roads."""
+    cfg = np.empty(table.shape[1])
     for i in indices:
         veh = vehicles[i]
-        sample_episode(seeds[i], episodes[i], args, veh[:, VEH_X], veh[:, VEH_Y], veh[:, VEH_VX])
+        draw_config(config_seed_of(seeds[i], episodes[i], config_seeds), table, cum_weights,
+                    cfg)
+        sample_episode(seeds[i], episodes[i], cfg, ego_lane, lane_w, veh[:, VEH_X],
+                       veh[:, VEH_Y], veh[:, VEH_VX], present[i], road[i])
         for j in range(veh.shape[0]):
             veh[j, VEH_VDES] = veh[j, VEH_VX]
+            veh[j, VEH_VY] = 0.0
+            veh[j, VEH_TARGET_Y] = veh[j, VEH_Y]
 
 
 class HighwaySim:
     """A batch of ``batch_size`` highway environments of one scenario."""
 
-    def __init__(self, params=ScenarioParams(), batch_size=1, idm_params=IDMParams()):
+    def __init__(self, params=ScenarioParams(), batch_size=1, idm_params=IDMParams(),
+                 mobil_params=MobilParams(), config_seeds=()):
+        """Build the batch and start episode 0 of seed i in environment i.
+
+        ``config_seeds``: draw the episodes' configurations from these only (see
+        ``sim_node.sampling``); empty: every episode draws its own.
+        """
         if int(batch_size) != batch_size or batch_size < 1:
             raise ValueError(f'batch_size must be a positive integer, got {batch_size!r}')
         self.params = params
         self.idm_params = idm_params
+        self.mobil_params = mobil_params
         self.batch_size = b = int(batch_size)
-        self.state = WorldState.empty(b, params.n_vehicles)
+        self.state = WorldState.empty(b, params.n_vehicles, params.max_lanes)
         self.seeds = np.arange(b, dtype=np.int64)       # environment i: seed, episode index
         self.episodes = np.zeros(b, dtype=np.int64)
-        self._sampling_args = sampling_args(params)
+        self.config_seeds = np.array([check_seed(c) for c in config_seeds], dtype=np.int64)
+        self._table = distribution_table(params)
+        self.road = np.zeros((b, ROAD_COLUMNS))
+        self.traffic_lanes = np.zeros(b, dtype=np.int64)
         self.path = QuinticPath.straight(np.zeros(b), np.zeros(b))
         self.status = np.zeros(b, dtype=np.int8)
         self._idm_args = idm_params.kernel_args()
+        self._mobil_args = mobil_params.kernel_args()
         self._scen_args = scenario_kernel_args(params)
         self.reset(np.arange(b), seeds=list(range(b)))
 
@@ -208,17 +263,21 @@ class HighwaySim:
                 if seeds[k] is not None:
                     self.seeds[i] = check_seed(seeds[k])
                     self.episodes[i] = 0
-        _sample_batch(indices.astype(np.int64), self.seeds, self.episodes, self._sampling_args,
-                      st.vehicles)
+        _sample_batch(indices.astype(np.int64), self.seeds, self.episodes, self.config_seeds,
+                      *self._table, int(p.ego_lane), float(p.lane_width_m), st.vehicles,
+                      st.present, self.road)
+        road = self.road[indices]
         y0 = p.lane_center_m(p.ego_lane)
         st.vehicles[indices, :, VEH_LENGTH] = p.vehicle_length_m
         st.vehicles[indices, :, VEH_WIDTH] = p.vehicle_width_m
         st.ego[indices] = 0.0
         st.ego[indices, EGO_Y] = y0
-        st.ego[indices, EGO_VX] = p.ego_v0_mps
+        st.ego[indices, EGO_VX] = road[:, 1]
         st.ego[indices, EGO_LENGTH] = p.vehicle_length_m
         st.ego[indices, EGO_WIDTH] = p.vehicle_width_m
-        st.present[indices] = True
+        st.n_lanes[indices] = road[:, 0].astype(np.int64)
+        st.goal_x_m[indices] = road[:, 2]
+        self.traffic_lanes[indices] = road[:, 3].astype(np.int64)
         st.step[indices] = 0
         self.status[indices] = EpisodeStatus.RUNNING
         self.path.assign(indices, QuinticPath.straight(np.zeros(len(indices)),
@@ -242,7 +301,7 @@ class HighwaySim:
         """The state arrays in the order :func:`step_env` takes them after ``acc_cmd``."""
         st, path = self.state, self.path
         return (st.ego, st.vehicles, st.present, path.x0_m, path.length_m, path.y0_m,
-                path.coeffs, st.step)
+                path.coeffs, st.step, st.n_lanes, st.goal_x_m, self.traffic_lanes)
 
     # -- dynamics -------------------------------------------------------------------------
 
@@ -256,5 +315,6 @@ class HighwaySim:
             np.asarray(ego_accel_mps2, dtype=np.float64), (self.batch_size,)))
         if not np.all(np.isfinite(acc)):
             raise ValueError('ego_accel_mps2 must be finite')
-        _step_batch(acc, *self.kernel_args(), self.status, self._idm_args, self._scen_args)
+        _step_batch(acc, *self.kernel_args(), self.status, self._idm_args, self._mobil_args,
+                    self._scen_args)
         return self.status.copy()

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from decision_node.baselines import RuleBasedPolicy
+from highway_common.scenarios import get_scenario
 from highway_common.world import EpisodeStatus
 from highway_gym import ENV_IDS
 from highway_gym.envs import HighwayEnv, HighwayVecEnv
@@ -23,7 +24,8 @@ def test_check_env_passes(scenario, observation):
         check_env(env.unwrapped, skip_render_check=False)
     obs, _ = env.reset(seed=3)
     assert env.observation_space.contains(obs)
-    assert env.action_space.n == 11
+    # Eq. 5: L * D_max + 1 actions, L the scenario's most lanes (2 for the paper's).
+    assert env.action_space.n == get_scenario(scenario).max_lanes * 5 + 1
     frame = env.render()
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
     # The frame shows the red ego somewhere.

@@ -31,7 +31,7 @@ def scene(cars, ego_v=33.0, ego_y=Y0):
     world = WorldState.empty(1, len(cars))
     world.ego[0] = [0.0, ego_y, ego_v, 0.0, 0.0, 0.0, 5.0, 2.0]
     for i, (x, y, vx) in enumerate(cars):
-        world.vehicles[0, i] = [x, y, vx, abs(vx), 5.0, 2.0]
+        world.vehicles[0, i] = [x, y, vx, abs(vx), 5.0, 2.0, 0.0, y]
     world.present[:] = True
     world.target_y_m[:] = ego_y
     return world, QuinticPath.straight(0.0, ego_y)

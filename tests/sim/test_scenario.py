@@ -8,8 +8,8 @@ import pytest
 
 from highway_common.scenarios import KMH, SCENARIOS, ScenarioParams, get_scenario
 from highway_common.world import (EGO_AX, EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X, EGO_Y,
-                                  VEH_LENGTH, VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y,
-                                  EpisodeStatus)
+                                  VEH_COLUMNS, VEH_LENGTH, VEH_VDES, VEH_VX, VEH_WIDTH, VEH_X,
+                                  VEH_Y, EpisodeStatus)
 from sim_node.sampling import sample_vehicles
 from sim_node.simulator import HighwaySim
 
@@ -53,13 +53,13 @@ def test_params_derived_values():
 
 def test_builtin_scenarios_vehicle_counts():
     overtake, oncoming = get_scenario('overtake'), get_scenario('oncoming')
-    assert set(SCENARIOS) == {'overtake', 'oncoming'}
+    assert set(SCENARIOS) == {'overtake', 'oncoming', 'highway', 'mixed'}
     # Table I: 2 non-ego cars to overtake; the oncoming scenario adds its oncoming cars.
     assert (overtake.n_slow, overtake.n_oncoming, overtake.n_vehicles) == (2, 0, 2)
     assert (oncoming.n_slow, oncoming.n_oncoming) == (2, ONCOMING_CARS)
     assert oncoming.n_vehicles == 2 + ONCOMING_CARS
     assert overtake.name == 'overtake' and oncoming.name == 'oncoming'
-    assert HighwaySim(oncoming).state.vehicles.shape == (1, 2 + ONCOMING_CARS, 6)
+    assert HighwaySim(oncoming).state.vehicles.shape == (1, 2 + ONCOMING_CARS, VEH_COLUMNS)
 
 
 def test_get_scenario_overrides_and_errors():
