@@ -31,6 +31,7 @@ setup(
             'highway-plot = decision_node.plot:main',
             'highway-reproduce = decision_node.reproduce:main',
             'highway-sweep = decision_node.sweep:main',
+            'highway-generalize = decision_node.generalize:main',
         ],
     },
 )

@@ -27,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 import yaml
 
+from highway_common.scenarios import SCENARIOS, scenario_from_dict
 from highway_gym.params_file import load_params_file
 from highway_gym.shield import ShieldParams
 
@@ -71,8 +72,9 @@ def _parser():
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('policies', nargs='+', metavar='POLICY',
                         help='checkpoint file or shipped policy name')
-    parser.add_argument('--scenario', choices=['overtake', 'oncoming'],
-                        help="scenario (default: the policy's training scenario)")
+    parser.add_argument('--scenario', choices=sorted(SCENARIOS),
+                        help="scenario (default: the policy's training scenario, with the "
+                             'scenario fields it was trained with)')
     parser.add_argument('--episodes', type=int, default=100, help='test episodes per policy')
     parser.add_argument('--scenario-config', type=pathlib.Path,
                         help='YAML mapping of ScenarioParams fields to override')
@@ -128,6 +130,8 @@ def _test(name, policy, scenario, observation, args, overrides):
     """Drive ``policy`` on the test seeds; returns its row of the table (a dict)."""
     shield, env_kwargs = ShieldParams(), {}
     on, source = bool(args.shield), 'flag' if args.shield is not None else 'default'
+    if overrides is None and args.scenario is None:
+        overrides = policy_config(policy).get('scenario_overrides') or None
     if args.params_file is not None:
         shield, env_kwargs = _node_settings(args.params_file, args.scenario, policy,
                                             observation, overrides)
@@ -155,7 +159,7 @@ def _node_settings(path, scenario, policy, observation, overrides):
     """
     params = load_params_file(path, scenario, observation)
     if overrides:
-        params['scenario'] = replace(params['scenario'], **overrides)
+        params['scenario'] = scenario_from_dict(overrides, params['scenario'])
     shield = params['shield']
     # The list order is the policy's, like the kind (not a deployment setting); so are the
     # path's end condition, the other cars' model and r3 (what it was trained with).
@@ -168,8 +172,10 @@ def _node_settings(path, scenario, policy, observation, overrides):
                     'idm_params': trained['idm_params'],
                     'reward_params': trained['reward_params'],
                     'controller_params': params['controller'],
-                    'observation_params': replace(params['observation'],
-                                                  oncoming_last=own.oncoming_last)}
+                    'observation_params': replace(
+                        params['observation'], oncoming_last=own.oncoming_last,
+                        vehicle_capacity=own.vehicle_capacity, lane_capacity=own.lane_capacity,
+                        road_features=own.road_features)}
 
 
 def _print_table(rows):

@@ -78,7 +78,15 @@ def build(cls, values, prefix, base=None):
         if key not in known:
             raise ValueError(f'unknown parameter {prefix}.{key}; known: '
                              f'{", ".join(sorted(known))}')
-        changes[key] = coerce(value, getattr(base, key), f'{prefix}.{key}')
+        default = getattr(base, key)
+        if key in getattr(cls, 'RANGE_FIELDS', ()) and isinstance(value, (list, tuple)):
+            # A range (low, high): each bound has the field's type.
+            scalar = default[0] if isinstance(default, tuple) else default
+            changes[key] = tuple(coerce(v, scalar, f'{prefix}.{key}') for v in value)
+        elif isinstance(default, tuple) and not isinstance(value, (list, tuple)):
+            changes[key] = coerce(value, default[0], f'{prefix}.{key}')
+        else:
+            changes[key] = coerce(value, default, f'{prefix}.{key}')
     try:
         return dataclasses.replace(base, **changes)
     except (TypeError, ValueError) as exc:

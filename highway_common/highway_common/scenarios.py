@@ -32,7 +32,7 @@ RANGE_FIELDS = ('n_lanes', 'ego_v0_mps', 'n_slow', 'slow_lanes', 'slow_v_min_mps
 COMMON_FIELDS = ('lane_width_m', 'ego_lane', 'v_max_mps', 'vehicle_length_m',
                  'vehicle_width_m', 'max_duration_s', 'dt_s', 'substeps',
                  'completion_margin_m', 'completion_lateral_tol_m')
-"""Fields every variant of a mixture shares with the mixture (fixed, never ranges)."""
+"""Fields every variant of a mixture takes from the mixture (fixed, never ranges)."""
 
 MAX_LANES = 8
 """Most lanes a road may have."""
@@ -138,7 +138,8 @@ class ScenarioParams:
 
     variants: tuple = ()
     """A mixture: ScenarioParams to draw each episode from (none: this one). Each variant
-    shares the COMMON_FIELDS with the mixture and has no variants of its own."""
+    takes the mixture's COMMON_FIELDS (time limit, lane width, sizes, ...) and has no variants
+    of its own."""
 
     variant_weights: tuple = ()
     """Relative probability of each variant (empty: equal)."""
@@ -153,7 +154,10 @@ class ScenarioParams:
                 object.__setattr__(self, f.name, value)
             else:
                 _check_scalar(f.name, value, f.type)
-        object.__setattr__(self, 'variants', tuple(self.variants))
+        common = {name: getattr(self, name) for name in COMMON_FIELDS}
+        object.__setattr__(self, 'variants', tuple(
+            replace(v, **common) if isinstance(v, ScenarioParams) and any(
+                getattr(v, k) != c for k, c in common.items()) else v for v in self.variants))
         object.__setattr__(self, 'variant_weights',
                            tuple(float(w) for w in self.variant_weights))
         if self.variants:
@@ -206,6 +210,9 @@ class ScenarioParams:
     def road_width_m(self):
         """Width of the widest road an episode can have [m]."""
         return self.max_lanes * self.lane_width_m
+
+
+ScenarioParams.RANGE_FIELDS = RANGE_FIELDS       # read by highway_common.params.build
 
 
 def _check_scalar(name, value, kind):
@@ -306,10 +313,6 @@ def _check_mixture(p):
                              f'got {type(v).__name__}')
         if v.variants:
             raise ValueError(f'ScenarioParams.variants[{k}] has variants of its own')
-        for name in COMMON_FIELDS:
-            if getattr(v, name) != getattr(p, name):
-                raise ValueError(f'ScenarioParams.variants[{k}].{name} is '
-                                 f'{getattr(v, name)!r}, the mixture has {getattr(p, name)!r}')
     weights = p.variant_weights
     if weights and (len(weights) != len(p.variants)
                     or not all(math.isfinite(w) and w >= 0 for w in weights)

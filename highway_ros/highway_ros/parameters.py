@@ -56,11 +56,12 @@ def declare_value(node, name, default, description):
 def declare_scenario(node):
     """Declare ``scenario.name`` and every other ScenarioParams field; return the params.
 
-    ``scenario.name`` (overtake or oncoming) picks the base scenario; the other
-    ``scenario.*`` parameters override its fields.
+    ``scenario.name`` (overtake, oncoming, highway or mixed) picks the base scenario; the
+    other ``scenario.*`` parameters override its fields (a range as a 2-item array:
+    ``-p scenario.n_lanes:=[3,4]``). A mixture's variants are its base's.
     """
     name = declare_value(node, 'scenario.name', 'oncoming',
-                         'Base scenario, overtake or oncoming; the other scenario.* '
-                         'parameters override its fields.')
+                         'Base scenario: overtake, oncoming, highway or mixed; the other '
+                         'scenario.* parameters override its fields.')
     return declare_dataclass(node, ScenarioParams, 'scenario', get_scenario(name),
-                             skip=('name',))
+                             skip=('name', 'variants', 'variant_weights'))

@@ -94,7 +94,7 @@ def test_the_paper_scenarios_draw_nothing_for_their_configuration():
     ({'lane_changes': True, 'n_oncoming': 1, 'oncoming_lane': 0, 'ego_lane': 1},
      'ScenarioParams.oncoming_lane must be the leftmost'),
     ({'slow_v_max_mps': (10.0, 30.0), 'slow_v_min_mps': 20.0}, 'ScenarioParams.slow_v_max_mps'),
-    ({'variants': [{'lane_width_m': 3.0}]}, r'ScenarioParams.variants\[0\].lane_width_m'),
+    ({'variants': [{'n_slow': (2, 1)}]}, 'ScenarioParams.n_slow: range low 2 > high 1'),
     ({'variant_weights': (1.0,)}, None),
     ({'n_lane': 3}, "unknown ScenarioParams field 'n_lane'"),
 ])
@@ -102,6 +102,12 @@ def test_bad_scenarios_are_refused_naming_the_field(change, field):
     base = 'mixed' if 'variant_weights' in change else 'overtake'
     with pytest.raises(ValueError, match=field or 'ScenarioParams.variant_weights'):
         get_scenario(base, **change)
+
+
+def test_the_variants_of_a_mixture_take_its_time_limit_and_road():
+    p = get_scenario('mixed', max_duration_s=20.0, lane_width_m=3.0)
+    assert {(v.max_duration_s, v.lane_width_m) for v in p.variants} == {(20.0, 3.0)}
+    assert p.max_steps == 100 and p.variants[2].name == 'highway'
 
 
 @pytest.mark.parametrize('change, field', [

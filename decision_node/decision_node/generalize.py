@@ -1,0 +1,188 @@
+"""``highway-generalize``: train on N configurations, test on held-out ones (MetaDrive-style).
+
+A *configuration* is one draw of a scenario distribution's ranges (lanes, car counts, speed
+bounds, goal, variant of a mixture); the traffic of each episode is drawn anew within it. A
+run trained with ``--train-configs N`` sees the N configurations of the seeds
+``TRAIN_CONFIG_BASE + i`` only (0: a new configuration every episode, "unlimited"). Testing
+uses episodes whose configurations come from their own seeds (``TEST_SEED_BASE + k``), which
+no run trained on: held-out configurations of the same distribution.
+
+``highway-generalize run`` trains the grid of runs (observation x N x seed) into
+``runs/generalize/<obs>-n<N>-s<seed>`` and, with ``--shield``, the shield-trained
+generalists ``runs/generalize/shield-<obs>-s<seed>`` (unlimited configurations); each run
+resumes where it stopped. ``highway-generalize report`` tests every run found (cached in
+``results.json``): on its training configurations, on ``--episodes`` held-out episodes and on
+the paper's two scenarios, and writes ``docs/generalization.md`` with a plot of completion
+and collisions against N; ``--ship`` copies the best seed of each unlimited run set into the
+shipped policies (``mixed-<obs>``, ``mixed-<obs>-shielded``) with sidecars of these figures.
+"""
+
+import argparse
+import json
+import pathlib
+import re
+import sys
+
+from .config import PRESETS, TrainConfig
+from .evaluation import (TEST_SEED_BASE, evaluate_policy, selection_key, train_config_seeds)
+
+RUN_NAME = re.compile(r'^(?:(?P<shield>shield)-(?P<sobs>full|limited|grid)|'
+                      r'(?P<obs>full|limited|grid)-n(?P<n>\d+))-s(?P<seed>\d+)$')
+"""Folder names of the runs: ``<obs>-n<N>-s<seed>`` and ``shield-<obs>-s<seed>``."""
+
+PAPER_SCENARIOS = ('overtake', 'oncoming')
+
+
+def run_name(observation, n_configs, seed, shield=False):
+    """Folder name of one run (``n_configs`` 0: unlimited)."""
+    if shield:
+        return f'shield-{observation}-s{seed}'
+    return f'{observation}-n{n_configs}-s{seed}'
+
+
+def parse_run_name(name):
+    """``(observation, n_configs, seed, shield)`` of a run folder name, or None."""
+    m = RUN_NAME.match(name)
+    if m is None:
+        return None
+    if m['shield']:
+        return m['sobs'], 0, int(m['seed']), True
+    return m['obs'], int(m['n']), int(m['seed']), False
+
+
+def run_config(args, observation, n_configs, seed, shield):
+    """The TrainConfig of one run: the ``mixed`` preset with the run's settings."""
+    steps = args.grid_steps if observation == 'grid' else args.total_steps
+    return TrainConfig(**{**PRESETS[args.preset], 'observation': observation,
+                          'train_configs': 0 if shield else n_configs, 'seed': seed,
+                          'shield': shield, 'total_steps': steps,
+                          'eval_every': args.eval_every, 'progress': args.progress,
+                          'out_dir': str(args.runs / run_name(observation, n_configs, seed,
+                                                              shield))})
+
+
+def cmd_run(args):
+    """Train every run of the grid that is not finished (each resumes)."""
+    from .train import train
+    jobs = [(o, n, s, False) for o in args.observations for n in args.configs
+            for s in args.seeds]
+    if args.shield:
+        jobs += [(o, 0, s, True) for o in args.observations for s in args.seeds]
+    for k, (obs, n, seed, shield) in enumerate(jobs):
+        config = run_config(args, obs, n, seed, shield)
+        print(f'highway-generalize: run {k + 1}/{len(jobs)}: {config.out_dir}', flush=True)
+        train(config, resume=True)
+    return 0
+
+
+def _figures(result):
+    keys = ('episodes', 'completion_pct', 'collision_pct', 'timeout_pct', 'mean_speed_mps',
+            'mean_return')
+    return {k: result.as_dict()[k] for k in keys}
+
+
+def test_run(folder, args):
+    """The figures of one run's best policy: training configurations, held out, paper."""
+    from highway_gym.shield import ShieldParams
+    from .agent import Policy
+    observation, n_configs, _, shield = parse_run_name(folder.name)
+    policy = Policy.load(folder / 'best.safetensors')
+    shield_params = ShieldParams() if shield else None
+    out = {'selection_eval': (policy.metadata.get('eval') or {})}
+    held, _ = evaluate_policy(policy, 'mixed', observation, args.episodes, TEST_SEED_BASE,
+                              shield_params=shield_params)
+    out['test'] = _figures(held)
+    if n_configs:
+        seen, _ = evaluate_policy(policy, 'mixed', observation, args.train_episodes,
+                                  TEST_SEED_BASE, shield_params=shield_params,
+                                  config_seeds=train_config_seeds(n_configs))
+        out['train'] = _figures(seen)
+    for scenario in PAPER_SCENARIOS:
+        paper, _ = evaluate_policy(policy, scenario, observation, args.paper_episodes,
+                                   TEST_SEED_BASE, shield_params=shield_params)
+        out[scenario] = _figures(paper)
+    return out
+
+
+def cmd_report(args):
+    """Test the runs found (new ones only, unless --retest), write the page and the plot."""
+    from .generalize_report import ship, write_report
+    cache_path = args.runs / 'results.json'
+    cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
+    folders = sorted(p for p in args.runs.iterdir()
+                     if parse_run_name(p.name) and (p / 'best.safetensors').exists())
+    if not folders:
+        print(f'highway-generalize: no finished runs in {args.runs}', file=sys.stderr)
+        return 1
+    for folder in folders:
+        key = folder.name
+        if key in cache and not args.retest and cache[key]['test']['episodes'] == args.episodes:
+            continue
+        print(f'highway-generalize: testing {key}', flush=True)
+        cache[key] = test_run(folder, args)
+        cache_path.write_text(json.dumps(cache, indent=2, sort_keys=True) + '\n')
+    rows = {k: dict(v, run=k, parsed=parse_run_name(k)) for k, v in cache.items()
+            if parse_run_name(k) and (args.runs / k).exists()}
+    write_report(rows, args)
+    if args.ship:
+        ship(rows, args)
+    return 0
+
+
+def best_seed(rows, observation, shield):
+    """The unlimited run of ``observation`` with the best held-out figures (or None)."""
+    candidates = [r for r in rows.values() if r['parsed'][0] == observation
+                  and r['parsed'][1] == 0 and r['parsed'][3] == shield]
+    if not candidates:
+        return None
+    return max(candidates, key=lambda r: selection_key(r['test']))
+
+
+def parser():
+    """The command line of ``highway-generalize``."""
+    p = argparse.ArgumentParser(prog='highway-generalize', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest='command', required=True)
+    run = sub.add_parser('run', help='train the runs (each resumes)')
+    report = sub.add_parser('report', help='test the runs, write docs/generalization.md')
+    for q in (run, report):
+        q.add_argument('--runs', type=pathlib.Path, default=pathlib.Path('runs/generalize'),
+                       help='folder of the runs (default: runs/generalize)')
+    run.add_argument('--observations', nargs='+', default=['full', 'limited', 'grid'],
+                     choices=['full', 'limited', 'grid'])
+    run.add_argument('--configs', nargs='+', type=int, default=[1, 10, 100, 0],
+                     help='numbers of training configurations N (0: unlimited)')
+    run.add_argument('--seeds', nargs='+', type=int, default=[0, 1, 2])
+    run.add_argument('--shield', action='store_true',
+                     help='also train the shield-trained generalists (unlimited configurations)')
+    run.add_argument('--preset', default='mixed', choices=sorted(PRESETS))
+    run.add_argument('--total-steps', type=int, default=1_000_000,
+                     help='env steps of a list-observation run (default: 1,000,000)')
+    run.add_argument('--grid-steps', type=int, default=500_000,
+                     help='env steps of a grid run (default: 500,000)')
+    run.add_argument('--eval-every', type=int, default=50_000)
+    run.add_argument('--progress', action=argparse.BooleanOptionalAction, default=True)
+    report.add_argument('--episodes', type=int, default=10_000,
+                        help='held-out test episodes per run (default: 10,000)')
+    report.add_argument('--train-episodes', type=int, default=1_000,
+                        help='episodes on the training configurations (default: 1,000)')
+    report.add_argument('--paper-episodes', type=int, default=1_000,
+                        help="episodes of each of the paper's scenarios (default: 1,000)")
+    report.add_argument('--retest', action='store_true', help='test every run again')
+    report.add_argument('--ship', action='store_true',
+                        help='ship the best unlimited run of each observation as mixed-<obs>')
+    report.add_argument('--out', type=pathlib.Path,
+                        default=pathlib.Path('docs/generalization.md'))
+    report.add_argument('--figure', type=pathlib.Path,
+                        default=pathlib.Path('docs/figures/generalization.png'))
+    return p
+
+
+def main(argv=None):
+    """Entry point of ``highway-generalize``."""
+    args = parser().parse_args(argv)
+    return cmd_run(args) if args.command == 'run' else cmd_report(args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

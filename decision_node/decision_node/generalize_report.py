@@ -1,0 +1,199 @@
+"""The page of ``highway-generalize report``: the train/test table, the plot, shipping."""
+
+import json
+import pathlib
+import shutil
+
+import numpy as np
+
+from .evaluation import TEST_SEED_BASE, selection_key
+from .reproduce import PAPER_TABLE_III, PAPER_TABLE_IV
+
+OBSERVATIONS = ('full', 'limited', 'grid')
+INF = '∞'
+
+
+def _label(n):
+    return INF if n == 0 else str(n)
+
+
+def _groups(rows, shield):
+    """{(observation, N): [row, ...]} of the runs with or without the shield."""
+    out = {}
+    for r in rows.values():
+        obs, n, _, sh = r['parsed']
+        if sh == shield:
+            out.setdefault((obs, n), []).append(r)
+    return out
+
+
+def _best_mean(rs, part, key, digits=1):
+    """'best (mean)' of figure ``key`` of ``part`` over the seeds; best by selection key."""
+    vals = [r[part][key] for r in rs if part in r]
+    if not vals:
+        return '-'
+    best = max((r for r in rs if part in r), key=lambda r: selection_key(r[part]))
+    return f'{best[part][key]:.{digits}f} ({np.mean(vals):.{digits}f})'
+
+
+def _table(groups, with_train):
+    head = ['observation', 'N', 'seeds']
+    if with_train:
+        head += ['train done %', 'train crash %']
+    head += ['held-out done %', 'held-out crash %', 'held-out v m/s', 'overtake done %',
+             'oncoming done %', 'oncoming crash %']
+    lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+    for (obs, n) in sorted(groups, key=lambda k: (OBSERVATIONS.index(k[0]), k[1] or 10**9)):
+        rs = groups[(obs, n)]
+        cells = [obs, _label(n), str(len(rs))]
+        if with_train:
+            cells += [_best_mean(rs, 'train', 'completion_pct'),
+                      _best_mean(rs, 'train', 'collision_pct')]
+        cells += [_best_mean(rs, 'test', 'completion_pct'),
+                  _best_mean(rs, 'test', 'collision_pct'),
+                  _best_mean(rs, 'test', 'mean_speed_mps', 2),
+                  _best_mean(rs, 'overtake', 'completion_pct'),
+                  _best_mean(rs, 'oncoming', 'completion_pct'),
+                  _best_mean(rs, 'oncoming', 'collision_pct')]
+        lines.append('| ' + ' | '.join(cells) + ' |')
+    return lines
+
+
+def _plot(groups, path):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for obs in OBSERVATIONS:
+        ns = sorted((n for (o, n) in groups if o == obs), key=lambda n: n or 10**9)
+        if not ns:
+            continue
+        xs = np.arange(len(ns))
+        for ax, key in zip(axes, ('completion_pct', 'collision_pct')):
+            for part, style in (('test', '-o'), ('train', ':x')):
+                ys = [np.mean([r[part][key] for r in groups[(obs, n)] if part in r] or [np.nan])
+                      for n in ns]
+                ax.plot(xs, ys, style, label=f'{obs}, {"held-out" if part == "test" else "train"}')
+            ax.set_xticks(xs, [_label(n) for n in ns])
+    for ax, title in zip(axes, ('completion % (mean of seeds)', 'collision % (mean of seeds)')):
+        ax.set_xlabel('training configurations N')
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _shield_lines(groups):
+    lines = ['| observation | seeds | held-out done % | held-out crash % | held-out v m/s | '
+             'overtake done % (paper best) | oncoming done % (paper best) | oncoming crash % |',
+             '|---|---|---|---|---|---|---|---|']
+    for obs in OBSERVATIONS:
+        rs = groups.get((obs, 0))
+        if not rs:
+            continue
+        lines.append(f'| {obs} | {len(rs)} | {_best_mean(rs, "test", "completion_pct")} | '
+                     f'{_best_mean(rs, "test", "collision_pct")} | '
+                     f'{_best_mean(rs, "test", "mean_speed_mps", 2)} | '
+                     f'{_best_mean(rs, "overtake", "completion_pct")} '
+                     f'({PAPER_TABLE_III[obs][0].split()[0]}) | '
+                     f'{_best_mean(rs, "oncoming", "completion_pct")} '
+                     f'({PAPER_TABLE_IV[obs][0].split()[0]}) | '
+                     f'{_best_mean(rs, "oncoming", "collision_pct")} |')
+    return lines
+
+
+def write_report(rows, args):
+    """Write ``args.out`` (markdown) and ``args.figure`` from the tested runs."""
+    plain, shielded = _groups(rows, False), _groups(rows, True)
+    episodes = max((r['test']['episodes'] for r in rows.values()), default=0)
+    _plot(plain, args.figure)
+    text = INTRO.format(episodes=f'{episodes:,}', seeds=TEST_SEED_BASE,
+                        figure=pathlib.Path('figures') / args.figure.name)
+    text += '\n'.join(_table(plain, True)) + '\n\n' + SHIELD_INTRO
+    text += '\n'.join(_shield_lines(shielded) if shielded else ['(no shield-trained runs)'])
+    text += '\n' + FOOTER
+    args.out.write_text(text)
+    print(f'highway-generalize: wrote {args.out} and {args.figure}')
+
+
+def ship(rows, args):
+    """Copy the best unlimited run of each observation into the shipped policies."""
+    target = pathlib.Path(__file__).resolve().parent / 'policies'
+    for shield in (False, True):
+        for obs in OBSERVATIONS:
+            rs = [r for r in rows.values() if r['parsed'][0] == obs and r['parsed'][1] == 0
+                  and r['parsed'][3] == shield]
+            if not rs:
+                continue
+            best = max(rs, key=lambda r: selection_key(r['test']))
+            name = f'mixed-{obs}' + ('-shielded' if shield else '')
+            folder = args.runs / best['run']
+            shutil.copyfile(folder / 'best.safetensors', target / f'{name}.safetensors')
+            config = json.loads(json.dumps(_config_of(folder)))
+            seeds = f'{TEST_SEED_BASE} + 0..{best["test"]["episodes"] - 1}'
+            sidecar = {'name': name, 'scenario': 'mixed', 'observation': obs,
+                       'trained_in': str(folder), 'config': config, 'shield': shield,
+                       'selection_eval': best.get('selection_eval'),
+                       'test': dict(best['test'], seeds=seeds,
+                                    configurations='held out: drawn from each test seed'),
+                       'paper_scenarios': {s: best[s] for s in ('overtake', 'oncoming')}}
+            (target / f'{name}.json').write_text(json.dumps(sidecar, indent=2) + '\n')
+            print(f'highway-generalize: shipped {name} from {folder}')
+
+
+def _config_of(folder):
+    import yaml
+    return yaml.safe_load((folder / 'config.yaml').read_text())
+
+
+INTRO = """# Generalisation: trained on N configurations, tested on held-out ones
+
+Written by `highway-generalize report` from the runs of `highway-generalize run` (both in
+`decision_node/decision_node/generalize.py`). The distribution is the `mixed` scenario: a
+mixture of overtake, oncoming and highway variants, each with ranges of lanes (2-4), slow
+and oncoming car counts, speed bounds, initiation ranges and the ego's initial speed; the
+highway variant has 3-4 lanes of MOBIL traffic and a 1,800 m distance goal within the 70 s
+(`highway_common/scenarios.py`, `docs/traffic.md`). A *configuration* is one draw of those
+ranges; each episode draws its traffic anew within its configuration.
+
+A run with N configurations trains on the configurations of the seeds 3,000,000,000 + i,
+i < N (`--train-configs N`; N = ∞: a new configuration every episode). Each run is
+tested on {episodes} held-out episodes, seeds {seeds} + k, whose configurations are drawn
+from their own seeds (no run trained on them), on 1,000 episodes of its training
+configurations (new traffic; "train") and on 1,000 episodes of each of the paper's two
+scenarios. The best checkpoint of a run was selected on its periodic evaluation episodes
+(seeds 1,000,000,000 + k, configurations of their own, apart from the test's). Figures are
+"best (mean)" over the seeds; the best seed is the one with the best held-out completion
+minus collisions. Training used the `mixed` preset (`decision_node/config.py`); list
+observations see the 12 nearest cars (the mixture's most) with the road block, the grid has
+4 lanes.
+
+![completion and collisions against N]({figure})
+
+## Without the shield
+
+"""
+
+SHIELD_INTRO = """
+
+## With the shield (shield-trained generalists, unlimited configurations)
+
+The safety shield (`highway_gym/shield.py`) masks the actions whose trajectory meets a
+predicted car; trained and tested with it. Its model of the other cars: constant speed,
+lane-keeping cars stay in their lane, a lane-changing car occupies the band from its y to
+its target lane for the whole horizon; MOBIL starts no lane change that makes the new
+follower, the ego included, brake harder than its safe deceleration (docs/traffic.md).
+The paper's best completion (Tables III and IV) is in brackets.
+
+"""
+
+FOOTER = """
+
+Reproduce: `highway-generalize run --shield` (about 1,000,000 env steps per list run and
+500,000 per grid run), then `highway-generalize report --ship`. The shipped generalists
+(`mixed-{full,limited,grid}`, `-shielded`) are the best seeds of the unlimited runs; their
+sidecars hold these held-out figures.
+"""
