@@ -13,7 +13,11 @@ class and through ``gymnasium.make`` (with Gymnasium's wrappers). Each measureme
 (numba's load or compilation is excluded; it runs until at least one episode has been reset)
 followed by ``--repeats`` (5) timed runs of ``--seconds / --repeats`` each; the median is reported.
 
-The peer, highway-env (``two-way-v0``: the oncoming scenario, ``highway-fast-v0``), runs in its
+``highway`` is measured with 4 lanes and 24 same-direction cars that change lanes (MOBIL on;
+``BENCH_OVERRIDES``), against its own targets (``SCENARIO_TARGETS``).
+
+The peer, highway-env (``two-way-v0``: the oncoming scenario, ``highway-fast-v0``: overtake and
+highway), runs in its
 own virtualenv (default ``.venv-peer``, see bench/README.md) as a subprocess of this script,
 after our measurements, so that the two never share the CPUs; it is skipped cleanly when that
 interpreter or ``highway_env`` is missing.
@@ -34,8 +38,16 @@ import time
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_PEER_PYTHON = REPO / '.venv-peer' / 'bin' / 'python'
-PEER_ENVS = (('two-way-v0', 'oncoming'), ('highway-fast-v0', 'overtake'))
-"""highway-env ids measured, with the scenario of ours they are compared with."""
+PEER_ENVS = (('two-way-v0', ('oncoming',)), ('highway-fast-v0', ('overtake', 'highway')))
+"""highway-env ids measured, with the scenarios of ours they are compared with."""
+
+BENCH_OVERRIDES = {'highway': {'n_lanes': 4, 'n_slow': 24, 'slow_lanes': 4,
+                               'init_range_m': 600.0}}
+"""Scenario fields the benchmark sets: ``highway`` is measured with 4 lanes and 24 cars that
+change lanes (MOBIL on), denser than the named scenario's 3-4 lanes and 6-12 cars."""
+
+SCENARIO_TARGETS = {'highway': (10_000, 500_000)}
+"""(one env, batch) targets of the scenarios whose targets are not DESIGN.md's."""
 
 TARGET_SINGLE = 20_000
 """DESIGN.md: decision steps/s of one environment."""
@@ -161,14 +173,17 @@ def measure_ours(kind, scenario, batch, observation, replan_prob, seconds, repea
     from highway_gym.envs import HighwayEnv, HighwayVecEnv
 
     t0 = time.perf_counter()
+    overrides = BENCH_OVERRIDES.get(scenario)
     if kind == 'vec':
-        env = HighwayVecEnv(batch, scenario, observation=observation)
+        env = HighwayVecEnv(batch, scenario, observation=observation,
+                            scenario_overrides=overrides)
         codec = env.core.codec
     elif kind == 'single':
-        env = HighwayEnv(scenario, observation=observation)
+        env = HighwayEnv(scenario, observation=observation, scenario_overrides=overrides)
         codec = env.core.codec
     else:
-        env = gym.make(ENV_IDS[scenario], observation=observation)
+        env = gym.make(ENV_IDS[scenario], observation=observation,
+                       scenario_overrides=overrides)
         codec = env.unwrapped.core.codec
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
@@ -303,14 +318,15 @@ def targets(results, batch_sizes):
     rows = []
     big = TARGET_BATCH_SIZE if TARGET_BATCH_SIZE in batch_sizes else max(batch_sizes)
     for scenario in dict.fromkeys(r['scenario'] for r in results):
+        single, batch = SCENARIO_TARGETS.get(scenario, (TARGET_SINGLE, TARGET_BATCH))
         for kind, label in (('single', 'HighwayEnv'), ('vec', 'HighwayVecEnv B=1')):
             r = find(results, kind, scenario, 1)
             if r:
-                rows.append((f'one env, {label}, {scenario}', r['steps_per_s'], TARGET_SINGLE))
+                rows.append((f'one env, {label}, {scenario}', r['steps_per_s'], single))
         r = find(results, 'vec', scenario, big)
         if r and big > 1:
             note = '' if big == TARGET_BATCH_SIZE else f' (target is at B={TARGET_BATCH_SIZE})'
-            rows.append((f'batch B={big}, {scenario}{note}', r['steps_per_s'], TARGET_BATCH))
+            rows.append((f'batch B={big}, {scenario}{note}', r['steps_per_s'], batch))
     return [(name, x, t, x >= t) for name, x, t in rows]
 
 
@@ -321,14 +337,14 @@ def peer_ratios(results, peers, batch_sizes):
     for p in peers:
         if 'error' in p:
             continue
-        scenario = dict(PEER_ENVS).get(p['env_id'])
-        for kind, batch, label in (('single', 1, 'HighwayEnv B=1'),
-                                   ('vec', 1, 'HighwayVecEnv B=1'),
-                                   ('vec', big, f'HighwayVecEnv B={big}')):
-            r = find(results, kind, scenario, batch)
-            if r and not (kind == 'vec' and batch == 1 and big == 1):
-                rows.append((f'{label}, {scenario}', p['env_id'], r['steps_per_s'],
-                             p['steps_per_s'], r['steps_per_s'] / p['steps_per_s']))
+        for scenario in dict(PEER_ENVS).get(p['env_id'], ()):
+            for kind, batch, label in (('single', 1, 'HighwayEnv B=1'),
+                                       ('vec', 1, 'HighwayVecEnv B=1'),
+                                       ('vec', big, f'HighwayVecEnv B={big}')):
+                r = find(results, kind, scenario, batch)
+                if r and not (kind == 'vec' and batch == 1 and big == 1):
+                    rows.append((f'{label}, {scenario}', p['env_id'], r['steps_per_s'],
+                                 p['steps_per_s'], r['steps_per_s'] / p['steps_per_s']))
     return rows
 
 
@@ -345,7 +361,9 @@ def main(argv=None):
                     help='timed seconds per measurement (split into --repeats runs)')
     ap.add_argument('--repeats', type=int, default=5, help='timed runs per measurement; '
                     'the median is reported')
-    ap.add_argument('--scenario', choices=('overtake', 'oncoming', 'both'), default='both')
+    ap.add_argument('--scenario', choices=('overtake', 'oncoming', 'highway', 'both', 'all'),
+                    default='all', help="'both': the paper's two; 'all': and highway (4 lanes, "
+                                        '24 cars changing lanes)')
     ap.add_argument('--observation', choices=('full', 'limited', 'grid'), default='full')
     ap.add_argument('--replan-prob', type=float, default=0.2,
                     help='probability per env and step of a random target action instead of '
@@ -372,7 +390,8 @@ def main(argv=None):
 
     t_start = time.perf_counter()
     machine = machine_info()
-    scenarios = ['overtake', 'oncoming'] if args.scenario == 'both' else [args.scenario]
+    scenarios = {'both': ['overtake', 'oncoming'],
+                 'all': ['overtake', 'oncoming', 'highway']}.get(args.scenario, [args.scenario])
     batch_sizes = list(dict.fromkeys(args.batch_sizes))
     print(f"machine: {machine['nproc']} cores, {machine['cpu_model']}; python "
           f"{machine['python']}, numpy {machine['numpy']}, numba {machine['numba']}, "

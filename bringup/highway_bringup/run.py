@@ -85,7 +85,10 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 def parse_args(argv):
     parser = argparse.ArgumentParser(
         prog='highway-run', description=__doc__, formatter_class=_HelpFormatter)
-    parser.add_argument('--scenario', choices=['overtake', 'oncoming'], default='oncoming')
+    parser.add_argument('--scenario', choices=['overtake', 'oncoming', 'highway', 'mixed'],
+                        default='oncoming',
+                        help="scenario (default: oncoming; highway and mixed are driven by the "
+                             "'mixed' generalist unless --policy names another)")
     parser.add_argument('--episodes', type=int, default=3, help='episodes to run (>= 1)')
     parser.add_argument('--seed', type=int, default=2_000_000_000,
                         help='episode i runs seed + i (default: the first test seed)')

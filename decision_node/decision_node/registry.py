@@ -24,7 +24,8 @@ def best_shipped(scenario, shield=False):
     ``shield=False``: among the policies trained and tested without the shield (the paper's
     agents). ``shield=True``: among the shield-trained ones (``"shield": true`` in the
     sidecar, ``<name>-shielded``), documented with shielded test figures, for driving with
-    the shield on; where there is none, as ``shield=False``.
+    the shield on; where there is none, as ``shield=False``. A scenario with no policy of its
+    own (``highway``) gets the ``mixed`` generalist.
     """
     best, best_key = None, None
     for name in shipped_policies():
@@ -36,6 +37,8 @@ def best_shipped(scenario, shield=False):
             best, best_key = name, key
     if best is None and shield:
         return best_shipped(scenario)
+    if best is None and scenario != 'mixed':
+        return best_shipped('mixed', shield)
     return best
 
 

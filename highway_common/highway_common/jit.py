@@ -120,6 +120,15 @@ def kernel(func):
     return njit(cache=CACHE_DIR is not None)(func)
 
 
+def parallel_kernel(func):
+    """:func:`kernel` with numba's ``parallel``: ``prange`` loops run on every core.
+
+    For the batch loops of large batches; numba's default threading layer, as many threads
+    as cores (``NUMBA_NUM_THREADS``).
+    """
+    return njit(cache=CACHE_DIR is not None, parallel=True)(func)
+
+
 def float_fields(params):
     """A frozen parameter dataclass's fields as a float tuple, in declaration order.
 

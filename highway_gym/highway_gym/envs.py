@@ -44,8 +44,11 @@ from .actions import ActionCodec
 from .observations import ObservationParams, observe
 from .reward import REWARD_TERMS, RewardParams
 from .shield import Shield, ShieldParams
-from .step import _as_actions, decision_step
+from .step import _as_actions, decision_step, decision_step_parallel
 from .viewer import Viewer
+
+PARALLEL_MIN_ENVS = 512
+"""Batches of at least this many environments step on every core (the same results)."""
 
 
 class HighwayCore:
@@ -136,7 +139,8 @@ class HighwayCore:
         reward = np.empty(b)
         terms = np.empty((b, len(REWARD_TERMS)))
         st = sim.state
-        bad = decision_step(acts, self.codec.keep_action, self.codec.d_max, s.lane_width_m,
+        kernel = decision_step_parallel if b >= PARALLEL_MIN_ENVS else decision_step
+        bad = kernel(acts, self.codec.keep_action, self.codec.d_max, s.lane_width_m,
                              s.v_max_mps, *sim.kernel_args(), st.target_x_m, st.target_y_m,
                              *self._args, status, terminated, truncated, infeasible, accel,
                              reward, terms, self.ep_return, self.ep_speed_sum)

@@ -136,30 +136,51 @@ def idm_accels(ex, ey, ev, el, ew, x, v, veh, present, params, acc):
     """IDM accelerations [m/s^2] of the cars of one environment, written into ``acc`` (N,).
 
     ``x`` and ``v`` (N,) are the cars' x [m] and speed [m/s] (the simulator's, or a
-    prediction's); ``veh`` (N, 6) gives their y, width, length and desired speed and
+    prediction's); ``veh`` (N, 8) gives their y, width, length and desired speed and
     ``present`` (N,) which of them exist. Each present same-direction car follows the nearest
     present same-direction car ahead of it that overlaps it laterally (within
     ``lateral_margin_m``), the ego included (at x ``ex``, y ``ey``, speed ``ev``, length
     ``el``, width ``ew``); oncoming and absent cars get 0 (they keep their speed).
+
+    The cars are sorted by x once, and each car scans forward only until no car farther ahead
+    can be nearer (bumper to bumper, with the longest car's length): the same leader as a
+    scan of every pair (ties to the lower slot), in about N log N instead of N^2 steps.
     """
     n = x.shape[0]
     margin = params[6]
+    order = np.empty(n, dtype=np.int64)
+    m = 0
+    longest = 0.0
     for i in range(n):
         acc[i] = 0.0
-        if not present[i] or v[i] < 0.0:
-            continue
+        if present[i] and v[i] >= 0.0:
+            # Insertion into the x order of the same-direction cars (n is small).
+            k = m
+            while k > 0 and x[order[k - 1]] > x[i]:
+                order[k] = order[k - 1]
+                k -= 1
+            order[k] = i
+            m += 1
+            longest = max(longest, veh[i, VEH_LENGTH])
+    for p in range(m):
+        i = order[p]
         xi, yi, wi, li = x[i], veh[i, VEH_Y], veh[i, VEH_WIDTH], veh[i, VEH_LENGTH]
         gap = np.inf
+        lead = -1
         v_lead = 0.0
         if ev >= 0.0 and ex > xi and abs(ey - yi) < 0.5 * (ew + wi) + margin:
             gap = ex - xi - 0.5 * (el + li)
             v_lead = ev
-        for j in range(n):
-            if j == i or not present[j] or v[j] < 0.0 or x[j] <= xi:
+        for q in range(p + 1, m):
+            j = order[q]
+            if x[j] - xi - 0.5 * (longest + li) > gap:
+                break                         # every car from here on is farther
+            if x[j] <= xi:
                 continue
             if abs(veh[j, VEH_Y] - yi) < 0.5 * (veh[j, VEH_WIDTH] + wi) + margin:
                 g = x[j] - xi - 0.5 * (veh[j, VEH_LENGTH] + li)
-                if g < gap:
+                if g < gap or (g == gap and lead >= 0 and j < lead):
                     gap = g
+                    lead = j
                     v_lead = v[j]
         acc[i] = idm_accel(v[i], veh[i, VEH_VDES], gap, v_lead, params)
