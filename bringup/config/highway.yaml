@@ -36,6 +36,15 @@ highway_sim:
       eq10_time_gap_s: 1.0
       eq10_accel_max_mps2: 2.0
       eq10_decel_max_mps2: 8.0
+    mobil:
+      politeness: 0.3
+      threshold_mps2: 0.2
+      safe_decel_mps2: 4.0
+      keep_right_bias_mps2: 0.2
+      lateral_speed_mps: 1.0
+      lateral_gain_per_s: 1.0
+      min_gap_m: 2.0
+      decision_interval_steps: 5
 dqn_policy:
   ros__parameters:
     use_sim_time: true

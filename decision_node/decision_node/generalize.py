@@ -89,8 +89,8 @@ def test_run(folder, args):
     policy = Policy.load(folder / 'best.safetensors')
     shield_params = ShieldParams() if shield else None
     out = {'selection_eval': (policy.metadata.get('eval') or {})}
-    held, _ = evaluate_policy(policy, 'mixed', observation, args.episodes, TEST_SEED_BASE,
-                              shield_params=shield_params)
+    held, _ = evaluate_policy(policy, 'mixed', observation, episodes_of(args, shield),
+                              TEST_SEED_BASE, shield_params=shield_params)
     out['test'] = _figures(held)
     if n_configs:
         seen, _ = evaluate_policy(policy, 'mixed', observation, args.train_episodes,
@@ -116,7 +116,8 @@ def cmd_report(args):
         return 1
     for folder in folders:
         key = folder.name
-        if key in cache and not args.retest and cache[key]['test']['episodes'] == args.episodes:
+        wanted = episodes_of(args, parse_run_name(key)[3])
+        if key in cache and not args.retest and cache[key]['test']['episodes'] == wanted:
             continue
         print(f'highway-generalize: testing {key}', flush=True)
         cache[key] = test_run(folder, args)
@@ -127,6 +128,11 @@ def cmd_report(args):
     if args.ship:
         ship(rows, args)
     return 0
+
+
+def episodes_of(args, shield):
+    """Held-out test episodes of a run (``--shield-episodes`` for the shield-trained ones)."""
+    return args.shield_episodes if shield and args.shield_episodes else args.episodes
 
 
 def best_seed(rows, observation, shield):
@@ -164,6 +170,9 @@ def parser():
     run.add_argument('--progress', action=argparse.BooleanOptionalAction, default=True)
     report.add_argument('--episodes', type=int, default=10_000,
                         help='held-out test episodes per run (default: 10,000)')
+    report.add_argument('--shield-episodes', type=int, default=0,
+                        help='held-out test episodes of a shield-trained run (0: --episodes; '
+                             'the shield costs most of a shielded episode)')
     report.add_argument('--train-episodes', type=int, default=1_000,
                         help='episodes on the training configurations (default: 1,000)')
     report.add_argument('--paper-episodes', type=int, default=1_000,

@@ -119,9 +119,10 @@ def write_report(rows, args):
     print(f'highway-generalize: wrote {args.out} and {args.figure}')
 
 
-def ship(rows, args):
-    """Copy the best unlimited run of each observation into the shipped policies."""
-    target = pathlib.Path(__file__).resolve().parent / 'policies'
+def ship(rows, args, target=None):
+    """Copy the best unlimited run of each observation into the shipped policies (``target``).
+    """
+    target = target or pathlib.Path(__file__).resolve().parent / 'policies'
     for shield in (False, True):
         for obs in OBSERVATIONS:
             rs = [r for r in rows.values() if r['parsed'][0] == obs and r['parsed'][1] == 0

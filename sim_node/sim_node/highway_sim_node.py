@@ -35,6 +35,7 @@ from highway_ros.timers import cancel_timer, steady_timer
 from highway_ros.traffic import STATUS_NAMES, cloud_msg, episode_msg
 
 from .idm import IDMParams
+from .mobil import MobilParams
 from .render import filmstrip, label, render_frame, save_png
 from .runs import (MAX_PATH_OFFSET_M, PARAMETERS, TickAnswers, episode_result, path_leaves_road,
                    path_offset_m, same_path, summarize)
@@ -56,6 +57,7 @@ class HighwaySimNode(Node):
         # 1. Parameters (docs/interfaces.md; defaults from the core dataclasses).
         self.scenario = declare_scenario(self)
         self.idm = declare_dataclass(self, IDMParams, 'idm')
+        self.mobil = declare_dataclass(self, MobilParams, 'mobil')
         for name, default, description in PARAMETERS:
             setattr(self, name, declare_value(self, name, default, description))
         if self.clock_mode not in ('lockstep', 'realtime'):
@@ -67,7 +69,7 @@ class HighwaySimNode(Node):
             raise ValueError('realtime_factor and tick_timeout_s must be > 0')
 
         # 2. The core: a batch of one environment.
-        self.sim = HighwaySim(self.scenario, 1, self.idm)
+        self.sim = HighwaySim(self.scenario, 1, self.idm, self.mobil)
         self.markers = MarkerWriter(self.scenario.n_vehicles, self.scenario.lane_width_m,
                                     self.scenario.max_lanes)
         self.episode = 0

@@ -1,0 +1,73 @@
+"""highway-generalize: run names, held-out configurations, the report and shipping."""
+
+import json
+import shutil
+
+import numpy as np
+
+from decision_node import generalize, generalize_report
+from decision_node.evaluation import TEST_SEED_BASE, train_config_seeds
+from decision_node.registry import resolve_policy
+from highway_common.scenarios import SCENARIOS
+from sim_node.sampling import config_seed_of, distribution_table, draw_config
+
+
+def test_run_names_round_trip():
+    for args in (('full', 1, 0, False), ('grid', 100, 2, False), ('limited', 0, 1, True)):
+        assert generalize.parse_run_name(generalize.run_name(*args)) == args
+    assert generalize.parse_run_name('overtake-limited-s0') is None
+
+
+def _configuration(seed, episode, config_seeds=()):
+    p = SCENARIOS['mixed']
+    table, weights = distribution_table(p)
+    cfg = np.zeros(table.shape[1])
+    seeds = np.asarray(config_seeds, dtype=np.int64)
+    variant = draw_config(np.uint64(config_seed_of(seed, episode, seeds)), table, weights, cfg)
+    return (variant, *cfg)
+
+
+def test_test_episodes_draw_configurations_no_run_trained_on():
+    train = {_configuration(s, k, train_config_seeds(10)) for s in range(4) for k in range(40)}
+    test = {_configuration(TEST_SEED_BASE + k, 0) for k in range(200)}
+    assert len(train) == 10 and len(test) == 200
+    assert not train & test                   # continuous ranges: no configuration repeats
+    assert {c[0] for c in test} == {0, 1, 2}  # every variant of the mixture is tested
+
+
+def test_the_report_tests_runs_and_writes_the_page(tmp_path, capsys):
+    runs = tmp_path / 'runs'
+    for name in ('limited-n1-s0', 'limited-n0-s0', 'shield-limited-s0'):
+        (runs / name).mkdir(parents=True)
+        shutil.copyfile(resolve_policy('oncoming-limited'), runs / name / 'best.safetensors')
+        (runs / name / 'config.yaml').write_text('observation: limited\n')
+    out, figure = tmp_path / 'generalization.md', tmp_path / 'generalization.png'
+    argv = ['report', '--runs', str(runs), '--episodes', '12', '--shield-episodes', '6',
+            '--train-episodes', '6', '--paper-episodes', '6', '--out', str(out),
+            '--figure', str(figure)]
+    assert generalize.main(argv) == 0
+    cache = json.loads((runs / 'results.json').read_text())
+    assert cache['limited-n1-s0']['test']['episodes'] == 12
+    assert cache['limited-n1-s0']['train']['episodes'] == 6
+    assert 'train' not in cache['limited-n0-s0']           # unlimited: no training set
+    assert cache['shield-limited-s0']['test']['episodes'] == 6
+    assert cache['shield-limited-s0']['test']['collision_pct'] == 0.0
+    text = out.read_text()
+    assert '| limited | 1 | 1 |' in text and '| limited | ∞ | 1 |' in text
+    assert figure.stat().st_size > 10_000
+    rows = {k: dict(v, run=k, parsed=generalize.parse_run_name(k)) for k, v in cache.items()}
+    args = generalize.parser().parse_args(argv)
+    target = tmp_path / 'policies'
+    target.mkdir()
+    generalize_report.ship(rows, args, target)
+    assert sorted(p.name for p in target.iterdir()) == [
+        'mixed-limited-shielded.json', 'mixed-limited-shielded.safetensors',
+        'mixed-limited.json', 'mixed-limited.safetensors']
+    sidecar = json.loads((target / 'mixed-limited.json').read_text())
+    assert sidecar['scenario'] == 'mixed' and not sidecar['shield']
+    assert np.isclose(sidecar['test']['completion_pct'],
+                      cache['limited-n0-s0']['test']['completion_pct'])
+    # A second report tests nothing again.
+    capsys.readouterr()
+    assert generalize.main(argv) == 0
+    assert 'testing' not in capsys.readouterr().out
