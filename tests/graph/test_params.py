@@ -24,8 +24,10 @@ from highway_ros.stamps import ns_of_stamp
 from highway_ros.traffic import episode_msg
 from planner_node.quintic import PlannerParams
 from sim_node.idm import IDMParams
+from sim_node.mobil import MobilParams
 
 SECTIONS = {('highway_sim', 'idm'): IDMParams,
+            ('highway_sim', 'mobil'): MobilParams,
             ('trajectory_planner', 'planner'): PlannerParams,
             ('longitudinal_controller', 'controller'): ControllerParams,
             ('dqn_policy', 'observation'): ObservationParams,
@@ -36,8 +38,9 @@ def test_params_yaml_mirrors_the_dataclass_defaults():
     data = yaml.safe_load(params_file().read_text())
     for (node, prefix), cls in SECTIONS.items():
         section = data[node]['ros__parameters'][prefix]
-        # The kind and the list order come with the policy, not from the file.
-        skip = {'kind', 'oncoming_last'} if cls is ObservationParams else set()
+        # The kind, the list order and the capacities come with the policy, not the file.
+        skip = ({'kind', 'oncoming_last', 'vehicle_capacity', 'lane_capacity', 'road_features'}
+                if cls is ObservationParams else set())
         expected = {f.name: getattr(cls(), f.name) for f in dataclasses.fields(cls)
                     if f.name not in skip}
         assert section == expected, f'{node}.{prefix} differs from {cls.__name__}'
