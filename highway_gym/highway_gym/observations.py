@@ -157,6 +157,7 @@ def _vehicle_list(ego, veh, present, target_x, target_y, limited, view_range, x_
                   road_features, n_lanes, out):
     n = veh.shape[1]
     key = np.empty(n)
+    order = np.empty(max(n, 1), dtype=np.int64)
     for b in range(ego.shape[0]):
         ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
         for j in range(n):
@@ -165,7 +166,12 @@ def _vehicle_list(ego, veh, present, target_x, target_y, limited, view_range, x_
             key[j] = abs(dx) if seen else np.inf
             if seen and oncoming_last and veh[b, j, VEH_VX] < 0.0:
                 key[j] += 1e9                           # after every same-direction car
-        order = np.argsort(key, kind='mergesort')       # nearest first, stable
+            # Nearest first, stable (equal keys keep the slot order): insertion sort.
+            k = j
+            while k > 0 and key[order[k - 1]] > key[j]:
+                order[k] = order[k - 1]
+                k -= 1
+            order[k] = j
         for k in range(capacity):
             j = order[min(k, n - 1)] if n > 0 else 0
             base = VEHICLE_FEATURES * k
