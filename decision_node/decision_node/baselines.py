@@ -45,8 +45,9 @@ class RuleBasedPolicy:
         """Return (B,) actions for a ``WorldState`` batch."""
         s, p = self.scenario, self.params
         w = s.lane_width_m
-        home, passing = s.ego_lane, s.oncoming_lane if s.n_oncoming else min(s.ego_lane + 1,
-                                                                             s.n_lanes - 1)
+        onc = s.high('n_oncoming') > 0 and s.oncoming_lane >= 0
+        home, passing = s.ego_lane, s.oncoming_lane if onc else min(s.ego_lane + 1,
+                                                                    s.max_lanes - 1)
         ex, ev = world.ego_x_m[:, None], world.ego_vx_mps[:, None]
         target_lane = np.floor(world.target_y_m / w).astype(int)
         veh_lane = np.floor(world.y_m / w).astype(int)

@@ -90,7 +90,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(
         prog='highway-demo', description=__doc__,
         formatter_class=_HelpFormatter)
-    parser.add_argument('--scenario', choices=['overtake', 'oncoming'], default='oncoming')
+    parser.add_argument('--scenario', choices=['overtake', 'oncoming', 'highway', 'mixed'],
+                        default='oncoming')
     parser.add_argument('--episodes', type=int, default=5, help='episodes to drive')
     parser.add_argument('--seed', type=int, default=0, help='seed of the first episode')
     parser.add_argument('--out', type=pathlib.Path, default=pathlib.Path('out/demo'),
@@ -116,7 +117,8 @@ def main(argv=None):
     shield = args.shield and driver.rule is None and not driver.label.startswith('rule')
     env = HighwayEnv(args.scenario, driver.observation, render_mode='rgb_array',
                      shield_params=ShieldParams() if shield else None,
-                     observation_params=driver.obs_params, **driver.env_options)
+                     observation_params=driver.obs_params, fewer_lanes_ok=True,
+                     **driver.env_options)
     driver.bind(env)
     every = max(1, int(round(args.frame_every / env.core.scenario.dt_s)))
     print(f'highway-demo: {args.episodes} episodes of {args.scenario!r}, {driver.label}, '
