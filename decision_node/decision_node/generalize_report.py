@@ -120,8 +120,7 @@ def write_report(rows, args):
 
 
 def ship(rows, args, target=None):
-    """Copy the best unlimited run of each observation into the shipped policies (``target``).
-    """
+    """Copy the best unlimited run of each observation into ``target`` (the shipped ones)."""
     target = target or pathlib.Path(__file__).resolve().parent / 'policies'
     for shield in (False, True):
         for obs in OBSERVATIONS:
