@@ -175,8 +175,16 @@ def _resume(path, obs, learner, buffer, envs, rng, nstep, resuming):
 
 
 def _save_policy(path, learner, config, figures):
-    """A policy file: the online network, the run's config and its evaluation figures."""
-    save_checkpoint(path, learner.network(), {'config': config.as_dict(), 'eval': figures})
+    """A policy file: the online network, the run's config and its evaluation figures.
+
+    The config carries the observation's capacities as resolved for the training scenario
+    (the scenario's most cars and lanes where the config says -1), so the file names them.
+    """
+    values, network = config.as_dict(), learner.network()
+    if not config.env_id:
+        own = observation_params_for(values, config.observation, network.spec)
+        values.update(vehicle_capacity=own.vehicle_capacity, lane_capacity=own.lane_capacity)
+    save_checkpoint(path, network, {'config': values, 'eval': figures})
 
 
 def _make_learner(config, envs):
