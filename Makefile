@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 PACKAGES := highway_common highway_ros sim_node planner_node controller_node highway_gym decision_node bringup
 PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xml)
 
-.PHONY: setup xvfb demo test test-core lint colcon bench reproduce reproduce-paper clean
+.PHONY: setup xvfb demo test test-core lint colcon bench reproduce reproduce-paper generalize clean
 
 ## setup: create .venv and install the pinned dependencies and the eight packages (idempotent)
 setup: $(STAMP)
@@ -62,6 +62,13 @@ reproduce: setup
 reproduce-paper: setup
 	$(VENV)/bin/highway-reproduce run --target paper
 	$(VENV)/bin/highway-reproduce report --target paper
+
+## generalize: the generalisation benchmark on the mixed scenario (N = 1, 10, 100, unlimited
+## training configurations x 3 seeds x 3 observations, and the shield-trained generalists),
+## tested on held-out configurations: docs/generalization.md, the shipped mixed-* policies
+generalize: setup
+	$(VENV)/bin/highway-generalize run --shield
+	$(VENV)/bin/highway-generalize report --ship
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log out
