@@ -21,7 +21,7 @@ import os
 import pathlib
 
 import numba
-from numba import njit
+from numba import njit, prange  # noqa: F401  (prange: for the parallel kernels)
 
 CORE_PACKAGES = ('highway_common', 'sim_node', 'planner_node', 'controller_node', 'highway_gym',
                  'decision_node')

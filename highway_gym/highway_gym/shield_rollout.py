@@ -6,11 +6,10 @@ give the same masks.
 """
 
 
-from numba import prange
 import numpy as np
 
 from controller_node.longitudinal import eq10_accel, front_vehicle
-from highway_common.jit import kernel, parallel_kernel
+from highway_common.jit import kernel, parallel_kernel, prange
 from highway_common.path import eval_quintic
 from highway_common.world import (EGO_LENGTH, EGO_VX, EGO_WIDTH, EGO_X, EGO_Y, VEH_LENGTH,
                                   VEH_TARGET_Y, VEH_VX, VEH_WIDTH, VEH_X, VEH_Y)

@@ -4,11 +4,10 @@ The fused kernel of :class:`~highway_gym.envs.HighwayCore` (see ``highway_gym.en
 sequence it implements).
 """
 
-from numba import prange
 import numpy as np
 
 from controller_node.longitudinal import eq10_accel, front_vehicle
-from highway_common.jit import kernel, parallel_kernel
+from highway_common.jit import kernel, parallel_kernel, prange
 from highway_common.path import eval_quintic
 from highway_common.world import (EGO_LENGTH, EGO_VX, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X,
                                   VEH_Y, EpisodeStatus)
