@@ -64,7 +64,7 @@ def _plot(groups, path):
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    for obs in OBSERVATIONS:
+    for k, obs in enumerate(OBSERVATIONS):
         ns = sorted((n for (o, n) in groups if o == obs), key=lambda n: n or 10**9)
         if not ns:
             continue
@@ -73,7 +73,8 @@ def _plot(groups, path):
             for part, style in (('test', '-o'), ('train', ':x')):
                 ys = [np.mean([r[part][key] for r in groups[(obs, n)] if part in r] or [np.nan])
                       for n in ns]
-                ax.plot(xs, ys, style, label=f'{obs}, {"held-out" if part == "test" else "train"}')
+                ax.plot(xs, ys, style, color=f'C{k}',
+                        label=f'{obs}, {"held-out" if part == "test" else "train"}')
             ax.set_xticks(xs, [_label(n) for n in ns])
     for ax, title in zip(axes, ('completion % (mean of seeds)', 'collision % (mean of seeds)')):
         ax.set_xlabel('training configurations N')
