@@ -104,6 +104,22 @@ def test_run(folder, args):
     return out
 
 
+def test_variants(folder, args):
+    """Held-out figures of a run's best policy on each variant of the mixture alone."""
+    from highway_common.scenarios import SCENARIOS
+    from highway_gym.shield import ShieldParams
+    from .agent import Policy
+    observation, _, _, shield = parse_run_name(folder.name)
+    policy = Policy.load(folder / 'best.safetensors')
+    out = {'episodes': args.variant_episodes}
+    for variant in SCENARIOS['mixed'].variants:
+        result, _ = evaluate_policy(policy, 'mixed', observation, args.variant_episodes,
+                                    TEST_SEED_BASE, scenario_params=variant,
+                                    shield_params=ShieldParams() if shield else None)
+        out[variant.name] = _figures(result)
+    return out
+
+
 def cmd_report(args):
     """Test the runs found (new ones only, unless --retest), write the page and the plot."""
     from .generalize_report import ship, write_report
@@ -124,6 +140,17 @@ def cmd_report(args):
         cache_path.write_text(json.dumps(cache, indent=2, sort_keys=True) + '\n')
     rows = {k: dict(v, run=k, parsed=parse_run_name(k)) for k, v in cache.items()
             if parse_run_name(k) and (args.runs / k).exists()}
+    if args.variant_episodes:
+        for obs in ('full', 'limited', 'grid'):
+            for shield in (False, True):
+                best = best_seed(rows, obs, shield)
+                if best is None or best.get('variants', {}).get('episodes') == \
+                        args.variant_episodes:
+                    continue
+                print(f"highway-generalize: per variant, {best['run']}", flush=True)
+                cache[best['run']]['variants'] = test_variants(args.runs / best['run'], args)
+                rows[best['run']]['variants'] = cache[best['run']]['variants']
+                cache_path.write_text(json.dumps(cache, indent=2, sort_keys=True) + '\n')
     write_report(rows, args)
     if args.ship:
         ship(rows, args)
@@ -177,6 +204,9 @@ def parser():
                         help='episodes on the training configurations (default: 1,000)')
     report.add_argument('--paper-episodes', type=int, default=1_000,
                         help="episodes of each of the paper's scenarios (default: 1,000)")
+    report.add_argument('--variant-episodes', type=int, default=0,
+                        help='held-out episodes per variant of the mixture for the best seed '
+                             'of each observation (0: none)')
     report.add_argument('--retest', action='store_true', help='test every run again')
     report.add_argument('--ship', action='store_true',
                         help='ship the best unlimited run of each observation as mixed-<obs>')

@@ -106,6 +106,25 @@ def _shield_lines(groups):
     return lines
 
 
+def _variant_lines(rows):
+    """The best seeds' held-out figures on each variant of the mixture alone."""
+    tested = sorted((r for r in rows.values() if 'variants' in r),
+                    key=lambda r: (r['parsed'][3], OBSERVATIONS.index(r['parsed'][0])))
+    if not tested:
+        return []
+    names = [k for k in tested[0]['variants'] if k != 'episodes']
+    lines = ['', '## Per variant (best seeds, held-out configurations of each variant alone)', '',
+             f"{tested[0]['variants']['episodes']:,} episodes per variant; done / crash / "
+             'time-out %.', '',
+             '| run | ' + ' | '.join(names) + ' |', '|---|' + '---|' * len(names)]
+    for r in tested:
+        cells = [f"{r['variants'][n]['completion_pct']:.1f} / "
+                 f"{r['variants'][n]['collision_pct']:.1f} / "
+                 f"{r['variants'][n]['timeout_pct']:.1f}" for n in names]
+        lines.append(f"| {r['run']} | " + ' | '.join(cells) + ' |')
+    return lines
+
+
 def write_report(rows, args):
     """Write ``args.out`` (markdown) and ``args.figure`` from the tested runs."""
     plain, shielded = _groups(rows, False), _groups(rows, True)
@@ -115,7 +134,7 @@ def write_report(rows, args):
                         figure=pathlib.Path('figures') / args.figure.name)
     text += '\n'.join(_table(plain, True)) + '\n\n' + SHIELD_INTRO
     text += '\n'.join(_shield_lines(shielded) if shielded else ['(no shield-trained runs)'])
-    text += '\n' + FOOTER
+    text += '\n' + '\n'.join(_variant_lines(rows)) + '\n' + FOOTER
     args.out.write_text(text)
     print(f'highway-generalize: wrote {args.out} and {args.figure}')
 

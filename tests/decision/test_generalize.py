@@ -43,8 +43,8 @@ def test_the_report_tests_runs_and_writes_the_page(tmp_path, capsys):
         (runs / name / 'config.yaml').write_text('observation: limited\n')
     out, figure = tmp_path / 'generalization.md', tmp_path / 'generalization.png'
     argv = ['report', '--runs', str(runs), '--episodes', '12', '--shield-episodes', '6',
-            '--train-episodes', '6', '--paper-episodes', '6', '--out', str(out),
-            '--figure', str(figure)]
+            '--train-episodes', '6', '--paper-episodes', '6', '--variant-episodes', '3',
+            '--out', str(out), '--figure', str(figure)]
     assert generalize.main(argv) == 0
     cache = json.loads((runs / 'results.json').read_text())
     assert cache['limited-n1-s0']['test']['episodes'] == 12
@@ -54,6 +54,11 @@ def test_the_report_tests_runs_and_writes_the_page(tmp_path, capsys):
     assert cache['shield-limited-s0']['test']['collision_pct'] == 0.0
     text = out.read_text()
     assert '| limited | 1 | 1 |' in text and '| limited | ∞ | 1 |' in text
+    # Per variant: the best unlimited seed of each observation, with and without the shield.
+    assert set(cache['limited-n0-s0']['variants']) == {'episodes', 'overtake', 'oncoming',
+                                                       'highway'}
+    assert 'variants' in cache['shield-limited-s0'] and 'variants' not in cache['limited-n1-s0']
+    assert '## Per variant' in text
     assert figure.stat().st_size > 10_000
     rows = {k: dict(v, run=k, parsed=generalize.parse_run_name(k)) for k, v in cache.items()}
     args = generalize.parser().parse_args(argv)
