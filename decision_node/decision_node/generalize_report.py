@@ -6,6 +6,7 @@ import shutil
 
 import numpy as np
 
+from .agent import Policy
 from .evaluation import TEST_SEED_BASE, selection_key
 from .reproduce import PAPER_TABLE_III, PAPER_TABLE_IV
 
@@ -152,7 +153,7 @@ def ship(rows, args, target=None):
             name = f'mixed-{obs}' + ('-shielded' if shield else '')
             folder = args.runs / best['run']
             shutil.copyfile(folder / 'best.safetensors', target / f'{name}.safetensors')
-            config = json.loads(json.dumps(_config_of(folder)))
+            config = Policy.load(folder / 'best.safetensors').metadata.get('config')
             seeds = f'{TEST_SEED_BASE} + 0..{best["test"]["episodes"] - 1}'
             sidecar = {'name': name, 'scenario': 'mixed', 'observation': obs,
                        'trained_in': str(folder), 'config': config, 'shield': shield,
@@ -162,11 +163,6 @@ def ship(rows, args, target=None):
                        'paper_scenarios': {s: best[s] for s in ('overtake', 'oncoming')}}
             (target / f'{name}.json').write_text(json.dumps(sidecar, indent=2) + '\n')
             print(f'highway-generalize: shipped {name} from {folder}')
-
-
-def _config_of(folder):
-    import yaml
-    return yaml.safe_load((folder / 'config.yaml').read_text())
 
 
 INTRO = """# Generalisation: trained on N configurations, tested on held-out ones

@@ -40,7 +40,6 @@ def test_the_report_tests_runs_and_writes_the_page(tmp_path, capsys):
     for name in ('limited-n1-s0', 'limited-n0-s0', 'shield-limited-s0'):
         (runs / name).mkdir(parents=True)
         shutil.copyfile(resolve_policy('oncoming-limited'), runs / name / 'best.safetensors')
-        (runs / name / 'config.yaml').write_text('observation: limited\n')
     out, figure = tmp_path / 'generalization.md', tmp_path / 'generalization.png'
     argv = ['report', '--runs', str(runs), '--episodes', '12', '--shield-episodes', '6',
             '--train-episodes', '6', '--paper-episodes', '6', '--variant-episodes', '3',

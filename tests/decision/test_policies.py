@@ -9,7 +9,8 @@ from decision_node.evaluation import TEST_SEED_BASE, evaluate_policy
 from decision_node.registry import POLICY_DIR, best_shipped, load_policy, shipped_policies
 from highway_gym.shield import ShieldParams
 
-EXPECTED = [f'{s}-{o}' for s in ('overtake', 'oncoming') for o in ('full', 'limited', 'grid')]
+EXPECTED = [f'{s}-{o}' for s in ('overtake', 'oncoming', 'mixed')
+            for o in ('full', 'limited', 'grid')]
 FRESH_SEED_BASE = TEST_SEED_BASE + 500_000     # not the report's test seeds either
 SHIELDED = [n for n in shipped_policies() if n.endswith('-shielded')]
 """Shield-trained policies (``"shield": true`` in the sidecar): tested with the shield."""
