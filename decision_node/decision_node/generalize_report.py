@@ -37,8 +37,16 @@ def _best_mean(rs, part, key, digits=1):
     return f'{best[part][key]:.{digits}f} ({np.mean(vals):.{digits}f})'
 
 
+def _counts(rs):
+    """Episode counts of a group's tests: held-out / train / each paper scenario."""
+    def one(part):
+        vals = sorted({r[part]['episodes'] for r in rs if part in r})
+        return '/'.join(f'{v:,}' for v in vals) or '-'
+    return f"{one('test')} / {one('train')} / {one('overtake')}"
+
+
 def _table(groups, with_train):
-    head = ['observation', 'N', 'seeds']
+    head = ['observation', 'N', 'seeds', 'episodes (held-out / train / paper)']
     if with_train:
         head += ['train done %', 'train crash %']
     head += ['held-out done %', 'held-out crash %', 'held-out v m/s', 'overtake done %',
@@ -46,7 +54,7 @@ def _table(groups, with_train):
     lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
     for (obs, n) in sorted(groups, key=lambda k: (OBSERVATIONS.index(k[0]), k[1] or 10**9)):
         rs = groups[(obs, n)]
-        cells = [obs, _label(n), str(len(rs))]
+        cells = [obs, _label(n), str(len(rs)), _counts(rs)]
         if with_train:
             cells += [_best_mean(rs, 'train', 'completion_pct'),
                       _best_mean(rs, 'train', 'collision_pct')]
@@ -89,14 +97,17 @@ def _plot(groups, path):
 
 
 def _shield_lines(groups):
-    lines = ['| observation | seeds | held-out done % | held-out crash % | held-out v m/s | '
-             'overtake done % (paper best) | oncoming done % (paper best) | oncoming crash % |',
-             '|---|---|---|---|---|---|---|---|']
+    lines = ['| observation | seeds | episodes (held-out / paper) | held-out done % | '
+             'held-out crash % | held-out v m/s | overtake done % (paper best) | '
+             'oncoming done % (paper best) | oncoming crash % |',
+             '|---|---|---|---|---|---|---|---|---|']
     for obs in OBSERVATIONS:
         rs = groups.get((obs, 0))
         if not rs:
             continue
-        lines.append(f'| {obs} | {len(rs)} | {_best_mean(rs, "test", "completion_pct")} | '
+        counts = _counts(rs).replace(' / - /', ' /')
+        lines.append(f'| {obs} | {len(rs)} | {counts} | '
+                     f'{_best_mean(rs, "test", "completion_pct")} | '
                      f'{_best_mean(rs, "test", "collision_pct")} | '
                      f'{_best_mean(rs, "test", "mean_speed_mps", 2)} | '
                      f'{_best_mean(rs, "overtake", "completion_pct")} '
@@ -177,11 +188,12 @@ ranges; each episode draws its traffic anew within its configuration.
 
 A run with N configurations trains on the configurations of the seeds 3,000,000,000 + i,
 i < N (`--train-configs N`; N = ∞: a new configuration every episode). Each run is
-tested on {episodes} held-out episodes, seeds {seeds} + k, whose configurations are drawn
-from their own seeds (no run trained on them), on 1,000 episodes of its training
-configurations (new traffic; "train") and on 1,000 episodes of each of the paper's two
-scenarios. The best checkpoint of a run was selected on its periodic evaluation episodes
-(seeds 1,000,000,000 + k, configurations of their own, apart from the test's). Figures are
+tested on up to {episodes} held-out episodes (the table gives each row's counts), seeds
+{seeds} + k, whose configurations are drawn from their own seeds (no run trained on them),
+on episodes of its training configurations (new traffic; "train") and on episodes of each
+of the paper's two scenarios. The best checkpoint of a run was selected on its periodic
+evaluation episodes (seeds 1,000,000,000 + k, configurations of their own, apart from the
+test's). Figures are
 "best (mean)" over the seeds; the best seed is the one with the best held-out completion
 minus collisions. Training used the `mixed` preset (`decision_node/config.py`); list
 observations see the 12 nearest cars (the mixture's most) with the road block, the grid has
