@@ -133,7 +133,8 @@ def cmd_report(args):
     for folder in folders:
         key = folder.name
         wanted = episodes_of(args, parse_run_name(key)[3])
-        if key in cache and not args.retest and cache[key]['test']['episodes'] == wanted:
+        if key in cache and not args.retest and (args.keep_cached
+                                                 or cache[key]['test']['episodes'] == wanted):
             continue
         print(f'highway-generalize: testing {key}', flush=True)
         cache[key] = test_run(folder, args)
@@ -208,6 +209,9 @@ def parser():
                         help='held-out episodes per variant of the mixture for the best seed '
                              'of each observation (0: none)')
     report.add_argument('--retest', action='store_true', help='test every run again')
+    report.add_argument('--keep-cached', action='store_true',
+                        help='keep every cached result, whatever its episode count (test only '
+                             'the runs not yet tested)')
     report.add_argument('--ship', action='store_true',
                         help='ship the best unlimited run of each observation as mixed-<obs>')
     report.add_argument('--out', type=pathlib.Path,
