@@ -57,13 +57,13 @@ def _table(groups, with_train):
         cells = [obs, _label(n), str(len(rs)), _counts(rs)]
         if with_train:
             cells += [_best_mean(rs, 'train', 'completion_pct'),
-                      _best_mean(rs, 'train', 'collision_pct')]
+                      _best_mean(rs, 'train', 'collision_pct', 2)]
         cells += [_best_mean(rs, 'test', 'completion_pct'),
-                  _best_mean(rs, 'test', 'collision_pct'),
+                  _best_mean(rs, 'test', 'collision_pct', 2),
                   _best_mean(rs, 'test', 'mean_speed_mps', 2),
                   _best_mean(rs, 'overtake', 'completion_pct'),
                   _best_mean(rs, 'oncoming', 'completion_pct'),
-                  _best_mean(rs, 'oncoming', 'collision_pct')]
+                  _best_mean(rs, 'oncoming', 'collision_pct', 2)]
         lines.append('| ' + ' | '.join(cells) + ' |')
     return lines
 
@@ -108,13 +108,13 @@ def _shield_lines(groups):
         counts = _counts(rs).replace(' / - /', ' /')
         lines.append(f'| {obs} | {len(rs)} | {counts} | '
                      f'{_best_mean(rs, "test", "completion_pct")} | '
-                     f'{_best_mean(rs, "test", "collision_pct")} | '
+                     f'{_best_mean(rs, "test", "collision_pct", 2)} | '
                      f'{_best_mean(rs, "test", "mean_speed_mps", 2)} | '
                      f'{_best_mean(rs, "overtake", "completion_pct")} '
                      f'({PAPER_TABLE_III[obs][0].split()[0]}) | '
                      f'{_best_mean(rs, "oncoming", "completion_pct")} '
                      f'({PAPER_TABLE_IV[obs][0].split()[0]}) | '
-                     f'{_best_mean(rs, "oncoming", "collision_pct")} |')
+                     f'{_best_mean(rs, "oncoming", "collision_pct", 2)} |')
     return lines
 
 
@@ -131,7 +131,7 @@ def _variant_lines(rows):
              '| run | ' + ' | '.join(names) + ' |', '|---|' + '---|' * len(names)]
     for r in tested:
         cells = [f"{r['variants'][n]['completion_pct']:.1f} / "
-                 f"{r['variants'][n]['collision_pct']:.1f} / "
+                 f"{r['variants'][n]['collision_pct']:.2f} / "
                  f"{r['variants'][n]['timeout_pct']:.1f}" for n in names]
         lines.append(f"| {r['run']} | " + ' | '.join(cells) + ' |')
     return lines
@@ -147,6 +147,9 @@ def write_report(rows, args):
     text += '\n'.join(_table(plain, True)) + '\n\n' + SHIELD_INTRO
     text += '\n'.join(_shield_lines(shielded) if shielded else ['(no shield-trained runs)'])
     text += '\n' + '\n'.join(_variant_lines(rows)) + '\n' + FOOTER
+    notes = args.out.with_name(args.out.stem + '_notes.md')
+    if notes.exists():                     # the reading of these figures, written by hand
+        text += '\n' + notes.read_text()
     args.out.write_text(text)
     print(f'highway-generalize: wrote {args.out} and {args.figure}')
 
@@ -220,8 +223,9 @@ The paper's best completion (Tables III and IV) is in brackets.
 
 FOOTER = """
 
-Reproduce: `highway-generalize run --shield` (about 1,000,000 env steps per list run and
-500,000 per grid run), then `highway-generalize report --ship`. The shipped generalists
+Reproduce: `make generalize` (`highway-generalize run --shield`: about 1,000,000 env steps
+per list run and 500,000 per grid run, then `highway-generalize report --ship`). The shipped
+generalists
 (`mixed-{full,limited,grid}`, `-shielded`) are the best seeds of the unlimited runs; their
 sidecars hold these held-out figures.
 """
