@@ -74,7 +74,9 @@ def graph_fingerprint(out, domain_id):
     for episode in summary['results']:
         digest.update(episode['status'].encode())
         digest.update(np.asarray(episode['final_ego'], dtype=np.float64).tobytes())
-        digest.update(np.asarray(episode['final_vehicles'], dtype=np.float64).tobytes())
+        # The vehicle columns of the pin's time (x .. width; see in_process_fingerprint).
+        vehicles = np.asarray(episode['final_vehicles'], dtype=np.float64)[:, :6]
+        digest.update(np.ascontiguousarray(vehicles).tobytes())
     return {'digest': digest.hexdigest(), 'steps': len(decisions),
             'statuses': [e['status'] for e in summary['results']]}
 

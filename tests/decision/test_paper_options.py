@@ -10,6 +10,7 @@ from decision_node.registry import shipped_policies
 from decision_node.reproduce import TARGETS
 from decision_node.train import make_envs
 from decision_node.trained_with import trained_node_parameters, training_config
+from highway_common.scenarios import SCENARIOS
 from highway_gym.options import env_options
 
 PAPER = {'end_condition': 'zero_curvature', 'traffic_model': 'eq10', 'r3_form': 'speed'}
@@ -82,7 +83,7 @@ def test_the_shipped_policies_were_trained_with_todays_defaults():
     # So the nodes' defaults are right for them (highway-run passes nothing for '').
     for name in shipped_policies():
         config = training_config(name)
-        assert config['scenario'] in ('overtake', 'oncoming'), name
+        assert config['scenario'] in SCENARIOS, name
         assert env_options(config) == env_options(None), name
 
 
