@@ -43,5 +43,10 @@ def test_lockstep_highway_graph_reproduces_the_in_process_episode(tmp_path, doma
     assert [d['action'] for d in decisions] == actions
     episode = summary['results'][0]
     assert episode['status'] == EpisodeStatus(info['status']).name.lower()
-    np.testing.assert_allclose(episode['final_ego'], st.ego[0], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(episode['final_vehicles'], st.vehicles[0], rtol=0, atol=1e-9)
+    # The planner node solves each QP with OSQP, warm-started from its previous solve, the
+    # in-process step in closed form: the paths agree to about 1e-6 (two graph runs differ
+    # from each other by 5e-7 in the ego's state), and the lane-changing cars react to the
+    # ego, so the cars' final positions agree to centimetres (at most 2 cm seen); the
+    # decisions are the same, action for action.
+    np.testing.assert_allclose(episode['final_ego'], st.ego[0], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(episode['final_vehicles'], st.vehicles[0], rtol=0, atol=0.1)

@@ -38,7 +38,7 @@ def in_process(seed):
 def runner(out, domain_id, nodes, *flags):
     """The ``highway-run`` command line of one host's part of the graph."""
     return [sys.executable, '-m', 'highway_bringup.run', '--out', str(out), '--nodes', nodes,
-            '--domain-id', str(domain_id), '--episodes', '1', '--seed', str(SEED),
+            '--domain-id', str(domain_id), '--episodes', '2', '--seed', str(SEED),
             '--policy', AGENT, '--no-shield', '--no-record', '--no-filmstrip', '--json',
             '--timeout', '200', *flags]
 
@@ -104,8 +104,11 @@ def test_graph_split_over_two_hosts_reproduces_the_in_process_episode(two_hosts,
     assert 'elsewhere: dqn_policy, trajectory_planner' in sim_host.stderr
     assert json.loads(policy_out)['nodes'] == ['dqn_policy', 'trajectory_planner']
     summary = json.loads((tmp_path / 'a' / 'summary.json').read_text())
+    # Two episodes, so that the run outlasts the policy host's discovery of the remote nodes
+    # on a loaded machine; the first is compared.
     decisions = [json.loads(line)
-                 for line in (tmp_path / 'b' / 'decisions.jsonl').read_text().splitlines()]
+                 for line in (tmp_path / 'b' / 'decisions.jsonl').read_text().splitlines()
+                 if json.loads(line)['episode'] == 0]
     actions, ego, vehicles = in_process(SEED)
     result = summary['results'][0]
     assert result['status'] == 'collision'
