@@ -1,7 +1,9 @@
 """Ray Tune as the engine of highway-reproduce, and highway-sweep (Ray and Optuna optional)."""
 
 import json
+import os
 import pathlib
+import signal
 import subprocess
 import sys
 
@@ -130,7 +132,8 @@ class _KillWorkerNode(tune.Callback if tune else object):
     """Removes ``_KILL['node']`` from the cluster once a trial there reported a checkpoint.
 
     ``_KILL['seen']`` gets (trial, node, step) of every result, ``_KILL['killed']`` the
-    (trial, step) of the kill.
+    (trial, step) of the kill. The trial's process (Tune's ``pid`` of the result) is killed
+    with the node.
     """
 
     def on_trial_result(self, iteration, trials, trial, result, **info):
@@ -140,6 +143,13 @@ class _KillWorkerNode(tune.Callback if tune else object):
                 and 'checkpoint_step' in result):
             _KILL['killed'] = (name, result['step'])
             _KILL['cluster'].remove_node(_KILL['node'], allow_graceful=False)
+            # The trial's worker process outlives its raylet until it notices (about a
+            # second): long enough, on a fast machine, to be sent its next step and finish
+            # the run there. Kill it too, as a lost machine would.
+            try:
+                os.kill(result['pid'], signal.SIGKILL)
+            except ProcessLookupError:
+                pass
 
 
 @pytest.mark.flaky(reruns=2, reruns_delay=5)  # races on 2 busy cores: 3 fails in a row = a bug
@@ -172,7 +182,7 @@ def test_reproduce_on_two_nodes_survives_a_killed_node(tmp_path):
     name, killed_at = _KILL['killed']
     after = [(node, step) for trial, node, step in _KILL['seen']
              if trial == name and node != worker_id and step is not None]
-    assert after and after[0][0] == head_id
+    assert after and after[0][0] == head_id, (_KILL['killed'], _KILL['seen'])
     assert after[0][1] > killed_at, ('the resumed trial started over', killed_at, after)
     assert after[-1][1] == STEPS
     for seed in (0, 1):
