@@ -87,9 +87,9 @@ class TrainConfig:
                           'runs/<env-id>-s<seed> with --env-id)')
     torch_threads: int = _f(1, 'torch CPU threads (small networks run best on one)')
     learner: str = _f('torch', "TD learner: 'torch' (the reference), 'numba' (the same "
-                               'update compiled, several times faster on the small MLP; '
-                               "vector observations on the CPU only) or 'auto' (numba where "
-                               'it applies, else torch)')
+                               'update compiled, MLP and grid CNN, several times faster on '
+                               "these small networks; CPU only) or 'auto' (numba on the "
+                               'CPU, torch on --device cuda)')
     device: str = _f('cpu', "torch device of the torch learner: 'cpu' or 'cuda'")
     progress: bool = _f(True, 'show a progress bar')
     shield: bool = _f(False, 'safety shield (not in the paper): mask unsafe actions in the '
@@ -144,9 +144,9 @@ class TrainConfig:
                              f'got {self.learner!r}')
         if self.device not in ('cpu', 'cuda'):
             raise ValueError(f"TrainConfig.device must be 'cpu' or 'cuda', got {self.device!r}")
-        if self.learner == 'numba' and (self.device != 'cpu' or self.observation == 'grid'):
-            raise ValueError("TrainConfig.learner 'numba' runs on the CPU with vector "
-                             "observations; use --learner torch for --device cuda or the grid")
+        if self.learner == 'numba' and self.device != 'cpu':
+            raise ValueError("TrainConfig.learner 'numba' runs on the CPU; use --learner torch "
+                             'for --device cuda')
         _check_choice('end_condition', self.end_condition, END_CONDITIONS)
         _check_choice('traffic_model', self.traffic_model, TRAFFIC_MODELS)
         _check_choice('r3_form', self.r3_form, R3_FORMS)

@@ -11,8 +11,8 @@ test checks that both give the same targets, loss and gradients on a fixed batch
 
 The weights start as a torch :class:`~decision_node.agent.QNetwork` of the run's seed (the
 same start as the torch learner) and go back to one for every checkpoint, so
-``best.safetensors`` and ``final.safetensors`` are the files every consumer loads. Vector
-observations only: the grid's CNN trains with the torch learner.
+``best.safetensors`` and ``final.safetensors`` are the files every consumer loads. The
+grid's CNN encoder is compiled too (:mod:`~decision_node.conv_kernels`).
 """
 
 import numpy as np
@@ -20,9 +20,14 @@ import torch
 
 from . import learner_kernels as K
 from .agent import Policy, QNetwork
+from .conv_kernels import conv_dims, conv_features, no_conv
 
 STATE_FILE = 'learner.npz'
 """The numba learner's file in a run's checkpoint folder."""
+
+GRID_PARTS = 2
+"""Parts of each grid minibatch computed side by side (one per core of a 2-core machine).
+The MLP's updates are too short to pay for the threads and stay one serial call."""
 
 
 def head_width(spec):
@@ -30,15 +35,31 @@ def head_width(spec):
     return spec.n_actions + 1 if spec.dueling else spec.n_actions
 
 
+def encoder_dims(spec):
+    """The ``conv`` array of the kernels: the grid's encoder, or none for vectors."""
+    return conv_dims(spec.obs_shape, spec.conv_channels) if spec.is_grid else no_conv()
+
+
 def layer_dims(spec):
-    """Widths of the layers' inputs and of the head's output, as the kernels take them."""
-    return np.array([spec.obs_shape[0]] + [spec.hidden_units] * spec.hidden_layers
+    """Widths of the MLP layers' inputs and of the head's output, as the kernels take them."""
+    width = conv_features(encoder_dims(spec)) if spec.is_grid else spec.obs_shape[0]
+    return np.array([width] + [spec.hidden_units] * spec.hidden_layers
                     + [head_width(spec)], dtype=np.int64)
+
+
+def _encoder_blocks(w):
+    """The encoder's two kernels as (taps, out) matrices and their biases, as in ``theta``."""
+    blocks = []
+    for i in (0, 2):
+        weight = w[f'encoder.net.{i}.weight']
+        blocks += [weight.reshape(weight.shape[0], -1).T.ravel(), w[f'encoder.net.{i}.bias']]
+    return blocks
 
 
 def theta_from_state_dict(spec, state_dict):
     """The flat parameter vector of :mod:`~decision_node.learner_kernels` from torch weights."""
     w = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in state_dict.items()}
+    encoder = _encoder_blocks(w) if spec.is_grid else []
     layers = [(w[f'body.{2 * i}.weight'], w[f'body.{2 * i}.bias'])
               for i in range(spec.hidden_layers)]
     if spec.dueling:
@@ -46,12 +67,30 @@ def theta_from_state_dict(spec, state_dict):
                        np.concatenate([w['value.bias'], w['advantage.bias']])))
     else:
         layers.append((w['q.weight'], w['q.bias']))
-    return np.concatenate([np.concatenate([weight.T.ravel(), bias]) for weight, bias in layers])
+    return np.concatenate(encoder + [np.concatenate([weight.T.ravel(), bias])
+                                     for weight, bias in layers])
+
+
+def _encoder_state(spec, theta):
+    """The encoder's entries of a :class:`QNetwork` state dict from ``theta``."""
+    c, h = spec.obs_shape[:2]
+    c1, c2 = spec.conv_channels
+    state, at = {}, 0
+    for i, shape in ((0, (c1, c, 1, 5)), (2, (c2, c1, h, 3))):
+        n = int(np.prod(shape))
+        taps = n // shape[0]
+        weight = theta[at:at + n].reshape(taps, shape[0]).T.reshape(shape)
+        state[f'encoder.net.{i}.weight'] = torch.from_numpy(weight.copy())
+        state[f'encoder.net.{i}.bias'] = torch.from_numpy(theta[at + n:at + n + shape[0]].copy())
+        at += n + shape[0]
+    return state, at
 
 
 def state_dict_from_theta(spec, theta):
     """Torch weights (a state dict of :class:`QNetwork`) from a flat parameter vector."""
     dims = layer_dims(spec)
+    state, start = _encoder_state(spec, theta) if spec.is_grid else ({}, 0)
+    theta = theta[start:]
     offsets = K.layer_offsets(dims)
     out = {}
     for layer in range(len(dims) - 1):
@@ -59,7 +98,6 @@ def state_dict_from_theta(spec, theta):
         weight = theta[at:at + d_in * d_out].reshape(d_in, d_out).T
         bias = theta[at + d_in * d_out:offsets[layer + 1]]
         out[layer] = (torch.from_numpy(weight.copy()), torch.from_numpy(bias.copy()))
-    state = {}
     for i in range(spec.hidden_layers):
         state[f'body.{2 * i}.weight'], state[f'body.{2 * i}.bias'] = out[i]
     weight, bias = out[spec.hidden_layers]
@@ -71,15 +109,18 @@ def state_dict_from_theta(spec, theta):
     return state
 
 
+def _flat(obs):
+    """A (B, ...) array as the kernels take it: (B, features), a view where it can be."""
+    return obs.reshape(obs.shape[0], -1)
+
+
 class NumbaLearner:
     """Online and target weights, Adam's moments and step count, as numpy arrays."""
 
     def __init__(self, spec, learning_rate, network=None):
-        if spec.is_grid:
-            raise ValueError("TrainConfig.learner 'numba' takes vector observations; train "
-                             "the grid with --learner torch")
         self.spec, self.learning_rate = spec, float(learning_rate)
-        self.dims = layer_dims(spec)
+        self.conv, self.dims = encoder_dims(spec), layer_dims(spec)
+        self.parts = GRID_PARTS if spec.is_grid else 1
         network = QNetwork(spec) if network is None else network
         self.theta = theta_from_state_dict(spec, network.state_dict())
         self.target = self.theta.copy()
@@ -102,10 +143,11 @@ class NumbaLearner:
                  else np.zeros((0, self.spec.n_actions), dtype=bool))
         horizons = (buffer.horizons if buffer.horizons is not None
                     else np.zeros(0, dtype=np.int16))
-        K.train_steps(self.theta, self.target, self.m, self.v, self.adam_step + 1, self.dims,
-                      self.spec.dueling, config.double, config.gamma, float(learning_rate),
-                      config.max_grad_norm, buffer.obs, buffer.actions, buffer.rewards,
-                      buffer.next_obs, buffer.dones, masks, horizons, idx, losses, q_means)
+        K.train_steps(self.theta, self.target, self.m, self.v, self.adam_step + 1, self.conv,
+                      self.dims, self.spec.dueling, config.double, config.gamma,
+                      float(learning_rate), config.max_grad_norm, _flat(buffer.obs),
+                      buffer.actions, buffer.rewards, _flat(buffer.next_obs), buffer.dones,
+                      masks, horizons, idx, self.parts, losses, q_means)
         self.adam_step += n_updates
         return list(zip(losses.tolist(), q_means.tolist()))
 
@@ -115,8 +157,9 @@ class NumbaLearner:
 
     def q_values(self, obs):
         """Q-values (B, n_actions) of a float32 batch under the current online weights."""
-        return K.q_values(self.theta, self.dims, self.spec.dueling,
-                          np.ascontiguousarray(obs, dtype=np.float32), self.spec.n_actions)
+        return K.q_values(self.theta, self.conv, self.dims, self.spec.dueling,
+                          _flat(np.ascontiguousarray(obs, dtype=np.float32)),
+                          self.spec.n_actions)
 
     def network(self):
         """A torch :class:`QNetwork` holding the current online weights (for checkpoints)."""

@@ -1,7 +1,9 @@
 """Compiled kernels of the numba learner: the Q-network's forward, backward, clip and Adam.
 
-The network is the MLP + head of :class:`~decision_node.agent.QNetwork` for vector
-observations, held as one flat float32 parameter vector ``theta``: for each layer ``l`` its
+The network is :class:`~decision_node.agent.QNetwork`, held as one flat float32 parameter
+vector ``theta``: the grid's CNN encoder first where there is one (``conv``, see
+:mod:`~decision_node.conv_kernels`; an empty ``conv`` for vector observations), then the
+MLP + head, for each layer ``l`` its
 weight transposed, ``(dims[l], dims[l + 1])`` row-major, then its bias ``(dims[l + 1],)``.
 The last layer is the head: ``1 + A`` outputs for the dueling head (column 0 is V, the
 others A) or ``A`` for a plain one. The layers' products are BLAS calls (``np.dot`` on
@@ -13,13 +15,15 @@ The arithmetic is :func:`~decision_node.td.td_update`'s, in float32: the double-
 (optionally restricted to the shield's allowed actions, with n-step horizons), the Huber
 loss averaged over the batch, the gradient, the gradient-norm clip of
 ``torch.nn.utils.clip_grad_norm_`` and the update of ``torch.optim.Adam`` (betas 0.9 and
-0.999, eps 1e-8). This module imports nothing of the project but the kernel decorator, so
-that its cache depends on itself alone.
+0.999, eps 1e-8). This module imports nothing of the project but the kernel decorator and
+the encoder's kernels, so that its cache depends on those alone.
 """
 
 import numpy as np
 
-from highway_common.jit import kernel
+from highway_common.jit import kernel, parallel_kernel, prange
+
+from .conv_kernels import conv_size, encode, encode_backward
 
 ADAM_BETA1 = 0.9
 """Adam's first-moment decay (torch's default)."""
@@ -86,13 +90,28 @@ def _q_from_head(out, dueling, n_actions):
 
 
 @kernel
-def q_values(theta, dims, dueling, x, n_actions):
-    """Q-values (B, n_actions) of a C-contiguous float32 batch ``x`` (B, dims[0])."""
-    return _q_from_head(_forward(theta, dims, x)[-1], dueling, n_actions)
+def _network_forward(theta, conv, dims, x):
+    """Every layer's output (:func:`_forward`) after the encoder ``conv``, and its cache.
+
+    ``x`` is (B, dims[0]) without an encoder, else (B, C * H * W): flattened grids.
+    """
+    n = conv_size(conv)
+    if n == 0:
+        empty = np.zeros((0, 0), np.float32)
+        cache = (x, empty, empty, empty, empty)
+    else:
+        cache = encode(theta, conv, x)
+    return _forward(theta[n:], dims, cache[0]), cache
 
 
 @kernel
-def td_targets(theta, target, dims, dueling, double, gamma, rewards, next_x, dones,
+def q_values(theta, conv, dims, dueling, x, n_actions):
+    """Q-values (B, n_actions) of a C-contiguous float32 batch ``x`` (see _network_forward)."""
+    return _q_from_head(_network_forward(theta, conv, dims, x)[0][-1], dueling, n_actions)
+
+
+@kernel
+def td_targets(theta, target, conv, dims, dueling, double, gamma, rewards, next_x, dones,
                next_masks, horizons):
     """The TD targets r + gamma^h (1 - done) Q_T(s', a*), a* picked by the online network.
 
@@ -100,8 +119,8 @@ def td_targets(theta, target, dims, dueling, double, gamma, rewards, next_x, don
     allowed); ``horizons`` (B,) are n-step horizons (empty: one step).
     """
     n_actions = next_masks.shape[1]
-    next_q = q_values(target, dims, dueling, next_x, n_actions)
-    pick = q_values(theta, dims, dueling, next_x, n_actions) if double else next_q
+    next_q = q_values(target, conv, dims, dueling, next_x, n_actions)
+    pick = q_values(theta, conv, dims, dueling, next_x, n_actions) if double else next_q
     y = np.empty(len(rewards), np.float32)
     for b in range(len(rewards)):
         best, best_q = -1, np.float32(0.0)
@@ -148,36 +167,46 @@ def _head_delta(q, dueling, actions, y):
 
 
 @kernel
-def _backward(theta, dims, acts, delta, grad):
-    """Write the gradient of every layer into ``grad`` given the head's ``delta``."""
+def _backward(theta, dims, acts, delta, grad, input_delta):
+    """Write the gradient of every layer into ``grad`` given the head's ``delta``.
+
+    With ``input_delta`` returns the gradient at the input (zero where the input was not
+    positive: the input is an encoder's ReLU output), else an empty array.
+    """
     for layer in range(len(dims) - 2, -1, -1):
         h = acts[layer]
         weight, _ = _layer(theta, dims, layer)
         grad_w, grad_b = _layer(grad, dims, layer)
         grad_w[:, :] = np.dot(h.T, delta)
         grad_b[:] = delta.sum(axis=0)
-        if layer > 0:
+        if layer > 0 or input_delta:
             # Through the ReLU: zero where the layer's input was not positive.
             delta = np.dot(delta, weight.T)
             for b in range(delta.shape[0]):
                 for k in range(delta.shape[1]):
                     if h[b, k] <= 0.0:
                         delta[b, k] = 0.0
+    if not input_delta:
+        delta = np.zeros((0, 0), np.float32)
+    return delta
 
 
 @kernel
-def loss_and_gradient(theta, target, dims, dueling, double, gamma, x, actions, rewards,
+def loss_and_gradient(theta, target, conv, dims, dueling, double, gamma, x, actions, rewards,
                       next_x, dones, next_masks, horizons, grad):
     """TD targets, Huber loss and its gradient (into ``grad``, overwritten) on one batch.
 
     Returns (targets (B,), loss, mean Q of the taken actions).
     """
-    y = td_targets(theta, target, dims, dueling, double, gamma, rewards, next_x, dones,
+    y = td_targets(theta, target, conv, dims, dueling, double, gamma, rewards, next_x, dones,
                    next_masks, horizons)
-    acts = _forward(theta, dims, x)
+    acts, cache = _network_forward(theta, conv, dims, x)
     q = _q_from_head(acts[-1], dueling, next_masks.shape[1])
     delta, loss, q_mean = _head_delta(q, dueling, actions, y)
-    _backward(theta, dims, acts, delta, grad)
+    n = conv_size(conv)
+    d_features = _backward(theta[n:], dims, acts, delta, grad[n:], n > 0)
+    if n > 0:
+        encode_backward(theta, conv, cache, d_features, grad)
     return y, loss, q_mean
 
 
@@ -200,23 +229,72 @@ def clip_and_adam(theta, grad, m, v, step, learning_rate, max_grad_norm):
         theta[i] -= np.float32(step_size) * m[i] / denom
 
 
-@kernel
-def train_steps(theta, target, m, v, first_step, dims, dueling, double, gamma, learning_rate,
-                max_grad_norm, obs, actions, rewards, next_obs, dones, next_masks, horizons,
-                idx, losses, q_means):
-    """``len(idx)`` TD updates, update ``u`` on the replay rows ``idx[u]`` (U, B).
+@parallel_kernel
+def _parts_gradients(theta, target, conv, dims, dueling, double, gamma, obs, actions, rewards,
+                     next_obs, dones, next_masks, horizons, rows, grads, stats):
+    """The minibatch ``rows`` as ``len(grads)`` consecutive parts, side by side on the cores.
 
-    The replay arrays are the buffer's own (``next_masks`` (0, A) and ``horizons`` (0,)
-    when it keeps none). Adam's step count of update ``u`` is ``first_step + u``. Fills
-    ``losses`` and ``q_means`` (U,).
+    Part ``p`` writes its gradient (of its own mean loss) into ``grads[p]`` and its loss and
+    mean Q into ``stats[p]``. The parts are fixed by the batch, not by the cores, so the
+    result is the same on any machine.
     """
-    grad = np.empty_like(theta)
-    for u in range(idx.shape[0]):
-        rows = idx[u]
+    n, parts = len(rows), grads.shape[0]
+    for p in prange(parts):
+        part = rows[p * n // parts:(p + 1) * n // parts]
+        masks = next_masks[part] if next_masks.shape[0] > 0 else next_masks
+        steps = horizons[part] if len(horizons) > 0 else horizons
+        _, loss, q_mean = loss_and_gradient(
+            theta, target, conv, dims, dueling, double, gamma, obs[part], actions[part],
+            rewards[part], next_obs[part], dones[part], masks, steps, grads[p])
+        stats[p, 0], stats[p, 1] = loss, q_mean
+
+
+@kernel
+def _batch_gradient(theta, target, conv, dims, dueling, double, gamma, obs, actions, rewards,
+                    next_obs, dones, next_masks, horizons, rows, grad, grads, stats):
+    """Loss and mean Q of the minibatch ``rows``, its gradient into ``grad``.
+
+    With one part (``grads`` of one row) the batch is one call of :func:`loss_and_gradient`;
+    with more, each part's gradient is weighted by its share of the batch and summed in part
+    order (the batch mean of the loss, as with one part, up to the order of the sums).
+    """
+    if grads.shape[0] == 1:
         masks = next_masks[rows] if next_masks.shape[0] > 0 else next_masks
         steps = horizons[rows] if len(horizons) > 0 else horizons
         _, loss, q_mean = loss_and_gradient(
-            theta, target, dims, dueling, double, gamma, obs[rows], actions[rows],
+            theta, target, conv, dims, dueling, double, gamma, obs[rows], actions[rows],
             rewards[rows], next_obs[rows], dones[rows], masks, steps, grad)
+        return loss, q_mean
+    _parts_gradients(theta, target, conv, dims, dueling, double, gamma, obs, actions, rewards,
+                     next_obs, dones, next_masks, horizons, rows, grads, stats)
+    n, parts = len(rows), grads.shape[0]
+    grad[:] = 0.0
+    loss, q_mean = 0.0, 0.0
+    for p in range(parts):
+        share = ((p + 1) * n // parts - p * n // parts) / n
+        grad += np.float32(share) * grads[p]
+        loss += share * stats[p, 0]
+        q_mean += share * stats[p, 1]
+    return loss, q_mean
+
+
+@kernel
+def train_steps(theta, target, m, v, first_step, conv, dims, dueling, double, gamma,
+                learning_rate, max_grad_norm, obs, actions, rewards, next_obs, dones,
+                next_masks, horizons, idx, parts, losses, q_means):
+    """``len(idx)`` TD updates, update ``u`` on the replay rows ``idx[u]`` (U, B).
+
+    The replay arrays are the buffer's own (``next_masks`` (0, A) and ``horizons`` (0,)
+    when it keeps none). Adam's step count of update ``u`` is ``first_step + u``. Each
+    minibatch is split into ``parts`` computed in parallel (1: one serial call). Fills
+    ``losses`` and ``q_means`` (U,).
+    """
+    grad = np.empty_like(theta)
+    grads = np.empty((max(parts, 1), len(theta)), np.float32)
+    stats = np.empty((max(parts, 1), 2))
+    for u in range(idx.shape[0]):
+        loss, q_mean = _batch_gradient(
+            theta, target, conv, dims, dueling, double, gamma, obs, actions, rewards, next_obs,
+            dones, next_masks, horizons, idx[u], grad, grads, stats)
         clip_and_adam(theta, grad, m, v, first_step + u, learning_rate, max_grad_norm)
         losses[u], q_means[u] = loss, q_mean

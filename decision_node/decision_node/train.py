@@ -191,8 +191,7 @@ def _make_learner(config, envs):
     """A fresh learner (``config.learner``) for the observations and actions of envs."""
     spec = NetworkSpec(envs.single_observation_space.shape, int(envs.single_action_space.n),
                        config.hidden_units, config.hidden_layers, config.dueling)
-    if config.learner == 'numba' or (config.learner == 'auto' and not spec.is_grid
-                                     and config.device == 'cpu'):
+    if config.learner == 'numba' or (config.learner == 'auto' and config.device == 'cpu'):
         return NumbaLearner(spec, config.learning_rate)
     return make_learner(spec, config.learning_rate, config.device)
 

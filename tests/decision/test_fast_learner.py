@@ -34,13 +34,17 @@ def assert_close(got, want, name):
 
 
 def fixed_batch(rng, batch=32, n_obs=13, n_actions=11):
-    """A batch with terminal transitions, shield masks and n-step horizons."""
+    """A batch with terminal transitions, shield masks and n-step horizons.
+
+    ``n_obs`` is a feature count or an observation shape (a grid's (C, H, W)).
+    """
+    shape = (n_obs,) if np.isscalar(n_obs) else tuple(n_obs)
     masks = rng.random((batch, n_actions)) < 0.6
     masks[:, 0] = True                                    # the shield always keeps one
-    return dict(obs=rng.normal(size=(batch, n_obs)).astype(np.float32),
+    return dict(obs=rng.normal(size=(batch, *shape)).astype(np.float32),
                 actions=rng.integers(0, n_actions, batch),
                 rewards=(3.0 * rng.normal(size=batch)).astype(np.float32),
-                next_obs=rng.normal(size=(batch, n_obs)).astype(np.float32),
+                next_obs=rng.normal(size=(batch, *shape)).astype(np.float32),
                 dones=(rng.random(batch) < 0.2).astype(np.float32),
                 next_masks=masks, horizons=rng.integers(1, 6, batch).astype(np.int16))
 
@@ -51,19 +55,25 @@ def torch_pair(spec, seed):
     return online, target
 
 
+GRIDS = [(2, 2, 61), (2, 3, 20), (3, 4, 9)]
+"""Grid shapes (layers, lanes, cells): the paper's, more lanes, an odd small one."""
+
+
+@pytest.mark.parametrize('shape', [(13,)] + GRIDS)
 @pytest.mark.parametrize('dueling', [True, False])
 @pytest.mark.parametrize('double', [True, False])
-def test_same_targets_loss_and_gradients_as_torch(dueling, double):
-    spec = NetworkSpec((13,), 11, 50, 3, dueling)
+def test_same_targets_loss_and_gradients_as_torch(shape, dueling, double):
+    spec = NetworkSpec(shape, 11, 50, 3, dueling)
     online, target = torch_pair(spec, 3)
-    b = fixed_batch(np.random.default_rng(4))
+    b = fixed_batch(np.random.default_rng(4), n_obs=shape)
     theta = theta_from_state_dict(spec, online.state_dict())
     theta_target = theta_from_state_dict(spec, target.state_dict())
     grad = np.empty_like(theta)
+    fast = NumbaLearner(spec, 1e-3)
     y, loss, q_mean = learner_kernels.loss_and_gradient(
-        theta, theta_target, NumbaLearner(spec, 1e-3).dims, dueling, double, 0.99, b['obs'],
-        b['actions'], b['rewards'], b['next_obs'], b['dones'], b['next_masks'],
-        b['horizons'], grad)
+        theta, theta_target, fast.conv, fast.dims, dueling, double, 0.99,
+        b['obs'].reshape(32, -1), b['actions'], b['rewards'], b['next_obs'].reshape(32, -1),
+        b['dones'], b['next_masks'], b['horizons'], grad)
     t = {k: torch.from_numpy(v) for k, v in b.items()}
     y_torch = td_target(online, target, t['rewards'], t['next_obs'], t['dones'], 0.99, double,
                         t['next_masks'], t['horizons'].float())
@@ -76,6 +86,41 @@ def test_same_targets_loss_and_gradients_as_torch(dueling, double):
     grad_torch = theta_from_state_dict(spec, {k: p.grad for k, p in online.named_parameters()})
     assert_close(grad, grad_torch, 'gradient')
     assert np.abs(grad).max() > 0
+    if spec.is_grid:                     # every encoder weight gets its own gradient
+        assert np.abs(grad[:learner_kernels.conv_size(fast.conv)]).max() > 0
+
+
+@pytest.mark.parametrize('shape', GRIDS)
+def test_grid_weights_round_trip_and_answer_like_torch(shape):
+    spec = NetworkSpec(shape, 9)
+    network = torch_pair(spec, 11)[0]
+    fast = NumbaLearner(spec, 1e-3, network)
+    for key, value in fast.network().state_dict().items():
+        torch.testing.assert_close(value, network.state_dict()[key], rtol=0, atol=0, msg=key)
+    obs = np.random.default_rng(12).normal(size=(40, *shape)).astype(np.float32)
+    with torch.no_grad():
+        assert_close(fast.q_values(obs), network(torch.from_numpy(obs)).numpy(), 'Q values')
+
+
+def test_a_grid_batch_in_parts_is_the_batch_in_one():
+    spec = NetworkSpec(GRIDS[0], 11)
+    buffer = ReplayBuffer(1_000, spec.obs_shape, 11, multi_step=True)
+    b = fixed_batch(np.random.default_rng(13), 300, spec.obs_shape)
+    buffer.add(b['obs'], b['actions'], b['rewards'], b['next_obs'], b['dones'],
+               b['next_masks'], b['horizons'])
+    learners = []
+    for parts in (1, 2, 3):
+        fast = NumbaLearner(spec, 1e-3, torch_pair(spec, 14)[0])
+        fast.parts = parts
+        losses = fast.learn(buffer, 4, np.random.default_rng(15), TrainConfig(batch_size=37),
+                            1e-3)
+        learners.append((fast, losses))
+    (one, losses_one), others = learners[0], learners[1:]
+    for fast, losses in others:
+        assert_close([loss for loss, _ in losses], [loss for loss, _ in losses_one], 'loss')
+        assert np.abs(fast.theta - one.theta).max() < 1e-6
+    assert np.abs(one.theta - theta_from_state_dict(
+        spec, torch_pair(spec, 14)[0].state_dict())).max() > 1e-4     # it did learn
 
 
 def filled_buffer(rng, n=500):
@@ -122,11 +167,13 @@ def test_a_numba_checkpoint_loads_into_the_torch_policy(tmp_path):
     np.testing.assert_array_equal(policy.act(obs), fast.policy().act(obs))
 
 
-def test_a_numba_run_resumes_bit_identically_and_writes_policies(tmp_path):
-    train(small(tmp_path, 'whole', learner='numba', n_step=3))
-    train(small(tmp_path, 'split', learner='numba', n_step=3, total_steps=1_200))
+@pytest.mark.parametrize('observation', ['limited', 'grid'])
+def test_a_numba_run_resumes_bit_identically_and_writes_policies(tmp_path, observation):
+    kw = dict(learner='numba', n_step=3, observation=observation)
+    train(small(tmp_path, 'whole', **kw))
+    train(small(tmp_path, 'split', total_steps=1_200, **kw))
     assert (tmp_path / 'split' / 'checkpoint' / 'learner.npz').exists()
-    train(small(tmp_path, 'split', learner='numba', n_step=3))
+    train(small(tmp_path, 'split', **kw))
     whole, meta = load_checkpoint(tmp_path / 'whole' / 'final.safetensors')
     split, _ = load_checkpoint(tmp_path / 'split' / 'final.safetensors')
     for (name, a), (_, b) in zip(whole.state_dict().items(), split.state_dict().items()):
@@ -142,7 +189,7 @@ def test_learner_and_device_errors_name_the_field(tmp_path, capsys):
     with pytest.raises(ValueError, match='TrainConfig.device'):
         TrainConfig(device='tpu')
     with pytest.raises(ValueError, match="learner 'numba'"):
-        TrainConfig(learner='numba', observation='grid')
+        TrainConfig(learner='numba', device='cuda')
     if torch.cuda.is_available():
         pytest.skip('this machine has CUDA: the missing-device error cannot show')
     assert main(['--device', 'cuda', '--out-dir', str(tmp_path), '--no-progress']) == 2
@@ -150,9 +197,11 @@ def test_learner_and_device_errors_name_the_field(tmp_path, capsys):
     assert len(err) == 1 and 'TrainConfig.device cuda' in err[0]
 
 
-def test_auto_picks_numba_for_vectors_and_torch_for_the_grid():
-    for observation, kind in (('limited', NumbaLearner), ('grid', Learner)):
+def test_auto_picks_numba_on_the_cpu_for_vectors_and_the_grid():
+    for observation in ('limited', 'grid'):
         config = TrainConfig(observation=observation, learner='auto', num_envs=2)
-        assert isinstance(_make_learner(config, make_envs(config)), kind), observation
+        assert isinstance(_make_learner(config, make_envs(config)), NumbaLearner), observation
+    config = TrainConfig(observation='grid', num_envs=2)
+    assert isinstance(_make_learner(config, make_envs(config)), Learner)     # the default
     assert config_from_args(['--preset', 'fast']).learner == 'auto'
     assert config_from_args([]).learner == 'torch'                  # paper: Table II, torch
