@@ -1,10 +1,11 @@
 """Cost of one TD update, torch learner against numba learner, and of one acting call.
 
 Fills a replay buffer with random transitions of the overtake/limited shapes (13 features, 11
-actions, the Table II network 3 x 50 with the dueling head), then times ``learn`` of each
-learner (double-DQN target, Huber loss, clip, Adam) at each ``--batch-sizes`` entry and the
-Q-values of ``--act-batch`` observations (the numpy copy of the torch policy, and the
-compiled forward pass). Each figure is the median of ``--repeats`` timed runs of
+actions, the Table II network 3 x 50 with the dueling head; ``--grid``: the overtake grid,
+2 x 2 x 61, through the CNN encoder), then times ``learn`` of each learner (double-DQN
+target, Huber loss, clip, Adam) at each ``--batch-sizes`` entry and the Q-values of
+``--act-batch`` observations (the torch policy's numpy copy, torch itself for the grid, and
+the compiled forward pass). Each figure is the median of ``--repeats`` timed runs of
 ``--seconds``; the load average is printed with them, as the figures are wall-clock ones.
 """
 
@@ -37,6 +38,8 @@ def main(argv=None):
     parser.add_argument('--act-batch', type=int, default=64)
     parser.add_argument('--seconds', type=float, default=1.0)
     parser.add_argument('--repeats', type=int, default=3)
+    parser.add_argument('--grid', action='store_true',
+                        help='the grid observation (2 x 2 x 61) and its CNN encoder')
     args = parser.parse_args(argv)
 
     import torch
@@ -48,15 +51,17 @@ def main(argv=None):
     from decision_node.td import make_learner
 
     torch.set_num_threads(1)
-    spec, n = NetworkSpec((13,), 11), 50_000
+    shape = (2, 2, 61) if args.grid else (13,)
+    spec, n = NetworkSpec(shape, 11), 20_000 if args.grid else 50_000
     rng = np.random.default_rng(0)
-    buffer = ReplayBuffer(100_000, (13,), None)
-    buffer.add(rng.normal(size=(n, 13)).astype(np.float32), rng.integers(0, 11, n),
+    buffer = ReplayBuffer(n, shape, None)
+    buffer.add(rng.normal(size=(n, *shape)).astype(np.float32), rng.integers(0, 11, n),
                rng.normal(size=n).astype(np.float32),
-               rng.normal(size=(n, 13)).astype(np.float32), np.zeros(n, np.float32))
+               rng.normal(size=(n, *shape)).astype(np.float32), np.zeros(n, np.float32))
     learners = {'torch': make_learner(spec, 1e-3), 'numba': NumbaLearner(spec, 1e-3)}
-    print(f'load average {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs); network 13 -> '
-          '3 x 50 -> dueling head of 11 actions')
+    encoder = 'the CNN encoder of the grid (2 x 2 x 61)' if args.grid else '13 features'
+    print(f'load average {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs); network: '
+          f'{encoder} -> 3 x 50 -> dueling head of 11 actions')
     for batch in args.batch_sizes:
         config = TrainConfig(batch_size=batch)
         cost = {name: timed(lambda lr=lr: lr.learn(buffer, 1, rng, config, 1e-3),
@@ -64,11 +69,12 @@ def main(argv=None):
                 for name, lr in learners.items()}
         print(f'TD update, batch {batch}: torch {cost["torch"] * 1e6:,.0f} us, numba '
               f'{cost["numba"] * 1e6:,.0f} us ({cost["torch"] / cost["numba"]:.1f} x)')
-    obs = rng.normal(size=(args.act_batch, 13)).astype(np.float32)
+    obs = rng.normal(size=(args.act_batch, *shape)).astype(np.float32)
     policies = {name: lr.policy() for name, lr in learners.items()}
     cost = {name: timed(lambda p=p: p.q_values(obs), args.seconds, args.repeats)
             for name, p in policies.items()}
-    print(f'Q-values of {args.act_batch} observations: numpy copy {cost["torch"] * 1e6:,.1f} '
+    reference = 'torch policy' if args.grid else 'numpy copy'
+    print(f'Q-values of {args.act_batch} observations: {reference} {cost["torch"] * 1e6:,.1f} '
           f'us, compiled {cost["numba"] * 1e6:,.1f} us')
     print(f'load average after: {os.getloadavg()[0]:.2f}')
     return 0
