@@ -128,6 +128,8 @@ def reproduce_trial(param):
     import ray
     from ray import tune
 
+    from highway_common.jit import set_threads
+
     from .config import config_from_args
     from .train import train
 
@@ -140,7 +142,10 @@ def reproduce_trial(param):
     if restored is not None:
         with restored.as_directory() as folder:
             restore_checkpoint(pathlib.Path(folder), out)
-    node = ray.get_runtime_context().get_node_id()
+    context = ray.get_runtime_context()
+    # The numba learner's parallel parts on the trial's own CPUs, not on every core.
+    set_threads(context.get_assigned_resources().get('CPU', 1))
+    node = context.get_node_id()
     start = time.perf_counter()
     best = train(config, resume=True, on_eval=TuneReporter(out, {'node_id': node}))
     wall = time.perf_counter() - start

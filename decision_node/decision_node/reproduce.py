@@ -90,9 +90,11 @@ def _train_one(root, scenario, observation, seed, total_steps, preset=None):
            *train_argv(root, scenario, observation, seed, total_steps, preset), '--resume']
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    # One BLAS/OpenMP thread per run: the runs share the cores, and numpy's threaded matmuls
-    # in two processes at once oversubscribe them (3x slower grid runs, measured).
-    env = dict(os.environ, OMP_NUM_THREADS='1', OPENBLAS_NUM_THREADS='1', MKL_NUM_THREADS='1')
+    # One BLAS/OpenMP/numba thread per run: the runs share the cores, and numpy's threaded
+    # matmuls in two processes at once oversubscribe them (3x slower grid runs, measured); so
+    # do the numba learner's parallel parts (grid updates 1.6x slower, measured).
+    env = dict(os.environ, OMP_NUM_THREADS='1', OPENBLAS_NUM_THREADS='1', MKL_NUM_THREADS='1',
+               NUMBA_NUM_THREADS='1')
     with open(out / 'train.log', 'a') as log:
         result = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
     wall = time.perf_counter() - start

@@ -129,6 +129,15 @@ def parallel_kernel(func):
     return njit(cache=CACHE_DIR is not None, parallel=True)(func)
 
 
+def set_threads(count):
+    """Run the parallel kernels called from this thread on ``count`` threads.
+
+    At most numba's pool (``NUMBA_NUM_THREADS``, default: the cores), at least one: a process
+    that shares the machine with other trainings sets its share of the cores.
+    """
+    numba.set_num_threads(max(1, min(int(count), numba.config.NUMBA_NUM_THREADS)))
+
+
 def float_fields(params):
     """A frozen parameter dataclass's fields as a float tuple, in declaration order.
 
