@@ -46,6 +46,7 @@ from .logger import TrainLogger
 from .run_state import (RunDirError, RunProgress, StopRequest, load_run, prepare_run_dir,
                         save_run)
 from .fast_learner import NumbaLearner
+from .td import STATE_FILE as TORCH_STATE_FILE
 from .td import DeviceError, make_learner, td_target, td_update
 
 # PRESETS, TrainConfig and td_target are not used here: they were defined here before
@@ -63,10 +64,10 @@ def train(config, resume=True, overwrite=False, on_eval=None):
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     envs = make_envs(config)
-    learner = _make_learner(config, envs)
+    resume_dir = out / 'checkpoint'
+    learner = _make_learner(config, envs, resume_dir if resuming else None)
     buffer, nstep = _make_replay(config, envs)
     obs, _ = envs.reset(seed=train_seeds(config.seed, config.num_envs))
-    resume_dir = out / 'checkpoint'
     run, obs = _resume(resume_dir, obs, learner, buffer, envs, rng, nstep, resuming)
     (out / 'config.yaml').write_text(yaml.safe_dump(config.as_dict(), sort_keys=False))
     policy = learner.policy()              # numpy (or compiled) forward passes, for acting
@@ -187,11 +188,17 @@ def _save_policy(path, learner, config, figures):
     save_checkpoint(path, network, {'config': values, 'eval': figures})
 
 
-def _make_learner(config, envs):
-    """A fresh learner (``config.learner``) for the observations and actions of envs."""
+def _make_learner(config, envs, resume_dir=None):
+    """A fresh learner (``config.learner``) for the observations and actions of envs.
+
+    ``auto`` resuming a checkpoint of the torch learner (a grid run from before the grid's
+    CNN was compiled) keeps the torch learner.
+    """
     spec = NetworkSpec(envs.single_observation_space.shape, int(envs.single_action_space.n),
                        config.hidden_units, config.hidden_layers, config.dueling)
-    if config.learner == 'numba' or (config.learner == 'auto' and config.device == 'cpu'):
+    torch_saved = resume_dir is not None and (resume_dir / TORCH_STATE_FILE).exists()
+    if config.learner == 'numba' or (config.learner == 'auto' and config.device == 'cpu'
+                                     and not torch_saved):
         return NumbaLearner(spec, config.learning_rate)
     return make_learner(spec, config.learning_rate, config.device)
 

@@ -197,10 +197,15 @@ def test_learner_and_device_errors_name_the_field(tmp_path, capsys):
     assert len(err) == 1 and 'TrainConfig.device cuda' in err[0]
 
 
-def test_auto_picks_numba_on_the_cpu_for_vectors_and_the_grid():
+def test_auto_picks_numba_on_the_cpu_for_vectors_and_the_grid(tmp_path):
     for observation in ('limited', 'grid'):
         config = TrainConfig(observation=observation, learner='auto', num_envs=2)
         assert isinstance(_make_learner(config, make_envs(config)), NumbaLearner), observation
+    # A run that the torch learner checkpointed (auto on the grid, before) resumes on torch.
+    torch_run = make_learner(NetworkSpec((2, 2, 61), 11), 1e-3)
+    torch_run.save(tmp_path)
+    assert isinstance(_make_learner(config, make_envs(config), tmp_path), Learner)
+    assert isinstance(_make_learner(config, make_envs(config), tmp_path / 'none'), NumbaLearner)
     config = TrainConfig(observation='grid', num_envs=2)
     assert isinstance(_make_learner(config, make_envs(config)), Learner)     # the default
     assert config_from_args(['--preset', 'fast']).learner == 'auto'
