@@ -82,6 +82,10 @@ class TrainConfig:
     max_grad_norm: float = _f(10.0, 'gradient norm clip')
     eval_every: int = _f(25_000, 'env steps between greedy evaluations')
     eval_episodes: int = _f(100, 'episodes per evaluation (fixed seeds, as in the paper)')
+    eval_confirm_episodes: int = _f(0, 'episodes of a second evaluation of a checkpoint '
+                                       'whose evaluation beats the best so far, on the same '
+                                       'seeds and more; the best checkpoint is chosen on it '
+                                       '(0: none, the best is chosen on --eval-episodes)')
     checkpoint_every: int = _f(100_000, 'env steps between resumable checkpoints')
     out_dir: str = _f('', 'run folder (default: runs/<scenario>-<observation>-s<seed>, '
                           'runs/<env-id>-s<seed> with --env-id)')
@@ -130,6 +134,9 @@ class TrainConfig:
                 raise ValueError(f'TrainConfig.{name} must be in [0, 1]')
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f'TrainConfig.gamma must be in (0, 1], got {self.gamma}')
+        if self.eval_confirm_episodes < 0:
+            raise ValueError('TrainConfig.eval_confirm_episodes must be >= 0, got '
+                             f'{self.eval_confirm_episodes}')
         if self.learning_rate_end < 0:
             raise ValueError('TrainConfig.learning_rate_end must be >= 0, got '
                              f'{self.learning_rate_end}')
@@ -177,13 +184,16 @@ HIGHWAY_ONLY = ('scenario', 'observation', 'oncoming_last', 'collision_penalty',
 
 
 _FAST = {'target_update_steps': 2_000, 'eval_every': 10_000}
+_ONCOMING = {**_FAST, 'n_step': 10, 'learning_rate_end': 1e-5, 'collision_penalty': 20_000.0,
+             'reward_scale': 0.0005, 'oncoming_last': True, 'eval_episodes': 200}
 
 PRESETS = {
     'paper': {},
     'fast': {**_FAST, 'learner': 'auto', 'num_envs': 64, 'batch_size': 128, 'train_every': 64},
     'overtake': _FAST,
-    'oncoming': {**_FAST, 'n_step': 10, 'learning_rate_end': 1e-5, 'collision_penalty': 20_000.0,
-                 'reward_scale': 0.0005, 'oncoming_last': True, 'eval_episodes': 200},
+    'oncoming': _ONCOMING,
+    'oncoming_fast': {**_ONCOMING, 'learner': 'auto', 'num_envs': 64, 'train_every': 16,
+                      'batch_size': 32, 'eval_episodes': 100, 'eval_confirm_episodes': 500},
     **TASK_PRESETS,
     'mixed': {**_FAST, 'learner': 'auto', 'num_envs': 64, 'batch_size': 128, 'train_every': 64,
               'scenario': 'mixed', 'road_features': True, 'oncoming_last': True, 'n_step': 10,
@@ -210,6 +220,13 @@ swinging between never overtaking and crashing), a training collision penalty of
 20 % risk of crashing), rewards scaled by 0.0005 (the penalty is -10 in the loss), list
 observations with the oncoming cars after the same-direction ones, and 200 evaluation episodes
 (100 cannot tell 1 % collisions from none). docs/paper_conformance.md has the measurements.
+``oncoming_fast`` (the oncoming list-observation runs of ``make reproduce`` since; the grid
+runs keep ``oncoming``) is ``oncoming`` acting on 64 environments per policy call, on the
+compiled learner, with the same updates per env step, batch and target-sync spacing in
+updates (one update of batch 32 per 16 env steps, a sync every 2,000 env steps = 125
+updates), and evaluations of 100 episodes, each one that beats the best so far repeated on
+500 (``eval_confirm_episodes``) to choose the best on: the same cost of evaluation as 200
+every 10,000 env steps, with a kept policy chosen on 500 episodes.
 The presets named by a Gymnasium env id (``CartPole-v1``...) are :data:`TASK_PRESETS`, which
 ``--env-id`` picks by itself.
 

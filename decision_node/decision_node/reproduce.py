@@ -28,16 +28,32 @@ OBSERVATIONS = ('full', 'limited', 'grid')
 SEEDS = (0, 1, 2)
 
 SCENARIO_PRESET = {'overtake': 'overtake', 'oncoming': 'oncoming'}
-"""The ``highway-train --preset`` of each scenario's runs (``PRESETS`` in ``config.py``)."""
+"""The ``highway-train --preset`` of each scenario's grid runs (``PRESETS`` in ``config.py``);
+the shipped policies and ``docs/results.md`` were trained with these for every observation."""
+
+LIST_PRESET = {'overtake': 'fast', 'oncoming': 'oncoming_fast'}
+"""The preset of each scenario's list-observation runs (full and limited view): 64
+environments per policy call on the compiled learner, a fraction of the time of
+:data:`SCENARIO_PRESET`'s (``docs/paper_conformance.md``, ``docs/benchmarks.md``)."""
 
 TARGETS = {
-    'project': {'root': 'runs/reproduce', 'presets': SCENARIO_PRESET},
+    'project': {'root': 'runs/reproduce', 'presets': SCENARIO_PRESET,
+                'list_presets': LIST_PRESET},
     'paper': {'root': 'runs/reproduce-paper',
               'presets': {'overtake': 'paper_strict', 'oncoming': 'paper_strict'}},
 }
 """What ``--target`` trains: ``project`` the project's presets (the shipped policies),
 ``paper`` the paper as printed (``paper_strict``: Table II and the paper's text) in a root of
-its own, reported as a column beside the others and never shipped."""
+its own, reported as a column beside the others and never shipped. ``presets`` are per
+scenario; ``list_presets``, where given, replace them for the full and limited views."""
+
+
+def run_preset(target, scenario, observation):
+    """The ``highway-train --preset`` of one run of ``target`` (see :data:`TARGETS`)."""
+    presets = TARGETS[target]
+    if observation != 'grid' and 'list_presets' in presets:
+        return presets['list_presets'][scenario]
+    return presets['presets'][scenario]
 
 
 PAPER_TABLE_III = {  # overtake: completion %, avg reward, avg velocity m/s; best (mean)
@@ -66,9 +82,10 @@ def run_dir(root, scenario, observation, seed):
 def train_argv(root, scenario, observation, seed, total_steps, preset=None):
     """The ``highway-train`` flags of one run (both engines train exactly this).
 
-    ``preset`` defaults to the scenario's :data:`SCENARIO_PRESET`.
+    ``preset`` defaults to the project's (:func:`run_preset`).
     """
-    return ['--preset', preset or SCENARIO_PRESET[scenario], '--scenario', scenario,
+    preset = preset or run_preset('project', scenario, observation)
+    return ['--preset', preset, '--scenario', scenario,
             '--observation',
             observation, '--seed', str(seed), '--total-steps', str(total_steps), '--out-dir',
             str(run_dir(root, scenario, observation, seed)), '--no-progress']
@@ -112,9 +129,9 @@ def cmd_run(args):
     print(f'highway-reproduce: {len(jobs)} runs ({sum(steps[s, o] for s, o, _ in jobs):,} env '
           f'steps in all), {args.workers} at a time, into {args.root}')
     failed = 0
-    presets = TARGETS[args.target]['presets']
     with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futures = [pool.submit(_train_one, args.root, s, o, seed, steps[s, o], presets[s])
+        futures = [pool.submit(_train_one, args.root, s, o, seed, steps[s, o],
+                               run_preset(args.target, s, o))
                    for s, o, seed in jobs]
         for k, fut in enumerate(concurrent.futures.as_completed(futures), 1):
             out, wall, status = fut.result()
@@ -128,7 +145,7 @@ def _run_on_ray(args, jobs, steps):
     from .ray_runs import EngineError, run_trials, trial_outcomes
 
     todo = [(run_dir(args.root, s, o, seed).name,
-             train_argv(args.root, s, o, seed, steps[s, o], TARGETS[args.target]['presets'][s]))
+             train_argv(args.root, s, o, seed, steps[s, o], run_preset(args.target, s, o)))
             for s, o, seed in jobs
             if not finished(run_dir(args.root, s, o, seed), steps[s, o])]
     print(f'highway-reproduce: {len(jobs)} runs, {len(jobs) - len(todo)} finished, '

@@ -87,11 +87,15 @@ class RunProgress:
     last_eval: dict = field(default_factory=dict)
     """The latest evaluation (what ``final.safetensors`` carries)."""
 
+    def beats_best(self, result):
+        """Whether evaluation figures ``result`` rank above the best so far."""
+        return self.best_key is None or selection_key(result) > self.best_key
+
     def record_eval(self, result):
         """Note an evaluation; True if it is the best so far (the policy to keep)."""
         self.last_eval = result
         key = selection_key(result)
-        if self.best_key is None or key > self.best_key:
+        if self.beats_best(result):
             self.best_key, self.best = key, dict(result, step=self.step)
             return True
         return False

@@ -101,10 +101,8 @@ def train(config, resume=True, overwrite=False, on_eval=None):
             # 4. Evaluate (keeping the best policy), checkpoint, log.
             if run.step >= next_eval or run.step >= config.total_steps:
                 next_eval += config.eval_every
-                result = _evaluate(policy, config)
-                if run.record_eval(result):
-                    _save_policy(out / 'best.safetensors', learner, config, run.best)
-                logger.write(run.step, result, epsilon)
+                logger.write(run.step, _evaluate_and_keep(policy, learner, run, config),
+                             epsilon)
             if run.step >= next_ckpt:
                 next_ckpt += config.checkpoint_every
                 save_run(resume_dir, run, learner, buffer, envs, obs, rng, nstep)
@@ -234,12 +232,35 @@ def _next_masks(envs, info):
     return valid, next_masks
 
 
-def _evaluate(policy, config):
-    """The greedy policy's figures on the fixed evaluation seeds (a dict)."""
+def _evaluate_and_keep(policy, learner, run, config):
+    """Evaluate; write ``best.safetensors`` if it is the best so far; return the figures.
+
+    With ``eval_confirm_episodes``, an evaluation that beats the best so far is repeated on
+    that many episodes (the same first seeds and more), and the best is chosen on the
+    repetition: a noisy lucky draw of ``eval_episodes`` does not become the kept policy.
+    The figures returned (the log's) are always those of ``eval_episodes``.
+    """
+    result = _evaluate(policy, config)
+    kept = result
+    if config.eval_confirm_episodes and run.beats_best(result):
+        kept = _evaluate(policy, config, config.eval_confirm_episodes)
+    if run.record_eval(kept):
+        _save_policy(pathlib.Path(config.out_dir) / 'best.safetensors', learner, config,
+                     run.best)
+    run.last_eval = result
+    return result
+
+
+def _evaluate(policy, config, episodes=None):
+    """The greedy policy's figures on the first ``episodes`` evaluation seeds (a dict).
+
+    ``episodes`` defaults to ``config.eval_episodes``.
+    """
+    episodes = episodes or config.eval_episodes
     if config.env_id:
-        return evaluate_generic(policy, config.env_id, config.eval_episodes)
+        return evaluate_generic(policy, config.env_id, episodes)
     result, _ = evaluate_policy(policy, config.scenario, config.observation,
-                                config.eval_episodes,
+                                episodes,
                                 scenario_overrides=config.scenario_overrides or None,
                                 shield_params=ShieldParams() if config.shield else None,
                                 observation_params=observation_params_for(

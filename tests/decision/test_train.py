@@ -248,6 +248,21 @@ def test_same_seed_same_run(tmp_path):
         torch.testing.assert_close(x, y, rtol=0, atol=0)
 
 
+def test_confirmed_best_is_chosen_on_the_larger_evaluation(tmp_path):
+    # The confirming evaluation picks the kept policy and changes nothing of the training.
+    train(small(tmp_path, 'plain', total_steps=1_200))
+    train(small(tmp_path, 'confirmed', total_steps=1_200, eval_confirm_episodes=8))
+    plain, _ = load_checkpoint(tmp_path / 'plain' / 'final.safetensors')
+    confirmed, meta = load_checkpoint(tmp_path / 'confirmed' / 'best.safetensors')
+    assert meta['eval']['episodes'] == 8 and meta['eval']['step'] == 1_200
+    final, final_meta = load_checkpoint(tmp_path / 'confirmed' / 'final.safetensors')
+    assert final_meta['eval']['episodes'] == 4        # the log's figures: eval_episodes
+    for x, y in zip(plain.parameters(), final.parameters()):
+        torch.testing.assert_close(x, y, rtol=0, atol=0)
+    with pytest.raises(ValueError, match='TrainConfig.eval_confirm_episodes'):
+        TrainConfig(eval_confirm_episodes=-1)
+
+
 def test_foreign_env_spaces_are_rejected(tmp_path):
     with pytest.raises(ValueError, match='Discrete'):
         train(TrainConfig(env_id='MountainCarContinuous-v0', num_envs=2, total_steps=10,
