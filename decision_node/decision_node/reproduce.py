@@ -27,33 +27,30 @@ SCENARIOS = ('overtake', 'oncoming')
 OBSERVATIONS = ('full', 'limited', 'grid')
 SEEDS = (0, 1, 2)
 
-SCENARIO_PRESET = {'overtake': 'overtake', 'oncoming': 'oncoming'}
-"""The ``highway-train --preset`` of each scenario's grid runs (``PRESETS`` in ``config.py``);
-the shipped policies and ``docs/results.md`` were trained with these for every observation."""
+SHIPPED_PRESET = {'overtake': 'overtake', 'oncoming': 'oncoming'}
+"""The ``highway-train --preset`` (``PRESETS`` in ``config.py``) of each scenario that the
+shipped paper-scenario policies and ``docs/results.md`` were trained with, for every
+observation: 16 environments, the torch learner."""
 
-LIST_PRESET = {'overtake': 'fast', 'oncoming': 'oncoming_fast'}
-"""The preset of each scenario's list-observation runs (full and limited view): 64
-environments per policy call on the compiled learner, a fraction of the time of
-:data:`SCENARIO_PRESET`'s (``docs/paper_conformance.md``, ``docs/benchmarks.md``)."""
+SCENARIO_PRESET = {'overtake': 'fast', 'oncoming': 'oncoming_fast'}
+"""The preset of each scenario's runs now, every observation: 64 environments per policy
+call on the compiled learner (the grid's CNN included), a fraction of the time of
+:data:`SHIPPED_PRESET`'s (``docs/paper_conformance.md``, ``docs/benchmarks.md``)."""
 
 TARGETS = {
-    'project': {'root': 'runs/reproduce', 'presets': SCENARIO_PRESET,
-                'list_presets': LIST_PRESET},
+    'project': {'root': 'runs/reproduce', 'presets': SCENARIO_PRESET},
     'paper': {'root': 'runs/reproduce-paper',
               'presets': {'overtake': 'paper_strict', 'oncoming': 'paper_strict'}},
 }
-"""What ``--target`` trains: ``project`` the project's presets (the shipped policies),
-``paper`` the paper as printed (``paper_strict``: Table II and the paper's text) in a root of
-its own, reported as a column beside the others and never shipped. ``presets`` are per
-scenario; ``list_presets``, where given, replace them for the full and limited views."""
+"""What ``--target`` trains: ``project`` the project's presets, ``paper`` the paper as
+printed (``paper_strict``: Table II and the paper's text) in a root of its own, reported as a
+column beside the others and never shipped. ``presets`` are per scenario."""
 
 
 def run_preset(target, scenario, observation):
     """The ``highway-train --preset`` of one run of ``target`` (see :data:`TARGETS`)."""
-    presets = TARGETS[target]
-    if observation != 'grid' and 'list_presets' in presets:
-        return presets['list_presets'][scenario]
-    return presets['presets'][scenario]
+    del observation                              # one preset per scenario, every view
+    return TARGETS[target]['presets'][scenario]
 
 
 PAPER_TABLE_III = {  # overtake: completion %, avg reward, avg velocity m/s; best (mean)

@@ -1,4 +1,4 @@
-"""The presets of ``make reproduce``: the list views on the fast ones, the shipped ones kept."""
+"""The presets of ``make reproduce``: every view on the fast ones, the shipped ones kept."""
 
 import json
 import pathlib
@@ -11,15 +11,17 @@ from decision_node.config import config_from_args
 POLICIES = pathlib.Path(reproduce.__file__).parent / 'policies'
 
 
-def test_list_views_train_on_the_fast_presets_and_the_grid_on_the_old():
+def test_every_view_trains_on_the_fast_presets():
     assert [reproduce.run_preset('project', s, o) for s in ('overtake', 'oncoming')
             for o in ('full', 'limited', 'grid')] == [
-        'fast', 'fast', 'overtake', 'oncoming_fast', 'oncoming_fast', 'oncoming']
+        'fast', 'fast', 'fast', 'oncoming_fast', 'oncoming_fast', 'oncoming_fast']
     assert {reproduce.run_preset('paper', s, o) for s in reproduce.SCENARIOS
             for o in reproduce.OBSERVATIONS} == {'paper_strict'}
     argv = reproduce.train_argv('runs/x', 'oncoming', 'limited', 2, 1000)
     assert argv[:2] == ['--preset', 'oncoming_fast']
     config = config_from_args(argv)
+    assert config_from_args(reproduce.train_argv('runs/x', 'oncoming', 'grid', 0, 1)).learner \
+        == 'auto'                                    # the compiled CNN
     assert (config.num_envs, config.train_every, config.batch_size, config.learner,
             config.eval_episodes, config.eval_confirm_episodes, config.n_step) == (
         64, 16, 32, 'auto', 100, 500, 10)
@@ -32,7 +34,7 @@ def test_the_shipped_policies_configs_are_their_presets(name):
     sidecar = json.loads((POLICIES / f'{name}.json').read_text())
     saved = sidecar['config']
     config = config_from_args([
-        '--preset', reproduce.SCENARIO_PRESET[saved['scenario']], '--scenario',
+        '--preset', reproduce.SHIPPED_PRESET[saved['scenario']], '--scenario',
         saved['scenario'], '--observation', saved['observation'], '--seed', str(saved['seed']),
         '--total-steps', str(saved['total_steps']), '--out-dir', saved['out_dir'],
         '--no-progress']).as_dict()
