@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 PACKAGES := highway_common highway_ros sim_node planner_node controller_node highway_gym decision_node bringup
 PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xml)
 
-.PHONY: setup xvfb demo test test-core lint colcon bench reproduce reproduce-paper generalize clean
+.PHONY: setup sb3-venv xvfb demo test test-core lint colcon bench reproduce reproduce-paper generalize clean
 
 ## setup: create .venv and install the pinned dependencies and the eight packages (idempotent)
 setup: $(STAMP)
@@ -17,6 +17,22 @@ $(STAMP): requirements.txt requirements-runtime.txt $(PACKAGE_FILES)
 	$(PY) -c 'import torch, rclpy, osqp, numba, gymnasium'
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps --config-settings editable_mode=compat $(foreach p,$(PACKAGES),-e ./$(p))
 	touch $(STAMP)
+
+## sb3-venv: the bench's own venv of bench/sb3_dqn.py (.venv-sb3, git-ignored): the pinned
+## Stable-Baselines3 and torch of bench/requirements-sb3.txt, and the project's sources on its
+## path through a .pth file (nothing is installed into .venv or from the packages)
+SB3_VENV ?= .venv-sb3
+SB3_PACKAGES := highway_common sim_node planner_node controller_node highway_gym decision_node
+
+sb3-venv: $(SB3_VENV)/.installed
+
+$(SB3_VENV)/.installed: bench/requirements-sb3.txt
+	test -x $(SB3_VENV)/bin/python || $(PYTHON) -m venv $(SB3_VENV)
+	$(SB3_VENV)/bin/python -m pip install -q --disable-pip-version-check -r bench/requirements-sb3.txt 2>&1 | grep -v 'is ignored' || true
+	$(SB3_VENV)/bin/python -c 'import stable_baselines3, torch, numba, osqp, gymnasium'
+	printf '$(CURDIR)/%s\n' $(SB3_PACKAGES) > "$$($(SB3_VENV)/bin/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')/highway_project.pth"
+	$(SB3_VENV)/bin/python -c 'import highway_gym, decision_node.evaluation'
+	touch $@
 
 ## demo: the main job: the four-node ROS 2 graph drives 3 oncoming episodes with the shipped
 ## policy, prints the summary, writes a filmstrip PNG and records the run to an MCAP bag

@@ -2,28 +2,42 @@
 """Our DQN trainer against Stable-Baselines3's DQN on overtake with the limited view.
 
 Both train for ``--total-steps`` env steps on ``highway_dqn/Overtake-v0`` (limited view) with
-the same settings: ``highway-train --preset fast`` with the torch learner, 16 environments,
-batch 32 and one gradient step per 16 env steps (:data:`OURS_FLAGS`: the ``fast`` preset
-before it moved to 64 environments and the compiled learner, which SB3 cannot match), so:
-3 x 50 network, batch 32, a target sync every 2,000 env steps, Adam 1e-3,
-gamma 0.99, epsilon 1 -> 0.1 over 150,000 env steps, 5,000 steps before learning, buffer
-100,000, gradient norm clip 10, rewards scaled by 0.01). SB3's DQN has no dueling head and no
-double target, so it learns a plain DQN with these settings; it steps 16 single
-``HighwayEnv`` copies in its ``DummyVecEnv`` (what an SB3 user gets from ``make_vec_env``),
-where ours steps the compiled batch. Each side then drives ``--test-episodes`` greedy episodes
-on the test seeds of ``highway-evaluate`` (the same batch of episodes for both).
+the settings of one ``highway-train`` preset (``--preset``):
 
-The two run one after the other, each in its own process (``--sb3-python`` runs SB3 under
-another interpreter, which must import ``highway_gym`` and ``stable_baselines3``), so they
-never share the CPUs; each loads the simulator's compiled kernels before its clock starts.
-Figures: wall time of the training (ours includes its periodic evaluations, which SB3 does not
-run), env steps/s, and test completion / collision %.
+* ``fast`` (the default): ``highway-train --preset fast`` as it is, the compiled (numba)
+  learner on 64 environments with one gradient step of batch 128 per 64 env steps;
+* ``overtake``: the ``fast`` preset as it was before (and the overtake runs of ``make
+  reproduce``): the torch learner, 16 environments, batch 32 per 16 env steps.
 
-    .venv/bin/python bench/sb3_dqn.py                           # ~3 minutes
-    .venv/bin/python bench/sb3_dqn.py --total-steps 100000 --json out/sb3.json
+SB3's DQN gets the same numbers, read off the preset's ``TrainConfig`` (:func:`sb3_settings`):
+the 3 x 50 network (``net_arch``), batch, one gradient step per step of all the environments
+(``train_freq=1``, ``gradient_steps=1``), the target sync (SB3 counts it in calls of
+``env.step``: ``target_update_interval // n_envs`` of them, so 2,000 env steps are 31 calls of
+64 environments, 1,984 env steps; exactly 2,000 with 16), Adam's learning rate, gamma,
+epsilon 1 -> 0.1 over 150,000 env steps (``exploration_fraction`` = 150,000 / total steps,
+above 1 when the run is shorter: the same linear schedule), 5,000 steps before learning, the
+buffer, the gradient norm clip, the Huber loss (SB3's as well), the training reward (collision
+penalty, then scaled by 0.01 in a ``TransformReward`` wrapper). SB3's DQN has no dueling head
+and no double target, so it learns a plain DQN; ``--plain`` trains ours without both as well
+(the same algorithm). SB3 steps ``num_envs`` single ``HighwayEnv`` copies in its
+``DummyVecEnv`` (what an SB3 user gets from ``make_vec_env``), where ours steps the compiled
+batch. Each side then drives ``--test-episodes`` greedy episodes on the test seeds of
+``highway-evaluate`` (the same episodes for both).
+
+The two run one after the other, each in its own process, so they never share the CPUs: ours
+under this interpreter, SB3 under ``--sb3-python`` (default ``.venv-sb3/bin/python``, the
+bench's own venv: ``make sb3-venv``); each loads the simulator's compiled kernels before its
+clock starts. Figures: the wall time of the training (ours includes its periodic evaluations,
+which SB3 does not run; both columns are printed), the time inside the TD updates, env
+steps/s, and the test completion / collision / time-out %; the load average before each side.
+
+    make sb3-venv                                                # once: .venv-sb3
+    .venv/bin/python bench/sb3_dqn.py --json out/sb3.json        # ~5 minutes
+    .venv/bin/python bench/sb3_dqn.py --preset overtake          # the 16-environment one
 """
 
 import argparse
+from dataclasses import replace
 import json
 import os
 from pathlib import Path
@@ -33,15 +47,58 @@ import tempfile
 import time
 
 REPO = Path(__file__).resolve().parents[1]
-FAST = {'hidden': [50, 50, 50], 'batch_size': 32, 'num_envs': 16, 'train_every': 16,
-        'target_update_steps': 2_000, 'learning_rate': 1e-3, 'gamma': 0.99,
-        'epsilon_steps': 150_000, 'epsilon_end': 0.1, 'learning_starts': 5_000,
-        'buffer_size': 100_000, 'max_grad_norm': 10.0, 'reward_scale': 0.01}
-"""The settings both libraries are given (checked against TrainConfig in ours)."""
+DEFAULT_SB3_PYTHON = REPO / '.venv-sb3' / 'bin' / 'python'
+CREATE_SB3_VENV = 'make sb3-venv'
+PRESETS = ('fast', 'overtake')
 
-OURS_FLAGS = ['--preset', 'fast', '--learner', 'torch', '--num-envs', '16', '--batch-size', '32',
-              '--train-every', '16']
-"""``highway-train``'s flags for :data:`FAST` (the torch learner, as SB3 learns with torch)."""
+
+def train_config(args, out_dir=''):
+    """The preset's :class:`TrainConfig` for this run (both sides read their settings here)."""
+    from decision_node.config import config_from_args
+
+    argv = ['--preset', args.preset, '--scenario', 'overtake', '--observation', 'limited',
+            '--seed', str(args.seed), '--total-steps', str(args.total_steps), '--no-progress']
+    if args.plain:
+        argv += ['--no-dueling', '--no-double']
+    return config_from_args(argv + (['--out-dir', str(out_dir)] if out_dir else []))
+
+
+def sb3_settings(config):
+    """SB3 ``DQN`` keyword arguments with ``config``'s settings (a ValueError where it has none).
+
+    ``_sync_env_steps`` is the target sync SB3 will do, in env steps (not an SB3 argument).
+    """
+    unmatched = {'n_step': 1, 'learning_rate_end': 0.0, 'shield': False, 'epsilon_start': 1.0}
+    for name, value in unmatched.items():
+        if getattr(config, name) != value:
+            raise ValueError(f'TrainConfig.{name}={getattr(config, name)!r}: SB3 DQN has no '
+                             f'such setting (only {value!r} compares)')
+    if config.train_every != config.num_envs:
+        raise ValueError(f'TrainConfig.train_every={config.train_every} must equal num_envs '
+                         f'({config.num_envs}): SB3 trains once per step of all environments')
+    calls = max(config.target_update_steps // config.num_envs, 1)
+    return {'learning_rate': config.learning_rate, 'gamma': config.gamma,
+            'buffer_size': config.buffer_size, 'batch_size': config.batch_size,
+            'learning_starts': config.learning_starts, 'train_freq': 1, 'gradient_steps': 1,
+            'target_update_interval': config.target_update_steps,
+            'exploration_initial_eps': config.epsilon_start,
+            'exploration_final_eps': config.epsilon_end,
+            'exploration_fraction': config.epsilon_steps / config.total_steps,
+            'max_grad_norm': config.max_grad_norm,
+            'policy_kwargs': {'net_arch': [config.hidden_units] * config.hidden_layers},
+            'seed': config.seed, 'device': 'cpu', '_sync_env_steps': calls * config.num_envs}
+
+
+def train_env_kwargs(config):
+    """Keyword arguments of one training ``HighwayEnv``: the reward ours trains on."""
+    from decision_node.evaluation import env_options, observation_params_for
+
+    options = env_options(config.as_dict())
+    options['reward_params'] = replace(options['reward_params'],
+                                       collision_penalty=config.collision_penalty)
+    return dict(options, observation=config.observation,
+                observation_params=observation_params_for(config.as_dict(),
+                                                          config.observation))
 
 
 def _test(act, episodes):
@@ -59,108 +116,296 @@ def _warm_up():
     _test(lambda obs: np.zeros(len(obs), dtype=np.int64), 1)
 
 
-def worker_ours(args):
-    """Train with highway-train (:data:`OURS_FLAGS`); test the final and the best checkpoint."""
-    from decision_node.agent import Policy
-    from decision_node.config import config_from_args
+def _warm_up_learner(args):
+    """A run of a few updates before the clock starts: compiles (or loads) ours' learner."""
     from decision_node.train import train
 
-    out = Path(tempfile.mkdtemp(prefix='sb3_bench_ours_'))
-    config = config_from_args([*OURS_FLAGS, '--scenario', 'overtake', '--observation',
-                               'limited', '--seed', str(args.seed), '--total-steps',
-                               str(args.total_steps), '--out-dir', str(out), '--no-progress'])
-    for name, value in FAST.items():
-        if name != 'hidden':
-            assert getattr(config, name) == value, (name, getattr(config, name), value)
-    assert [config.hidden_units] * config.hidden_layers == FAST['hidden']
+    config = train_config(args, tempfile.mkdtemp(prefix='sb3_bench_warm_'))
+    train(replace(config, total_steps=config.learning_starts + 2 * config.num_envs,
+                  eval_episodes=1))
+
+
+class Stopwatch:
+    """Seconds spent inside the calls of the functions it wraps."""
+
+    def __init__(self):
+        self.seconds, self.calls = 0.0, 0
+        self.origin, self.log = time.perf_counter(), []
+
+    def note(self, step, result):
+        """Keep an evaluation's step, completion and collision %, and seconds since origin."""
+        self.log.append({'step': int(step), 's': time.perf_counter() - self.origin,
+                         'completion_pct': result['completion_pct'],
+                         'collision_pct': result['collision_pct']})
+
+    def wrap(self, fn, materialise=False, step_of=None):
+        """``fn`` timed (its result turned into a list first where it is lazy).
+
+        ``step_of(calls)``: the env step of an evaluation, to :meth:`note` its result.
+        """
+        def timed(*args, **kwargs):
+            start = time.perf_counter()
+            result = fn(*args, **kwargs)
+            result = list(result) if materialise else result
+            self.seconds += time.perf_counter() - start
+            self.calls += 1
+            if step_of is not None:
+                self.note(step_of(self.calls), result)
+            return result
+        return timed
+
+
+class _TimedLearner:
+    """A learner whose ``learn`` calls are timed by a :class:`Stopwatch`; the rest is its own."""
+
+    def __init__(self, learner, watch):
+        self._learner = learner
+        self.learn = watch.wrap(learner.learn, materialise=True)
+
+    def __getattr__(self, name):
+        return getattr(self._learner, name)
+
+
+def worker_ours(args):
+    """Train with highway-train's ``train``; test the final and the best checkpoint."""
+    from decision_node import train as train_module
+    from decision_node.agent import Policy
+
     _warm_up()
-    start = time.perf_counter()
-    train(config)
+    _warm_up_learner(args)
+    out = Path(tempfile.mkdtemp(prefix='sb3_bench_ours_'))
+    config = train_config(args, out)
+    learning, evaluating = Stopwatch(), Stopwatch()
+    make_learner, learners = train_module._make_learner, []
+
+    def timed_learner(*a):
+        learner = make_learner(*a)
+        learners.append({'NumbaLearner': 'numba'}.get(type(learner).__name__, 'torch'))
+        return _TimedLearner(learner, learning)
+
+    train_module._make_learner = timed_learner
+    steps = -(-config.total_steps // config.num_envs) * config.num_envs
+
+    def step_of(k):                         # ours evaluates on the step crossing k * eval_every
+        return min(-(-k * config.eval_every // config.num_envs) * config.num_envs, steps)
+
+    train_module._evaluate = evaluating.wrap(train_module._evaluate, step_of=step_of)
+    start = evaluating.origin = time.perf_counter()
+    train_module.train(config)
     wall_s = time.perf_counter() - start
     final = Policy.load(out / 'final.safetensors')
     best = Policy.load(out / 'best.safetensors')
-    return {'wall_s': wall_s, 'test': _test(final.act, args.test_episodes),
+    return {'wall_s': wall_s, 'learn_s': learning.seconds, 'eval_s': evaluating.seconds,
+            'evaluations': evaluating.calls, 'learner': learners[0], 'steps': steps,
+            'evals': evaluating.log,
+            'test': _test(final.act, args.test_episodes),
             'test_best': _test(best.act, args.test_episodes)}
 
 
+def _evaluate(act, config):
+    """``highway-train``'s periodic evaluation of ``act``: its seeds and episodes (a dict)."""
+    from decision_node.evaluation import EVAL_SEED_BASE, run_episodes, summarize
+
+    seeds = [EVAL_SEED_BASE + k for k in range(config.eval_episodes)]
+    return summarize(run_episodes(act, 'overtake', config.observation, seeds)).as_dict()
+
+
+def sb3_evaluations(model, config, watch):
+    """An SB3 callback with ours' evaluations: every ``eval_every`` env steps, keeping the best.
+
+    It evaluates on the step that crosses each multiple of ``eval_every`` (as ours does),
+    ranks by ours' ``selection_key`` and keeps a copy of the best weights (``.best_state``);
+    :meth:`final` evaluates the trained model once more, as ours does at its last step.
+    """
+    import copy
+
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from decision_node.evaluation import selection_key
+
+    def act(obs):
+        return model.predict(obs, deterministic=True)[0]
+
+    class Evaluations(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.next, self.count = config.eval_every, 0
+            self.best_key = self.best_state = None
+
+        def evaluate(self):
+            start = time.perf_counter()
+            result = _evaluate(act, config)
+            watch.note(model.num_timesteps, result)
+            key = selection_key(result)
+            if self.best_key is None or key > self.best_key:
+                self.best_key, self.best_state = key, copy.deepcopy(model.policy.state_dict())
+            self.count += 1
+            watch.seconds += time.perf_counter() - start
+
+        def _on_step(self):
+            if config.total_steps > self.num_timesteps >= self.next:
+                self.next += config.eval_every
+                self.evaluate()
+            return True
+
+    return Evaluations()
+
+
 def worker_sb3(args):
-    """Train SB3's DQN with the same settings; test the final model."""
+    """Train SB3's DQN with the preset's settings (and ours' evaluations); test final and best."""
     import gymnasium as gym
+    import stable_baselines3
     from stable_baselines3 import DQN
     from stable_baselines3.common.env_util import make_vec_env
     import torch
 
     import highway_gym  # noqa: F401  (registers highway_dqn/Overtake-v0)
 
-    torch.set_num_threads(1)
+    config = train_config(args)
+    settings = sb3_settings(config)
+    sync_env_steps = settings.pop('_sync_env_steps')
+    torch.set_num_threads(config.torch_threads)
     _warm_up()
 
     def scaled(env):
-        return gym.wrappers.TransformReward(env, lambda r: r * FAST['reward_scale'])
+        return gym.wrappers.TransformReward(env, lambda r: r * config.reward_scale)
 
-    envs = make_vec_env('highway_dqn/Overtake-v0', n_envs=FAST['num_envs'], seed=args.seed,
-                        env_kwargs={'observation': 'limited'}, wrapper_class=scaled)
-    model = DQN('MlpPolicy', envs, learning_rate=FAST['learning_rate'], gamma=FAST['gamma'],
-                buffer_size=FAST['buffer_size'], batch_size=FAST['batch_size'],
-                learning_starts=FAST['learning_starts'], train_freq=1, gradient_steps=1,
-                target_update_interval=FAST['target_update_steps'],
-                exploration_initial_eps=1.0, exploration_final_eps=FAST['epsilon_end'],
-                exploration_fraction=min(1.0, FAST['epsilon_steps'] / args.total_steps),
-                max_grad_norm=FAST['max_grad_norm'],
-                policy_kwargs={'net_arch': FAST['hidden']}, seed=args.seed, device='cpu')
-    start = time.perf_counter()
-    model.learn(total_timesteps=args.total_steps)
+    envs = make_vec_env('highway_dqn/Overtake-v0', n_envs=config.num_envs, seed=args.seed,
+                        env_kwargs=train_env_kwargs(config), wrapper_class=scaled)
+    model = DQN('MlpPolicy', envs, **settings)
+    learning, evaluating = Stopwatch(), Stopwatch()
+    model.train = learning.wrap(model.train)
+    evaluations = sb3_evaluations(model, config, evaluating)
+    start = evaluating.origin = time.perf_counter()
+    model.learn(total_timesteps=args.total_steps,
+                callback=evaluations if args.sb3_evaluations else None)
+    if args.sb3_evaluations:
+        evaluations.evaluate()
     wall_s = time.perf_counter() - start
-    return {'wall_s': wall_s,
-            'test': _test(lambda obs: model.predict(obs, deterministic=True)[0],
-                          args.test_episodes)}
+
+    def act(obs):
+        return model.predict(obs, deterministic=True)[0]
+
+    result = {'wall_s': wall_s, 'learn_s': learning.seconds, 'eval_s': evaluating.seconds,
+              'evaluations': evaluations.count, 'evals': evaluating.log,
+              'sync_env_steps': sync_env_steps,
+              'steps': int(model.num_timesteps), 'test': _test(act, args.test_episodes),
+              'versions': {'stable_baselines3': stable_baselines3.__version__,
+                           'torch': torch.__version__}}
+    if args.sb3_evaluations:
+        model.policy.load_state_dict(evaluations.best_state)
+        result['test_best'] = _test(act, args.test_episodes)
+    return result
 
 
 def _run(python, which, args):
-    """One worker in a subprocess; its JSON result."""
-    cmd = [python, __file__, '--worker', which, '--seed', str(args.seed), '--total-steps',
-           str(args.total_steps), '--test-episodes', str(args.test_episodes)]
+    """One worker in a subprocess; its JSON result, with the load average before it."""
+    cmd = [str(python), __file__, '--worker', which, '--preset', args.preset, '--seed',
+           str(args.seed), '--total-steps', str(args.total_steps), '--test-episodes',
+           str(args.test_episodes)] + (['--plain'] if args.plain else [])
+    cmd += [] if args.sb3_evaluations else ['--no-sb3-evaluations']
     env = dict(os.environ, OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1')
+    load = os.getloadavg()[0]
     done = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env)
     if done.returncode != 0:
         sys.stderr.write(done.stderr[-3000:])
         raise SystemExit(f'sb3_dqn: the {which} worker failed (exit {done.returncode})')
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return dict(json.loads(done.stdout.strip().splitlines()[-1]), load_before=load)
+
+
+def _row(name, r, test):
+    """One Markdown row; ``r`` None: a test row only (the best checkpoint)."""
+    times = (f"{r['wall_s']:.1f} | {r['learn_s']:.1f} | {r['eval_s']:.1f} ({r['evaluations']}) "
+             f"| {r['steps'] / r['wall_s']:,.0f}" if r else '| | |')
+    figures = ' | '.join(f'{test[k]:.1f}' for k in ('completion_pct', 'collision_pct',
+                                                     'timeout_pct'))
+    load = f"{r['load_before']:.1f}" if r else ''
+    return f'| {name} | {times} | {figures} | {load} |'
+
+
+def _first_solved(row):
+    """'step N (S s)' of the first evaluation at 100 % completion, or 'none'."""
+    solved = [e for e in row.get('evals', []) if e['completion_pct'] >= 100.0]
+    return f"step {solved[0]['step']:,} ({solved[0]['s']:.1f} s)" if solved else 'none'
+
+
+def print_table(runs, args):
+    """The comparison as a table (Markdown, as docs/benchmarks.md keeps it)."""
+    print('| run | trainer | wall s | TD updates s | evaluations s (count) | env steps/s '
+          '| test completion % | collision % | time-out % | load before |')
+    print('|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|')
+    for k, rows in enumerate(runs, 1):
+        ours, sb3 = rows['ours'], rows['sb3']
+        label = f"`highway-train --preset {args.preset}` ({ours['learner']} learner)"
+        sb3_label = f"Stable-Baselines3 {sb3['versions']['stable_baselines3']} DQN"
+        lines = [(f'{label}, final', ours, ours['test']), (f'{label}, best', None,
+                                                           ours['test_best']),
+                 (f'{sb3_label}, final', sb3, sb3['test'])]
+        if 'test_best' in sb3:
+            lines.append((f'{sb3_label}, best', None, sb3['test_best']))
+        for name, r, test in lines:
+            print(f'| {k} ' + _row(name, r, test))
+    for k, rows in enumerate(runs, 1):
+        ours, sb3 = rows['ours'], rows['sb3']
+        print(f"run {k}: ours / SB3 in env steps/s {sb3['wall_s'] / ours['wall_s']:.1f}x, "
+              "without either side's evaluations "
+              f"{(sb3['wall_s'] - sb3['eval_s']) / (ours['wall_s'] - ours['eval_s']):.1f}x")
+        print(f'run {k}: first evaluation at 100 % completion: ours {_first_solved(ours)}, '
+              f'SB3 {_first_solved(sb3)}')
+    print(f"SB3 synced its target every {runs[0]['sb3']['sync_env_steps']:,} env steps")
+
+
+def parse_args(argv=None):
+    """The command line."""
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--preset', choices=PRESETS, default='fast',
+                        help='highway-train preset whose settings both get (default: fast; '
+                             'overtake: the 16-environment torch-learner one)')
+    parser.add_argument('--plain', action='store_true',
+                        help='ours without the dueling head and the double target (as SB3)')
+    parser.add_argument('--total-steps', type=int, default=100_000, help='env steps each')
+    parser.add_argument('--seed', type=int, default=0, help='run seed of both')
+    parser.add_argument('--test-episodes', type=int, default=200,
+                        help='greedy test episodes of each trained policy')
+    parser.add_argument('--sb3-python', type=Path, default=DEFAULT_SB3_PYTHON,
+                        help="interpreter of SB3's run (default: .venv-sb3/bin/python, "
+                             f'made by `{CREATE_SB3_VENV}`)')
+    parser.add_argument('--sb3-evaluations', action=argparse.BooleanOptionalAction,
+                        default=True,
+                        help="give SB3 ours' periodic evaluations and best-model keeping "
+                             '(inside its wall time, as ours; default: on)')
+    parser.add_argument('--repeats', type=int, default=1,
+                        help='pairs of runs (ours, then SB3), one after the other')
+    parser.add_argument('--json', type=Path, help='write the figures as JSON here')
+    parser.add_argument('--worker', choices=['ours', 'sb3'], help=argparse.SUPPRESS)
+    return parser.parse_args(argv)
 
 
 def main(argv=None):
     """Run both workers and print the comparison."""
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument('--total-steps', type=int, default=150_000, help='env steps each')
-    parser.add_argument('--seed', type=int, default=0, help='run seed of both')
-    parser.add_argument('--test-episodes', type=int, default=200, help='greedy test episodes')
-    parser.add_argument('--sb3-python', default=sys.executable,
-                        help="interpreter of SB3's run (default: this one)")
-    parser.add_argument('--json', type=Path, help='write the figures as JSON here')
-    parser.add_argument('--worker', choices=['ours', 'sb3'], help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
+    args = parse_args(argv)
     if args.worker:
         result = (worker_ours if args.worker == 'ours' else worker_sb3)(args)
         print(json.dumps(result))
         return 0
-    print(f'{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}; '
-          f'{args.total_steps:,} env steps each, seed {args.seed}')
-    rows = {'ours': _run(sys.executable, 'ours', args), 'sb3': _run(args.sb3_python, 'sb3', args)}
-    print(f"{'trainer':28s} {'wall s':>7s} {'env steps/s':>11s} {'test done %':>11s} "
-          f"{'crash %':>8s}")
-    for name, label in (('ours', 'highway-train (final)'), ('sb3', 'Stable-Baselines3 DQN')):
-        r = rows[name]
-        r['sps'] = args.total_steps / r['wall_s']
-        print(f"{label:28s} {r['wall_s']:7.1f} {r['sps']:11,.0f} "
-              f"{r['test']['completion_pct']:11.1f} {r['test']['collision_pct']:8.1f}")
-    best = rows['ours']['test_best']
-    print(f"{'highway-train (best)':28s} {'':7s} {'':11s} {best['completion_pct']:11.1f} "
-          f"{best['collision_pct']:8.1f}")
-    print(f"ratio of env steps/s: {rows['ours']['sps'] / rows['sb3']['sps']:.1f}x")
+    if not args.sb3_python.exists():
+        print(f'sb3_dqn: no SB3 interpreter at {args.sb3_python}: create the bench venv with '
+              f'`{CREATE_SB3_VENV}` (or pass --sb3-python PATH)', file=sys.stderr)
+        return 2
+    print(f"{os.cpu_count()} CPUs, load {' '.join(f'{x:.1f}' for x in os.getloadavg())}; "
+          f'{args.total_steps:,} env steps each, seed {args.seed}, preset {args.preset}'
+          + (' (plain DQN)' if args.plain else ''), flush=True)
+    runs = []
+    for _ in range(args.repeats):
+        rows = {'ours': _run(sys.executable, 'ours', args)}
+        runs.append(dict(rows, sb3=_run(args.sb3_python, 'sb3', args)))
+    print_table(runs, args)
+    print(f"load after: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(dict(rows, steps=args.total_steps, seed=args.seed),
+        args.json.write_text(json.dumps({'runs': runs, 'args': {k: str(v) for k, v in
+                                                                vars(args).items()}},
                                         indent=2) + '\n')
     return 0
 
