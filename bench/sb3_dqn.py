@@ -21,18 +21,22 @@ penalty, then scaled by 0.01 in a ``TransformReward`` wrapper). SB3's DQN has no
 and no double target, so it learns a plain DQN; ``--plain`` trains ours without both as well
 (the same algorithm). SB3 steps ``num_envs`` single ``HighwayEnv`` copies in its
 ``DummyVecEnv`` (what an SB3 user gets from ``make_vec_env``), where ours steps the compiled
-batch. Each side then drives ``--test-episodes`` greedy episodes on the test seeds of
-``highway-evaluate`` (the same episodes for both).
+batch. SB3 also gets ours' periodic evaluations (``--no-sb3-evaluations``: not): 100
+greedy episodes on the evaluation seeds every 10,000 env steps and at the end, ranked by
+ours' selection key, the best weights kept (an ``EvalCallback`` of our own: SB3's runs its
+episodes one by one). Each side then drives ``--test-episodes`` greedy episodes with its
+final and its best policy on the test seeds of ``highway-evaluate`` (the same for both).
 
-The two run one after the other, each in its own process, so they never share the CPUs: ours
-under this interpreter, SB3 under ``--sb3-python`` (default ``.venv-sb3/bin/python``, the
-bench's own venv: ``make sb3-venv``); each loads the simulator's compiled kernels before its
-clock starts. Figures: the wall time of the training (ours includes its periodic evaluations,
-which SB3 does not run; both columns are printed), the time inside the TD updates, env
-steps/s, and the test completion / collision / time-out %; the load average before each side.
+For each of ``--seeds`` the two run one after the other, each in its own process, so they
+never share the CPUs: ours under this interpreter, SB3 under ``--sb3-python`` (default
+``.venv-sb3/bin/python``, the bench's own venv: ``make sb3-venv``); each loads the
+simulator's compiled kernels (ours: and its learner's) before its clock starts. Figures: the
+wall time of the training, with the seconds inside the TD updates and inside the
+evaluations (both in the wall time), env steps/s, the test completion / collision /
+time-out %, the load average before each side, and the first evaluation at 100 % completion.
 
     make sb3-venv                                                # once: .venv-sb3
-    .venv/bin/python bench/sb3_dqn.py --json out/sb3.json        # ~5 minutes
+    .venv/bin/python bench/sb3_dqn.py --json out/sb3.json        # seeds 0 1 2, ~2 minutes
     .venv/bin/python bench/sb3_dqn.py --preset overtake          # the 16-environment one
 """
 
@@ -298,10 +302,10 @@ def worker_sb3(args):
     return result
 
 
-def _run(python, which, args):
-    """One worker in a subprocess; its JSON result, with the load average before it."""
+def _run(python, which, args, seed):
+    """One worker (run seed ``seed``) in a subprocess; its JSON result and the load before."""
     cmd = [str(python), __file__, '--worker', which, '--preset', args.preset, '--seed',
-           str(args.seed), '--total-steps', str(args.total_steps), '--test-episodes',
+           str(seed), '--total-steps', str(args.total_steps), '--test-episodes',
            str(args.test_episodes)] + (['--plain'] if args.plain else [])
     cmd += [] if args.sb3_evaluations else ['--no-sb3-evaluations']
     env = dict(os.environ, OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1')
@@ -310,7 +314,7 @@ def _run(python, which, args):
     if done.returncode != 0:
         sys.stderr.write(done.stderr[-3000:])
         raise SystemExit(f'sb3_dqn: the {which} worker failed (exit {done.returncode})')
-    return dict(json.loads(done.stdout.strip().splitlines()[-1]), load_before=load)
+    return dict(json.loads(done.stdout.strip().splitlines()[-1]), load_before=load, seed=seed)
 
 
 def _row(name, r, test):
@@ -331,10 +335,10 @@ def _first_solved(row):
 
 def print_table(runs, args):
     """The comparison as a table (Markdown, as docs/benchmarks.md keeps it)."""
-    print('| run | trainer | wall s | TD updates s | evaluations s (count) | env steps/s '
+    print('| seed | trainer | wall s | TD updates s | evaluations s (count) | env steps/s '
           '| test completion % | collision % | time-out % | load before |')
     print('|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|')
-    for k, rows in enumerate(runs, 1):
+    for rows in runs:
         ours, sb3 = rows['ours'], rows['sb3']
         label = f"`highway-train --preset {args.preset}` ({ours['learner']} learner)"
         sb3_label = f"Stable-Baselines3 {sb3['versions']['stable_baselines3']} DQN"
@@ -344,14 +348,22 @@ def print_table(runs, args):
         if 'test_best' in sb3:
             lines.append((f'{sb3_label}, best', None, sb3['test_best']))
         for name, r, test in lines:
-            print(f'| {k} ' + _row(name, r, test))
-    for k, rows in enumerate(runs, 1):
+            print(f"| {ours['seed']} " + _row(name, r, test))
+    for rows in runs:
         ours, sb3 = rows['ours'], rows['sb3']
-        print(f"run {k}: ours / SB3 in env steps/s {sb3['wall_s'] / ours['wall_s']:.1f}x, "
+        k = ours['seed']
+        print(f"seed {k}: ours / SB3 in env steps/s {sb3['wall_s'] / ours['wall_s']:.1f}x, "
               "without either side's evaluations "
               f"{(sb3['wall_s'] - sb3['eval_s']) / (ours['wall_s'] - ours['eval_s']):.1f}x")
-        print(f'run {k}: first evaluation at 100 % completion: ours {_first_solved(ours)}, '
+        print(f'seed {k}: first evaluation at 100 % completion: ours {_first_solved(ours)}, '
               f'SB3 {_first_solved(sb3)}')
+    for side, name in (('ours', 'ours'), ('sb3', 'SB3')):
+        rate = sum(r[side]['steps'] / r[side]['wall_s'] for r in runs) / len(runs)
+        solved = {kind: sum(r[side].get(kind, {}).get('completion_pct') == 100.0 for r in runs)
+                  for kind in ('test', 'test_best')}
+        print(f'{name}: mean {rate:,.0f} env steps/s over {len(runs)} seed(s); 100 % test '
+              f"completion with the final policy on {solved['test']}, with the best on "
+              f"{solved['test_best']}")
     print(f"SB3 synced its target every {runs[0]['sb3']['sync_env_steps']:,} env steps")
 
 
@@ -365,7 +377,9 @@ def parse_args(argv=None):
     parser.add_argument('--plain', action='store_true',
                         help='ours without the dueling head and the double target (as SB3)')
     parser.add_argument('--total-steps', type=int, default=100_000, help='env steps each')
-    parser.add_argument('--seed', type=int, default=0, help='run seed of both')
+    parser.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2],
+                        help='run seeds: one run of each side per seed (default: 0 1 2)')
+    parser.add_argument('--seed', type=int, default=0, help=argparse.SUPPRESS)  # a worker's
     parser.add_argument('--test-episodes', type=int, default=200,
                         help='greedy test episodes of each trained policy')
     parser.add_argument('--sb3-python', type=Path, default=DEFAULT_SB3_PYTHON,
@@ -375,8 +389,6 @@ def parse_args(argv=None):
                         default=True,
                         help="give SB3 ours' periodic evaluations and best-model keeping "
                              '(inside its wall time, as ours; default: on)')
-    parser.add_argument('--repeats', type=int, default=1,
-                        help='pairs of runs (ours, then SB3), one after the other')
     parser.add_argument('--json', type=Path, help='write the figures as JSON here')
     parser.add_argument('--worker', choices=['ours', 'sb3'], help=argparse.SUPPRESS)
     return parser.parse_args(argv)
@@ -394,12 +406,12 @@ def main(argv=None):
               f'`{CREATE_SB3_VENV}` (or pass --sb3-python PATH)', file=sys.stderr)
         return 2
     print(f"{os.cpu_count()} CPUs, load {' '.join(f'{x:.1f}' for x in os.getloadavg())}; "
-          f'{args.total_steps:,} env steps each, seed {args.seed}, preset {args.preset}'
+          f'{args.total_steps:,} env steps each, seeds {args.seeds}, preset {args.preset}'
           + (' (plain DQN)' if args.plain else ''), flush=True)
     runs = []
-    for _ in range(args.repeats):
-        rows = {'ours': _run(sys.executable, 'ours', args)}
-        runs.append(dict(rows, sb3=_run(args.sb3_python, 'sb3', args)))
+    for seed in args.seeds:
+        rows = {'ours': _run(sys.executable, 'ours', args, seed)}
+        runs.append(dict(rows, sb3=_run(args.sb3_python, 'sb3', args, seed)))
     print_table(runs, args)
     print(f"load after: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
     if args.json is not None:
