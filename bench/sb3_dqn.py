@@ -54,6 +54,8 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_SB3_PYTHON = REPO / '.venv-sb3' / 'bin' / 'python'
 CREATE_SB3_VENV = 'make sb3-venv'
 PRESETS = ('fast', 'overtake')
+SB3_IMPORTS = 'import stable_baselines3, torch, highway_gym, decision_node.evaluation'
+"""What the SB3 side imports (checked before the runs start)."""
 
 
 def train_config(args, out_dir=''):
@@ -404,6 +406,13 @@ def main(argv=None):
     if not args.sb3_python.exists():
         print(f'sb3_dqn: no SB3 interpreter at {args.sb3_python}: create the bench venv with '
               f'`{CREATE_SB3_VENV}` (or pass --sb3-python PATH)', file=sys.stderr)
+        return 2
+    check = subprocess.run([str(args.sb3_python), '-c', SB3_IMPORTS], capture_output=True,
+                           text=True, cwd=REPO)
+    if check.returncode != 0:
+        last = (check.stderr.strip().splitlines() or ['no output'])[-1]
+        print(f'sb3_dqn: {args.sb3_python} cannot run the SB3 side ({last}): recreate the '
+              f'bench venv with `{CREATE_SB3_VENV}`', file=sys.stderr)
         return 2
     print(f"{os.cpu_count()} CPUs, load {' '.join(f'{x:.1f}' for x in os.getloadavg())}; "
           f'{args.total_steps:,} env steps each, seeds {args.seeds}, preset {args.preset}'

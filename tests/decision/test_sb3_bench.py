@@ -92,3 +92,13 @@ def test_a_missing_sb3_venv_names_the_command_that_makes_it(bench, tmp_path, cap
     assert bench.main(['--sb3-python', str(tmp_path / 'none' / 'python')]) == 2
     err = capsys.readouterr().err
     assert 'make sb3-venv' in err and len(err.strip().splitlines()) == 1
+
+
+def test_an_interpreter_without_sb3_is_refused_in_one_line(bench, tmp_path, capsys):
+    python = tmp_path / 'python'
+    python.write_text('#!/bin/sh\necho "ModuleNotFoundError: No module named x" >&2\nexit 1\n')
+    python.chmod(0o755)
+    assert bench.main(['--sb3-python', str(python)]) == 2
+    err = capsys.readouterr().err
+    assert 'No module named x' in err and 'make sb3-venv' in err
+    assert len(err.strip().splitlines()) == 1
