@@ -126,9 +126,10 @@ def _warm_up_learner(args):
     """A run of a few updates before the clock starts: compiles (or loads) ours' learner."""
     from decision_node.train import train
 
-    config = train_config(args, tempfile.mkdtemp(prefix='sb3_bench_warm_'))
-    train(replace(config, total_steps=config.learning_starts + 2 * config.num_envs,
-                  eval_episodes=1))
+    with tempfile.TemporaryDirectory(prefix='sb3_bench_warm_') as out:
+        config = train_config(args, out)
+        train(replace(config, total_steps=config.learning_starts + 2 * config.num_envs,
+                      eval_episodes=1))
 
 
 class Stopwatch:
@@ -174,12 +175,17 @@ class _TimedLearner:
 
 def worker_ours(args):
     """Train with highway-train's ``train``; test the final and the best checkpoint."""
+    _warm_up()
+    _warm_up_learner(args)
+    with tempfile.TemporaryDirectory(prefix='sb3_bench_ours_') as out:
+        return _train_ours(args, Path(out))
+
+
+def _train_ours(args, out):
+    """:func:`worker_ours` with its run folder ``out``."""
     from decision_node import train as train_module
     from decision_node.agent import Policy
 
-    _warm_up()
-    _warm_up_learner(args)
-    out = Path(tempfile.mkdtemp(prefix='sb3_bench_ours_'))
     config = train_config(args, out)
     learning, evaluating = Stopwatch(), Stopwatch()
     make_learner, learners = train_module._make_learner, []
@@ -259,6 +265,13 @@ def sb3_evaluations(model, config, watch):
 
 def worker_sb3(args):
     """Train SB3's DQN with the preset's settings (and ours' evaluations); test final and best."""
+    with tempfile.TemporaryDirectory(prefix='sb3_bench_sb3_') as tmp:
+        tempfile.tempdir = tmp      # SB3's logger makes a folder there for every model
+        return _train_sb3(args)
+
+
+def _train_sb3(args):
+    """:func:`worker_sb3` inside its temporary folder."""
     import gymnasium as gym
     import stable_baselines3
     from stable_baselines3 import DQN
