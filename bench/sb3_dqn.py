@@ -74,11 +74,12 @@ def sb3_settings(config):
 
     ``_sync_env_steps`` is the target sync SB3 will do, in env steps (not an SB3 argument).
     """
-    unmatched = {'n_step': 1, 'learning_rate_end': 0.0, 'shield': False, 'epsilon_start': 1.0}
+    unmatched = {'n_step': 1, 'learning_rate_end': 0.0, 'shield': False, 'epsilon_start': 1.0,
+                 'eval_confirm_episodes': 0}
     for name, value in unmatched.items():
         if getattr(config, name) != value:
-            raise ValueError(f'TrainConfig.{name}={getattr(config, name)!r}: SB3 DQN has no '
-                             f'such setting (only {value!r} compares)')
+            raise ValueError(f'TrainConfig.{name}={getattr(config, name)!r}: the SB3 side has '
+                             f'no such setting (only {value!r} compares)')
     if config.train_every != config.num_envs:
         raise ValueError(f'TrainConfig.train_every={config.train_every} must equal num_envs '
                          f'({config.num_envs}): SB3 trains once per step of all environments')
