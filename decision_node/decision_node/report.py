@@ -248,8 +248,8 @@ def _oncoming_summary(args, best):
              f"{args.episodes} test episodes: {', '.join(perfect) or 'none'}. The oncoming "
              'runs train with 10-step returns, a decaying learning rate, a training collision '
              'penalty of 20,000 and the oncoming cars listed after the same-direction ones '
-             '(`highway-train --preset oncoming`, and `oncoming_fast` with 64 environments '
-             'per policy call for the full and limited views; the measurements behind each '
+             '(`highway-train --preset oncoming_fast`, with 64 environments per policy call '
+             'on the compiled learner; the measurements behind each '
              'choice are in `docs/paper_conformance.md`). With the 150 m limited view an '
              'oncoming car closing at 40-56 m/s is seen 3-4 s before it arrives, less than a '
              'pass takes, so that agent can only be as safe as its guesses about what it '
@@ -296,8 +296,8 @@ def _intro():
     return ['# Results', '',
             'Produced by `make reproduce` (`highway-reproduce run`, then `report`). Every agent '
             'is the best checkpoint of its run, selected on fixed evaluation episodes (100, '
-            '200 for the oncoming grid runs, and for the oncoming full and limited views 500 '
-            'repeating each evaluation of 100 that beat the best) during training '
+            'and for the oncoming runs 500 repeating each evaluation of 100 that beat the '
+            'best) during training '
             '(completions minus collisions, '
             'then collisions, speed, reward; '
             'the overtake runs were selected with an earlier key, completion first), then '
