@@ -210,24 +210,22 @@ policy call, with one update of batch 128 per 64 env steps (Table II's two sampl
 step), on the compiled learner where it applies (``learner: auto``): 3-27 times the env steps/s
 of 16 environments and batch 32 on the torch learner (docs/benchmarks.md, a loaded machine),
 with the first evaluation at 100 % completion about as early in env steps on each of 3 seeds.
-``overtake`` (the overtake grid runs of ``make reproduce``; it made the shipped overtake
-policies and docs/results.md) is ``fast`` as it was before that: the 2,000-step target sync on
-16 environments, batch 32 and the torch learner. ``oncoming`` (the oncoming grid runs of ``make
-reproduce``; it made the shipped oncoming policies) adds 10-step returns (the crash that
+``overtake`` (it made the shipped overtake policies and docs/results.md) is ``fast`` as it was
+before that: the 2,000-step target sync on 16 environments, batch 32 and the torch learner.
+``oncoming`` (it made the shipped oncoming policies) adds 10-step returns (the crash that
 follows a late pull-out reaches that decision in one update), a learning rate decaying linearly
 to 1e-5 (the evaluations stop swinging between never overtaking and crashing), a training
 collision penalty of 20,000 (with 5,000, saving 10 s behind a car at 20 m/s, about 1,300 of
 reward, is worth a pull-out with a 20 % risk of crashing), rewards scaled by 0.0005 (the
 penalty is -10 in the loss), list observations with the oncoming cars after the same-direction
 ones, and 200 evaluation episodes (100 cannot tell 1 % collisions from none).
-docs/paper_conformance.md has the measurements. ``oncoming_fast`` (the oncoming
-list-observation runs of ``make reproduce`` since; the grid runs keep ``oncoming``) is
-``oncoming`` acting on 64 environments per policy call, on the compiled learner, with the same
-updates per env step, batch and target-sync spacing in updates (one update of batch 32 per 16
-env steps, a sync every 2,000 env steps = 125 updates), and evaluations of 100 episodes, each
-one that beats the best so far repeated on 500 (``eval_confirm_episodes``) to choose the best
-on. The presets named by a Gymnasium env id (``CartPole-v1``...) are
-:data:`TASK_PRESETS`, which ``--env-id`` picks by itself.
+docs/paper_conformance.md has the measurements. ``oncoming_fast`` (the oncoming runs of ``make
+reproduce`` since) is ``oncoming`` acting on 64 environments per policy call, on the compiled
+learner, with the same updates per env step, batch and target-sync spacing in updates (one
+update of batch 32 per 16 env steps, a sync every 2,000 env steps = 125 updates), and
+evaluations of 100 episodes, each one that beats the best so far repeated on 500
+(``eval_confirm_episodes``) to choose the best on. The presets named by a Gymnasium env id
+(``CartPole-v1``...) are :data:`TASK_PRESETS`, which ``--env-id`` picks by itself.
 
 ``mixed`` trains the generalists on the ``mixed`` distribution: ``fast``'s batching and the
 ``oncoming`` preset's learning settings (the oncoming cars are in the mixture), the road block
