@@ -29,6 +29,9 @@ GRID_PARTS = 2
 """Parts of each grid minibatch computed side by side (one per core of a 2-core machine).
 The MLP's updates are too short to pay for the threads and stay one serial call."""
 
+PARTS_MIN_BATCH = 32
+"""Smallest batch of grids whose Q-values (acting, evaluations) are computed in parts."""
+
 
 def head_width(spec):
     """Outputs of the network's last layer: V and A (dueling), or Q."""
@@ -157,8 +160,11 @@ class NumbaLearner:
 
     def q_values(self, obs):
         """Q-values (B, n_actions) of a float32 batch under the current online weights."""
-        return K.q_values(self.theta, self.conv, self.dims, self.spec.dueling,
-                          _flat(np.ascontiguousarray(obs, dtype=np.float32)),
+        x = _flat(np.ascontiguousarray(obs, dtype=np.float32))
+        if self.parts > 1 and len(x) >= PARTS_MIN_BATCH:
+            return K.q_values_parts(self.theta, self.conv, self.dims, self.spec.dueling, x,
+                                    self.spec.n_actions, self.parts)
+        return K.q_values(self.theta, self.conv, self.dims, self.spec.dueling, x,
                           self.spec.n_actions)
 
     def network(self):

@@ -110,6 +110,17 @@ def q_values(theta, conv, dims, dueling, x, n_actions):
     return _q_from_head(_network_forward(theta, conv, dims, x)[0][-1], dueling, n_actions)
 
 
+@parallel_kernel
+def q_values_parts(theta, conv, dims, dueling, x, n_actions, parts):
+    """:func:`q_values` with the batch in ``parts`` consecutive parts side by side."""
+    n = x.shape[0]
+    q = np.empty((n, n_actions), np.float32)
+    for p in prange(parts):
+        lo, hi = p * n // parts, (p + 1) * n // parts
+        q[lo:hi] = q_values(theta, conv, dims, dueling, x[lo:hi], n_actions)
+    return q
+
+
 @kernel
 def td_targets(theta, target, conv, dims, dueling, double, gamma, rewards, next_x, dones,
                next_masks, horizons):

@@ -99,7 +99,10 @@ def test_grid_weights_round_trip_and_answer_like_torch(shape):
         torch.testing.assert_close(value, network.state_dict()[key], rtol=0, atol=0, msg=key)
     obs = np.random.default_rng(12).normal(size=(40, *shape)).astype(np.float32)
     with torch.no_grad():
-        assert_close(fast.q_values(obs), network(torch.from_numpy(obs)).numpy(), 'Q values')
+        want = network(torch.from_numpy(obs)).numpy()
+    assert_close(fast.q_values(obs), want, 'Q values')             # in parts (40 >= 32)
+    fast.parts = 1
+    assert_close(fast.q_values(obs), want, 'Q values in one part')
 
 
 def test_a_grid_batch_in_parts_is_the_batch_in_one():
