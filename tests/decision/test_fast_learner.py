@@ -157,14 +157,18 @@ def test_updates_follow_torch_adam_and_the_clip(max_grad_norm):
     assert fast.adam_step == 3
 
 
-def test_a_numba_checkpoint_loads_into_the_torch_policy(tmp_path):
-    spec = NetworkSpec((13,), 11)
+@pytest.mark.parametrize('shape', [(13,), GRIDS[0]])
+def test_a_numba_checkpoint_loads_into_the_torch_policy(tmp_path, shape):
+    spec = NetworkSpec(shape, 11)
     fast = NumbaLearner(spec, 1e-3)
-    fast.learn(filled_buffer(np.random.default_rng(8)), 5, np.random.default_rng(9),
-               TrainConfig(), 1e-3)
+    buffer = ReplayBuffer(1_000, shape, 11, multi_step=True)
+    b = fixed_batch(np.random.default_rng(8), 500, shape)
+    buffer.add(b['obs'], b['actions'], b['rewards'], b['next_obs'], b['dones'],
+               b['next_masks'], b['horizons'])
+    fast.learn(buffer, 5, np.random.default_rng(9), TrainConfig(), 1e-3)
     save_checkpoint(tmp_path / 'p.safetensors', fast.network(), {'config': {}})
     policy = Policy.load(tmp_path / 'p.safetensors')
-    obs = np.random.default_rng(10).normal(size=(64, 13)).astype(np.float32)
+    obs = np.random.default_rng(10).normal(size=(64, *shape)).astype(np.float32)
     assert_close(policy.q_values(obs), fast.q_values(obs), 'Q values')
     assert_close(fast.policy().q_values(obs), fast.q_values(obs), 'acting Q values')
     np.testing.assert_array_equal(policy.act(obs), fast.policy().act(obs))
