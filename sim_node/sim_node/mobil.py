@@ -112,55 +112,63 @@ def _accel_behind(f, lead, ex, ev, el, ego_v_des, veh, idm):
     return idm_accel(fv, fvd, lx - fx - 0.5 * (ll + fl), lv, idm)
 
 
-@kernel
-def _lane_neighbours(i, lane_y, ex, ey, ev, el, ew, veh, present, margin):
-    """Car ``i``'s leader and follower in the lane centred at ``lane_y`` [m].
+OWN, RIGHT, LEFT = 0, 1, 2
+"""Rows of :func:`_neighbours`'s output: the car's own lane, the lane right of it, left."""
 
-    Returns (leader, leader gap, follower, follower gap, blocked): indices (EGO, NO_CAR) and
-    bumper-to-bumper gaps [m] (+inf without a car). A car belongs to the lane when its y or
-    the lane centre it heads for overlaps car ``i`` placed at ``lane_y`` (half widths plus
-    ``margin``), so two cars cannot start into the same gap from both sides. ``blocked``: an
-    oncoming car in the lane has not yet passed car ``i``.
+
+@kernel
+def _neighbours(i, own_y, right_y, left_y, ex, ey, el, ew, veh, present, margin, out):
+    """Car ``i``'s leader and follower in three lanes, centred at the given y [m], at once.
+
+    Row k of ``out`` (3, 5) gets (leader, leader gap, follower, follower gap, blocked) of
+    lane k (:data:`OWN`, :data:`RIGHT`, :data:`LEFT`): indices (EGO, NO_CAR) and
+    bumper-to-bumper gaps [m] (+inf without a car), ``blocked`` 1.0 when an oncoming car in
+    the lane has not yet passed car ``i``. A car belongs to a lane when its y or the lane
+    centre it heads for overlaps car ``i`` placed there (half widths plus ``margin``), so two
+    cars cannot start into the same gap from both sides. On equal gaps the ego, then the
+    lower slot, wins. One pass over the cars serves the three lanes.
     """
     xi, wi, li = veh[i, VEH_X], veh[i, VEH_WIDTH], veh[i, VEH_LENGTH]
-    lead, lead_gap, fol, fol_gap = NO_CAR, np.inf, NO_CAR, np.inf
-    blocked = False
-    if abs(ey - lane_y) < 0.5 * (ew + wi) + margin:
-        if ex > xi:
-            lead, lead_gap = EGO, ex - xi - 0.5 * (el + li)
-        else:
-            fol, fol_gap = EGO, xi - ex - 0.5 * (el + li)
-    # Without branches (selects and non-short-circuit &, |): which lane a car is in is
-    # random to the branch predictor, and this loop is most of a decision's cost.
+    lanes = (own_y, right_y, left_y)
+    for k in range(3):
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3], out[k, 4] = NO_CAR, np.inf, NO_CAR, \
+            np.inf, 0.0
+        if abs(ey - lanes[k]) < 0.5 * (ew + wi) + margin:
+            if ex > xi:
+                out[k, 0], out[k, 1] = EGO, ex - xi - 0.5 * (el + li)
+            else:
+                out[k, 2], out[k, 3] = EGO, xi - ex - 0.5 * (el + li)
     for j in range(veh.shape[0]):
-        xj = veh[j, VEH_X]
+        if not present[j] or j == i:
+            continue
+        xj, yj, target_y = veh[j, VEH_X], veh[j, VEH_Y], veh[j, VEH_TARGET_Y]
         reach = 0.5 * (veh[j, VEH_WIDTH] + wi) + margin
         half_l = 0.5 * (veh[j, VEH_LENGTH] + li)
-        member = present[j] & (j != i) & ((abs(veh[j, VEH_Y] - lane_y) < reach)
-                                          | (abs(veh[j, VEH_TARGET_Y] - lane_y) < reach))
         oncoming = veh[j, VEH_VX] < 0.0
-        blocked = blocked | (member & oncoming & (xj + half_l > xi))
-        same = member & ~oncoming
-        new_lead = same & (xj > xi) & (xj - xi - half_l < lead_gap)
-        lead = j if new_lead else lead
-        lead_gap = xj - xi - half_l if new_lead else lead_gap
-        new_fol = same & (xj <= xi) & (xi - xj - half_l < fol_gap)
-        fol = j if new_fol else fol
-        fol_gap = xi - xj - half_l if new_fol else fol_gap
-    return lead, lead_gap, fol, fol_gap, blocked
+        for k in range(3):
+            if abs(yj - lanes[k]) >= reach and abs(target_y - lanes[k]) >= reach:
+                continue
+            if oncoming:
+                if xj + half_l > xi:
+                    out[k, 4] = 1.0
+            elif xj > xi:
+                if xj - xi - half_l < out[k, 1]:
+                    out[k, 0], out[k, 1] = j, xj - xi - half_l
+            elif xi - xj - half_l < out[k, 3]:
+                out[k, 2], out[k, 3] = j, xi - xj - half_l
 
 
 @kernel
-def _target_lane_terms(i, lane_y, ex, ey, ev, el, ew, ego_v_des, veh, present, idm, mobil):
-    """(a_c', a_n' - a_n) of car ``i`` changing to the lane centred at ``lane_y`` [m/s^2].
+def _target_lane_terms(i, nb, ex, ev, el, ego_v_des, veh, idm, mobil):
+    """(a_c', a_n' - a_n) of car ``i`` changing to the lane of neighbours ``nb`` [m/s^2].
 
-    a_c' is -inf when the change is unsafe: an oncoming car ahead in the lane, a bumper gap
-    below ``min_gap_m`` or a new follower that would brake harder than ``safe_decel_mps2``.
-    The cheap gap checks come first: most refusals cost no IDM evaluation.
+    ``nb`` is that lane's row of :func:`_neighbours`. a_c' is -inf when the change is
+    unsafe: an oncoming car ahead in the lane, a bumper gap below ``min_gap_m`` or a new
+    follower that would brake harder than ``safe_decel_mps2``. The cheap gap checks come
+    first: most refusals cost no IDM evaluation.
     """
-    lead, lead_gap, fol, fol_gap, blocked = _lane_neighbours(i, lane_y, ex, ey, ev, el, ew,
-                                                             veh, present, idm[6])
-    if blocked or lead_gap < mobil[6] or fol_gap < mobil[6]:
+    lead, lead_gap, fol, fol_gap = int(nb[0]), nb[1], int(nb[2]), nb[3]
+    if nb[4] > 0.0 or lead_gap < mobil[6] or fol_gap < mobil[6]:
         return -np.inf, 0.0
     follower_gain = 0.0
     if fol != NO_CAR:
@@ -172,13 +180,12 @@ def _target_lane_terms(i, lane_y, ex, ey, ev, el, ew, ego_v_des, veh, present, i
 
 
 @kernel
-def _own_lane_terms(i, ex, ey, ev, el, ew, ego_v_des, veh, present, idm):
-    """(a_c, a_o' - a_o) of car ``i`` in its own lane [m/s^2].
+def _own_lane_terms(i, nb, ex, ev, el, ego_v_des, veh, idm):
+    """(a_c, a_o' - a_o) of car ``i`` in its own lane (neighbours ``nb``) [m/s^2].
 
     a_c is its acceleration now, a_o' - a_o what its follower o would gain if it left.
     """
-    lead, _, fol, _, _ = _lane_neighbours(i, veh[i, VEH_TARGET_Y], ex, ey, ev, el, ew, veh,
-                                          present, idm[6])
+    lead, fol = int(nb[0]), int(nb[2])
     a_c = _accel_behind(i, lead, ex, ev, el, ego_v_des, veh, idm)
     if fol == NO_CAR:
         return a_c, 0.0
@@ -188,24 +195,28 @@ def _own_lane_terms(i, ex, ey, ev, el, ew, ego_v_des, veh, present, idm):
 
 @kernel
 def _decide_car(i, ex, ey, ev, el, ew, ego_v_des, veh, present, usable_lanes, lane_w, idm,
-                mobil):
-    """The lane car ``i`` changes to (an index in [0, usable_lanes)), or -1 to keep its own."""
+                mobil, nb):
+    """The lane car ``i`` changes to (an index in [0, usable_lanes)), or -1 to keep its own.
+
+    ``nb`` (3, 5) is scratch space for :func:`_neighbours`.
+    """
     lane = int(np.floor(veh[i, VEH_TARGET_Y] / lane_w))
     if lane < 0 or lane >= usable_lanes:
         return -1
+    _neighbours(i, veh[i, VEH_TARGET_Y], (lane - 0.5) * lane_w, (lane + 1.5) * lane_w, ex, ey,
+                el, ew, veh, present, idm[6], nb)
     best_lane, best_margin = -1, 0.0
     own_known, a_c, old_gain = False, 0.0, 0.0
     for side in (-1, 1):                  # -1: to the right (lane 0 is the rightmost)
         target = lane + side
         if target < 0 or target >= usable_lanes:
             continue
-        a_c_new, new_gain = _target_lane_terms(i, (target + 0.5) * lane_w, ex, ey, ev, el, ew,
-                                               ego_v_des, veh, present, idm, mobil)
+        a_c_new, new_gain = _target_lane_terms(i, nb[RIGHT if side < 0 else LEFT], ex, ev, el,
+                                               ego_v_des, veh, idm, mobil)
         if a_c_new == -np.inf:
             continue
         if not own_known:
-            a_c, old_gain = _own_lane_terms(i, ex, ey, ev, el, ew, ego_v_des, veh, present,
-                                            idm)
+            a_c, old_gain = _own_lane_terms(i, nb[OWN], ex, ev, el, ego_v_des, veh, idm)
             own_known = True
         incentive = a_c_new - a_c + mobil[0] * (new_gain + old_gain)
         margin = incentive - (mobil[1] + side * mobil[3])
@@ -233,13 +244,14 @@ def mobil_decide(step, ex, ey, ev, el, ew, ego_v_des, veh, present, usable_lanes
     """
     interval = mobil[7]
     started = 0
+    nb = np.empty((3, 5))
     for i in range(veh.shape[0]):
         if not present[i] or veh[i, VEH_VX] < 0.0 or (step + i) % interval != 0:
             continue
         if abs(veh[i, VEH_Y] - veh[i, VEH_TARGET_Y]) >= LANE_TOL_M:
             continue
         target = _decide_car(i, ex, ey, ev, el, ew, ego_v_des, veh, present, usable_lanes,
-                             lane_w, idm, mobil)
+                             lane_w, idm, mobil, nb)
         if target >= 0:
             veh[i, VEH_TARGET_Y] = (target + 0.5) * lane_w
             started += 1

@@ -6,7 +6,7 @@ import pytest
 from highway_common.world import (VEH_COLUMNS, VEH_LENGTH, VEH_TARGET_Y, VEH_VDES, VEH_VX,
                                   VEH_VY, VEH_WIDTH, VEH_X, VEH_Y)
 from sim_node.idm import IDMParams, idm_accel
-from sim_node.mobil import MobilParams, lateral_step, mobil_decide
+from sim_node.mobil import EGO, NO_CAR, MobilParams, _neighbours, lateral_step, mobil_decide
 
 IDM = IDMParams().kernel_args()
 LANE_W_M = 3.5
@@ -228,3 +228,53 @@ def test_kernel_args_follow_the_declaration_order():
     args = MobilParams(politeness=0.5, decision_interval_steps=3).kernel_args()
     assert args == (0.5, 0.2, 4.0, 0.2, 1.0, 1.0, 2.0, 3)
     assert isinstance(args[-1], int)
+
+
+def _reference_neighbours(i, lane_centre, ex, ey, veh, present, margin):
+    """The documented rule, car by car, in plain Python: (leader, gap, follower, gap, blocked)."""
+    xi, wi, li = veh[i, VEH_X], veh[i, VEH_WIDTH], veh[i, VEH_LENGTH]
+    lead, lead_gap, fol, fol_gap, blocked = NO_CAR, np.inf, NO_CAR, np.inf, False
+    if abs(ey - lane_centre) < 0.5 * (WIDTH_M + wi) + margin:
+        if ex > xi:
+            lead, lead_gap = EGO, ex - xi - 0.5 * (LENGTH_M + li)
+        else:
+            fol, fol_gap = EGO, xi - ex - 0.5 * (LENGTH_M + li)
+    for j in range(len(veh)):
+        reach = 0.5 * (veh[j, VEH_WIDTH] + wi) + margin
+        if not present[j] or j == i or (abs(veh[j, VEH_Y] - lane_centre) >= reach
+                                        and abs(veh[j, VEH_TARGET_Y] - lane_centre) >= reach):
+            continue
+        half_l = 0.5 * (veh[j, VEH_LENGTH] + li)
+        gap = abs(veh[j, VEH_X] - xi) - half_l
+        if veh[j, VEH_VX] < 0.0:
+            blocked |= veh[j, VEH_X] + half_l > xi
+        elif veh[j, VEH_X] > xi and gap < lead_gap:
+            lead, lead_gap = j, gap
+        elif veh[j, VEH_X] <= xi and gap < fol_gap:
+            fol, fol_gap = j, gap
+    return lead, lead_gap, fol, fol_gap, blocked
+
+
+def test_one_pass_finds_each_lanes_neighbours_as_the_rule_says():
+    # Random dense scenes: cars mid-change, trucks, oncoming and absent cars, the ego.
+    rng = np.random.default_rng(0)
+    n, lanes = 24, 4
+    out = np.empty((3, 5))
+    for _ in range(200):
+        veh = np.zeros((n, VEH_COLUMNS))
+        lane = rng.integers(0, lanes, n)
+        veh[:, VEH_X] = rng.uniform(0.0, 400.0, n)
+        veh[:, VEH_VX] = np.where(rng.random(n) < 0.1, -25.0, rng.uniform(15.0, 30.0, n))
+        veh[:, VEH_Y] = lane_y(lane) + np.where(rng.random(n) < 0.2, rng.uniform(-1.5, 1.5, n), 0)
+        veh[:, VEH_TARGET_Y] = lane_y(np.clip(lane + rng.integers(-1, 2, n), 0, lanes - 1))
+        veh[:, VEH_LENGTH] = rng.choice([4.5, 5.0, 12.0], n)
+        veh[:, VEH_WIDTH] = WIDTH_M
+        present = rng.random(n) < 0.9
+        ex, ey = 200.0, rng.uniform(0.0, lanes * LANE_W_M)
+        for i in range(n):
+            centres = (veh[i, VEH_TARGET_Y], rng.uniform(0, 14), lane_y(rng.integers(0, lanes)))
+            _neighbours(i, *centres, ex, ey, LENGTH_M, WIDTH_M, veh, present, IDM[6], out)
+            for k, centre in enumerate(centres):
+                want = _reference_neighbours(i, centre, ex, ey, veh, present, IDM[6])
+                got = (int(out[k, 0]), out[k, 1], int(out[k, 2]), out[k, 3], out[k, 4] > 0)
+                assert got == want, (i, k)
