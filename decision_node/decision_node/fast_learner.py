@@ -20,7 +20,7 @@ import torch
 
 from . import learner_kernels as K
 from .agent import Policy, QNetwork
-from .conv_kernels import conv_dims, conv_features, no_conv
+from .conv_kernels import TAPS1, TAPS2, conv_dims, conv_features, no_conv
 
 STATE_FILE = 'learner.npz'
 """The numba learner's file in a run's checkpoint folder."""
@@ -79,7 +79,7 @@ def _encoder_state(spec, theta):
     c, h = spec.obs_shape[:2]
     c1, c2 = spec.conv_channels
     state, at = {}, 0
-    for i, shape in ((0, (c1, c, 1, 5)), (2, (c2, c1, h, 3))):
+    for i, shape in ((0, (c1, c, 1, TAPS1)), (2, (c2, c1, h, TAPS2))):
         n = int(np.prod(shape))
         taps = n // shape[0]
         weight = theta[at:at + n].reshape(taps, shape[0]).T.reshape(shape)
