@@ -117,7 +117,7 @@ OWN, RIGHT, LEFT = 0, 1, 2
 
 
 @kernel
-def _neighbours(i, own_y, right_y, left_y, ex, ey, el, ew, veh, present, margin, out):
+def _neighbours(i, own_y, right_y, left_y, ex, ey, ety, el, ew, veh, present, margin, out):
     """Car ``i``'s leader and follower in three lanes, centred at the given y [m], at once.
 
     Row k of ``out`` (3, 5) gets (leader, leader gap, follower, follower gap, blocked) of
@@ -125,15 +125,19 @@ def _neighbours(i, own_y, right_y, left_y, ex, ey, el, ew, veh, present, margin,
     bumper-to-bumper gaps [m] (+inf without a car), ``blocked`` 1.0 when an oncoming car in
     the lane has not yet passed car ``i``. A car belongs to a lane when its y or the lane
     centre it heads for overlaps car ``i`` placed there (half widths plus ``margin``), so two
-    cars cannot start into the same gap from both sides. On equal gaps the ego, then the
+    cars cannot start into the same gap from both sides. The ego, at y ``ey`` on a path that
+    ends at y ``ety``, belongs to every lane that the band between the two overlaps: a car
+    does not start into the lane the ego is changing to. On equal gaps the ego, then the
     lower slot, wins. One pass over the cars serves the three lanes.
     """
     xi, wi, li = veh[i, VEH_X], veh[i, VEH_WIDTH], veh[i, VEH_LENGTH]
     lanes = (own_y, right_y, left_y)
+    ego_lo, ego_hi = min(ey, ety) - 0.5 * (ew + wi) - margin, max(ey, ety) + 0.5 * (ew + wi) \
+        + margin
     for k in range(3):
         out[k, 0], out[k, 1], out[k, 2], out[k, 3], out[k, 4] = NO_CAR, np.inf, NO_CAR, \
             np.inf, 0.0
-        if abs(ey - lanes[k]) < 0.5 * (ew + wi) + margin:
+        if ego_lo < lanes[k] < ego_hi:
             if ex > xi:
                 out[k, 0], out[k, 1] = EGO, ex - xi - 0.5 * (el + li)
             else:
@@ -194,8 +198,8 @@ def _own_lane_terms(i, nb, ex, ev, el, ego_v_des, veh, idm):
 
 
 @kernel
-def _decide_car(i, ex, ey, ev, el, ew, ego_v_des, veh, present, usable_lanes, lane_w, idm,
-                mobil, nb):
+def _decide_car(i, ex, ey, ety, ev, el, ew, ego_v_des, veh, present, usable_lanes, lane_w,
+                idm, mobil, nb):
     """The lane car ``i`` changes to (an index in [0, usable_lanes)), or -1 to keep its own.
 
     ``nb`` (3, 5) is scratch space for :func:`_neighbours`.
@@ -204,7 +208,7 @@ def _decide_car(i, ex, ey, ev, el, ew, ego_v_des, veh, present, usable_lanes, la
     if lane < 0 or lane >= usable_lanes:
         return -1
     _neighbours(i, veh[i, VEH_TARGET_Y], (lane - 0.5) * lane_w, (lane + 1.5) * lane_w, ex, ey,
-                el, ew, veh, present, idm[6], nb)
+                ety, el, ew, veh, present, idm[6], nb)
     best_lane, best_margin = -1, 0.0
     own_known, a_c, old_gain = False, 0.0, 0.0
     for side in (-1, 1):                  # -1: to the right (lane 0 is the rightmost)
@@ -226,14 +230,16 @@ def _decide_car(i, ex, ey, ev, el, ew, ego_v_des, veh, present, usable_lanes, la
 
 
 @kernel
-def mobil_decide(step, ex, ey, ev, el, ew, ego_v_des, veh, present, usable_lanes, lane_w, idm,
-                 mobil):
+def mobil_decide(step, ex, ey, ety, ev, el, ew, ego_v_des, veh, present, usable_lanes, lane_w,
+                 idm, mobil):
     """MOBIL lane-change decisions of the cars of one environment; returns how many started.
 
-    ``step`` is the environment's decision step count; the ego is at x ``ex``, y ``ey`` [m],
-    speed ``ev`` [m/s], length ``el``, width ``ew`` [m] and counts as a car with desired speed
-    ``ego_v_des`` [m/s]. ``veh`` (N, 8) and ``present`` (N,) are the environment's cars, lanes
-    0 .. ``usable_lanes`` - 1 of width ``lane_w`` [m] carry the same-direction traffic,
+    ``step`` is the environment's decision step count; the ego is at x ``ex``, y ``ey`` [m]
+    on a path that ends at y ``ety`` [m] (the lane it heads for), speed ``ev`` [m/s], length
+    ``el``, width ``ew`` [m] and counts as a car with desired speed ``ego_v_des`` [m/s] in
+    every lane from ``ey`` to ``ety``. ``veh`` (N, 8) and ``present`` (N,) are the
+    environment's cars, lanes 0 .. ``usable_lanes`` - 1 of width ``lane_w`` [m] carry the
+    same-direction traffic,
     ``idm`` is ``IDMParams.kernel_args()`` and ``mobil`` ``MobilParams.kernel_args()``.
 
     A present same-direction car (vx >= 0) that is not changing lane (y within LANE_TOL_M of
@@ -250,8 +256,8 @@ def mobil_decide(step, ex, ey, ev, el, ew, ego_v_des, veh, present, usable_lanes
             continue
         if abs(veh[i, VEH_Y] - veh[i, VEH_TARGET_Y]) >= LANE_TOL_M:
             continue
-        target = _decide_car(i, ex, ey, ev, el, ew, ego_v_des, veh, present, usable_lanes,
-                             lane_w, idm, mobil, nb)
+        target = _decide_car(i, ex, ey, ety, ev, el, ew, ego_v_des, veh, present,
+                             usable_lanes, lane_w, idm, mobil, nb)
         if target >= 0:
             veh[i, VEH_TARGET_Y] = (target + 0.5) * lane_w
             started += 1

@@ -175,7 +175,10 @@ def step_env(b, acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, n_la
     lanes = traffic_lanes[b]
     if lanes > 0:
         # Lane-change decisions once per decision step, from the state at its start.
-        mobil_decide(step_count[b], ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX],
+        # The ego counts in the lanes from its y to the end of its path (the lane it heads
+        # for), as a changing car counts in both of its lanes.
+        ety = eval_quintic(px0[b] + plen[b], px0[b], plen[b], py0[b], pc[b])[0]
+        mobil_decide(step_count[b], ego[b, EGO_X], ego[b, EGO_Y], ety, ego[b, EGO_VX],
                      ego[b, EGO_LENGTH], ego[b, EGO_WIDTH], scen[7], veh[b], present[b], lanes,
                      scen[0], idm, mobil)
     collided = False

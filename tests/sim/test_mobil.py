@@ -33,9 +33,11 @@ def scene(*cars, n=None):
 
 
 def decide(veh, present, mobil=EVERY_STEP, step=0, usable_lanes=2, ego=FAR_EGO,
-           ego_v_des=30.0):
+           ego_v_des=30.0, ego_target_y=None):
+    """MOBIL's decisions on a scene; the ego's path ends in its own lane unless told."""
     ex, ey, ev = ego
-    return mobil_decide(step, ex, ey, ev, LENGTH_M, WIDTH_M, ego_v_des, veh, present,
+    ety = ey if ego_target_y is None else ego_target_y
+    return mobil_decide(step, ex, ey, ety, ev, LENGTH_M, WIDTH_M, ego_v_des, veh, present,
                         usable_lanes, LANE_W_M, IDM, mobil.kernel_args())
 
 
@@ -69,6 +71,27 @@ def test_no_change_next_to_the_ego():
     veh, present = scene(SLOW_LEADER, FAST_FOLLOWER)
     assert decide(veh, present, ego=(2.0, lane_y(1), 30.0), **FOLLOWER_TURN) == 0
     assert decide(veh, present, ego=(200.0, lane_y(1), 30.0), **FOLLOWER_TURN) == 1
+
+
+def test_no_change_into_the_lane_the_ego_is_changing_to():
+    # 3 lanes; the ego is in lane 0 beside car 1 (lane 2), on a path to lane 1. Car 1, behind a
+    # slow car, would move into lane 1, the ego's target lane, 2 m ahead of the ego's front.
+    leader, chooser = (45.0, 2, 20.0, 20.0), (0.0, 2, 30.0, 30.0)
+    ego = (-7.0, lane_y(0), 30.0)
+    veh, present = scene(leader, chooser)
+    assert decide(veh, present, usable_lanes=3, ego=ego, **FOLLOWER_TURN) == 1  # ego stays
+    veh, present = scene(leader, chooser)
+    assert decide(veh, present, usable_lanes=3, ego=ego, ego_target_y=lane_y(1),
+                  **FOLLOWER_TURN) == 0
+    assert veh[1, VEH_TARGET_Y] == lane_y(2)
+    # Halfway across, with a path back to lane 0: the ego still holds lane 1.
+    veh, present = scene(leader, chooser)
+    assert decide(veh, present, usable_lanes=3, ego=(ego[0], lane_y(0.5), 30.0),
+                  ego_target_y=lane_y(0), **FOLLOWER_TURN) == 0
+    # Far behind, its change does not matter to car 1.
+    veh, present = scene(leader, chooser)
+    assert decide(veh, present, usable_lanes=3, ego=(-300.0, lane_y(0), 30.0),
+                  ego_target_y=lane_y(1), **FOLLOWER_TURN) == 1
 
 
 def test_no_change_when_the_new_follower_would_brake_harder_than_b_safe():
@@ -198,7 +221,8 @@ def test_random_scenes_no_car_leaves_the_road_and_none_teleports():
         ex = ego[0]
         for step in range(500):
             y_before = veh[:, VEH_Y].copy()
-            changes += mobil_decide(step, ex, ego[1], ego[2], LENGTH_M, WIDTH_M, 30.0, veh,
+            changes += mobil_decide(step, ex, ego[1], ego[1], ego[2], LENGTH_M, WIDTH_M, 30.0,
+                                    veh,
                                     present, usable, LANE_W_M, IDM, args)
             lateral_step(veh, present, DT_S, args)
             veh[:, VEH_X] += veh[:, VEH_VX] * DT_S                  # constant speeds
@@ -230,11 +254,12 @@ def test_kernel_args_follow_the_declaration_order():
     assert isinstance(args[-1], int)
 
 
-def _reference_neighbours(i, lane_centre, ex, ey, veh, present, margin):
+def _reference_neighbours(i, lane_centre, ex, ey, ety, veh, present, margin):
     """The documented rule, car by car, in plain Python: (leader, gap, follower, gap, blocked)."""
     xi, wi, li = veh[i, VEH_X], veh[i, VEH_WIDTH], veh[i, VEH_LENGTH]
     lead, lead_gap, fol, fol_gap, blocked = NO_CAR, np.inf, NO_CAR, np.inf, False
-    if abs(ey - lane_centre) < 0.5 * (WIDTH_M + wi) + margin:
+    reach = 0.5 * (WIDTH_M + wi) + margin
+    if min(ey, ety) - reach < lane_centre < max(ey, ety) + reach:
         if ex > xi:
             lead, lead_gap = EGO, ex - xi - 0.5 * (LENGTH_M + li)
         else:
@@ -271,10 +296,11 @@ def test_one_pass_finds_each_lanes_neighbours_as_the_rule_says():
         veh[:, VEH_WIDTH] = WIDTH_M
         present = rng.random(n) < 0.9
         ex, ey = 200.0, rng.uniform(0.0, lanes * LANE_W_M)
+        ety = lane_y(rng.integers(0, lanes)) if rng.random() < 0.5 else ey
         for i in range(n):
             centres = (veh[i, VEH_TARGET_Y], rng.uniform(0, 14), lane_y(rng.integers(0, lanes)))
-            _neighbours(i, *centres, ex, ey, LENGTH_M, WIDTH_M, veh, present, IDM[6], out)
+            _neighbours(i, *centres, ex, ey, ety, LENGTH_M, WIDTH_M, veh, present, IDM[6], out)
             for k, centre in enumerate(centres):
-                want = _reference_neighbours(i, centre, ex, ey, veh, present, IDM[6])
+                want = _reference_neighbours(i, centre, ex, ey, ety, veh, present, IDM[6])
                 got = (int(out[k, 0]), out[k, 1], int(out[k, 2]), out[k, 3], out[k, 4] > 0)
                 assert got == want, (i, k)
