@@ -328,21 +328,28 @@ _HIGHWAY = dict(n_lanes=(3, 4), n_slow=(6, 12), slow_lanes=4, slow_v_min_mps=70.
                 slow_min_spacing_m=25.0, ego_v0_mps=(90.0 * KMH, 120.0 * KMH),
                 goal_distance_m=1800.0, lane_changes=True, oncoming_lane=-1)
 
+_MIXED_OVERTAKE = dict(n_slow=(1, 4), slow_v_min_mps=55.0 * KMH, slow_v_max_mps=90.0 * KMH,
+                       init_range_m=(250.0, 400.0), ego_v0_mps=(100.0 * KMH, 120.0 * KMH))
+
 SCENARIOS = {
     'overtake': ScenarioParams(name='overtake'),
     'oncoming': ScenarioParams(name='oncoming', n_oncoming=2),
     'highway': ScenarioParams(name='highway', **_HIGHWAY),
     'mixed': ScenarioParams(name='mixed', n_lanes=(2, 4), variants=(
-        ScenarioParams(name='overtake', n_lanes=(2, 3), n_slow=(1, 4), slow_lanes=(1, 2),
-                       slow_v_min_mps=55.0 * KMH, slow_v_max_mps=90.0 * KMH,
-                       init_range_m=(250.0, 400.0), ego_v0_mps=(100.0 * KMH, 120.0 * KMH)),
+        # Overtaking needs a lane to overtake in: these cars never change lanes, so slow cars
+        # side by side in every lane would be a wall that nothing in the episode opens.
+        ScenarioParams(name='overtake_2', n_lanes=2, **_MIXED_OVERTAKE),
+        ScenarioParams(name='overtake_3', n_lanes=3, slow_lanes=(1, 2), **_MIXED_OVERTAKE),
         ScenarioParams(name='oncoming', n_lanes=(2, 3), n_slow=(1, 3), n_oncoming=(1, 4),
                        oncoming_lane=-1, slow_v_min_mps=55.0 * KMH, slow_v_max_mps=90.0 * KMH,
                        init_range_m=(250.0, 350.0), oncoming_range_max_m=(1800.0, 2200.0),
                        oncoming_min_spacing_m=(300.0, 450.0),
                        oncoming_v_max_mps=(84.0 * KMH, 100.0 * KMH)),
-        ScenarioParams(name='highway', **_HIGHWAY),
-    )),
+        # Highway traffic of 2-3 cars per lane within the 400 m: denser roads leave no driver
+        # a way to beat the flow to the goal (the named ``highway`` keeps 3 lanes of 12 cars).
+        ScenarioParams(name='highway_3', **{**_HIGHWAY, 'n_lanes': 3, 'n_slow': (6, 8)}),
+        ScenarioParams(name='highway_4', **{**_HIGHWAY, 'n_lanes': 4, 'n_slow': (8, 12)}),
+    ), variant_weights=(1.0, 1.0, 2.0, 1.0, 1.0)),
 }
 """The built-in scenarios by name: the paper's two, ``highway`` and the ``mixed`` mixture."""
 

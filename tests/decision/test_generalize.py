@@ -32,7 +32,8 @@ def test_test_episodes_draw_configurations_no_run_trained_on():
     test = {_configuration(TEST_SEED_BASE + k, 0) for k in range(200)}
     assert len(train) == 10 and len(test) == 200
     assert not train & test                   # continuous ranges: no configuration repeats
-    assert {c[0] for c in test} == {0, 1, 2}  # every variant of the mixture is tested
+    variants = range(len(SCENARIOS['mixed'].variants))
+    assert {c[0] for c in test} == set(variants)   # every variant of the mixture is tested
 
 
 def test_the_report_tests_runs_and_writes_the_page(tmp_path, capsys):
@@ -54,8 +55,8 @@ def test_the_report_tests_runs_and_writes_the_page(tmp_path, capsys):
     text = out.read_text()
     assert '| limited | 1 | 1 |' in text and '| limited | ∞ | 1 |' in text
     # Per variant: the best unlimited seed of each observation, with and without the shield.
-    assert set(cache['limited-n0-s0']['variants']) == {'episodes', 'overtake', 'oncoming',
-                                                       'highway'}
+    assert set(cache['limited-n0-s0']['variants']) == {'episodes'} | {
+        v.name for v in SCENARIOS['mixed'].variants}
     assert 'variants' in cache['shield-limited-s0'] and 'variants' not in cache['limited-n1-s0']
     assert '## Per variant' in text
     assert figure.stat().st_size > 10_000

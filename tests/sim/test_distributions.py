@@ -107,7 +107,7 @@ def test_bad_scenarios_are_refused_naming_the_field(change, field):
 def test_the_variants_of_a_mixture_take_its_time_limit_and_road():
     p = get_scenario('mixed', max_duration_s=20.0, lane_width_m=3.0)
     assert {(v.max_duration_s, v.lane_width_m) for v in p.variants} == {(20.0, 3.0)}
-    assert p.max_steps == 100 and p.variants[2].name == 'highway'
+    assert p.max_steps == 100 and p.variants[-1].name == 'highway_4'
 
 
 @pytest.mark.parametrize('change, field', [
