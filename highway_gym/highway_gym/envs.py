@@ -110,7 +110,8 @@ class HighwayCore:
         world = self.sim.world()
         if indices is not None:
             world = world.take(indices)
-        return observe(world, self.obs_params, s.max_lanes, s.lane_width_m, s.ego_lane)
+        return observe(world, self.obs_params, s.max_lanes, s.lane_width_m, s.ego_lane,
+                       parallel=world.batch_size >= PARALLEL_MIN_ENVS)
 
     def reset(self, indices=None, seeds=None):
         """Start new episodes in ``indices`` (default all), optionally re-seeded."""

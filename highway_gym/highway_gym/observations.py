@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from highway_common.jit import kernel
+from highway_common.jit import kernel, parallel_kernel, prange
 from highway_common.world import EGO_VX, EGO_VY, EGO_X, EGO_Y, VEH_LENGTH, VEH_VX, VEH_X, VEH_Y
 
 OBSERVATIONS = ('full', 'limited', 'grid')
@@ -121,14 +121,15 @@ class ObservationParams:
                 + (ROAD_FEATURES if self.road_features else 0),)
 
 
-def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None):
+def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None, parallel=False):
     """Return the observations of a batch of worlds, float32 of shape (B, *params.shape(...)).
 
     ``world`` is a ``highway_common.world.WorldState`` (each episode's lane count is its
     ``n_lanes``); ``n_lanes`` is the lane capacity where ``params.lane_capacity`` is -1, and
     the world's vehicle slots are the capacity where ``vehicle_capacity`` is. ``ego_lane`` is
     the lane index the ego started in (its offset from that lane is in the ego block).
-    ``out`` may be a preallocated array of that shape.
+    ``out`` may be a preallocated array of that shape. ``parallel`` spreads the environments
+    over the cores (large batches; each is computed as in the serial kernel, bit for bit).
     """
     params = params.resolved(world.n_vehicles, n_lanes)
     shape = (world.batch_size, *params.shape(world.n_vehicles, n_lanes))
@@ -137,92 +138,124 @@ def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None):
     elif out.shape != shape or out.dtype != np.float32:
         raise ValueError(f'out must be float32 of shape {shape}, got {out.dtype} {out.shape}')
     if params.kind == 'grid':
-        _grid(world.ego, world.vehicles, world.present, world.n_lanes, float(lane_width_m),
-              float(params.view_range_m), float(params.grid_cell_m), float(params.v_scale_mps),
-              out)
+        grid = _grid_parallel if parallel else _grid
+        grid(world.ego, world.vehicles, world.present, world.n_lanes, float(lane_width_m),
+             float(params.view_range_m), float(params.grid_cell_m), float(params.v_scale_mps),
+             out)
     else:
-        _vehicle_list(world.ego, world.vehicles, world.present, world.target_x_m,
-                      world.target_y_m, params.kind == 'limited', float(params.view_range_m),
-                      float(params.x_scale_m), float(params.v_scale_mps),
-                      float(params.vy_scale_mps), float(lane_width_m),
-                      float((ego_lane + 0.5) * lane_width_m), params.ego_features,
-                      params.oncoming_last, params.vehicle_capacity, params.road_features,
-                      world.n_lanes, out)
+        vehicle_list = _vehicle_list_parallel if parallel else _vehicle_list
+        vehicle_list(world.ego, world.vehicles, world.present, world.target_x_m,
+                     world.target_y_m, (params.kind == 'limited', float(params.view_range_m),
+                                        float(params.x_scale_m), float(params.v_scale_mps),
+                                        float(params.vy_scale_mps), float(lane_width_m),
+                                        float((ego_lane + 0.5) * lane_width_m),
+                                        params.ego_features, params.oncoming_last,
+                                        params.vehicle_capacity, params.road_features),
+                     world.n_lanes, out)
     return out
 
 
 @kernel
-def _vehicle_list(ego, veh, present, target_x, target_y, limited, view_range, x_scale,
-                  v_scale, vy_scale, lane_w, lane_y, ego_features, oncoming_last, capacity,
-                  road_features, n_lanes, out):
+def _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, key, order,
+                      out):
+    """The list observation of environment ``b`` (``key``, ``order``: scratch of N)."""
+    (limited, view_range, x_scale, v_scale, vy_scale, lane_w, lane_y, ego_features,
+     oncoming_last, capacity, road_features) = opts
     n = veh.shape[1]
-    key = np.empty(n)
-    order = np.empty(max(n, 1), dtype=np.int64)
-    for b in range(ego.shape[0]):
-        ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
-        for j in range(n):
-            dx = veh[b, j, VEH_X] - ex
-            seen = present[b, j] and (not limited or abs(dx) <= view_range)
-            key[j] = abs(dx) if seen else np.inf
-            if seen and oncoming_last and veh[b, j, VEH_VX] < 0.0:
-                key[j] += 1e9                           # after every same-direction car
-            # Nearest first, stable (equal keys keep the slot order): insertion sort.
-            k = j
-            while k > 0 and key[order[k - 1]] > key[j]:
-                order[k] = order[k - 1]
-                k -= 1
-            order[k] = j
-        for k in range(capacity):
-            j = order[min(k, n - 1)] if n > 0 else 0
-            base = VEHICLE_FEATURES * k
-            if k < n and key[j] < np.inf:
-                out[b, base] = 1.0
-                out[b, base + 1] = (veh[b, j, VEH_X] - ex) / x_scale
-                out[b, base + 2] = (veh[b, j, VEH_Y] - ey) / lane_w
-                out[b, base + 3] = (veh[b, j, VEH_VX] - ev) / v_scale
-            else:
-                for f in range(VEHICLE_FEATURES):
-                    out[b, base + f] = 0.0
-        base = VEHICLE_FEATURES * capacity
-        if ego_features:
-            out[b, base] = (ey - lane_y) / lane_w
-            out[b, base + 1] = ego[b, EGO_VY] / vy_scale
-            out[b, base + 2] = ev / v_scale
-            out[b, base + 3] = min(max(target_x[b] - ex, 0.0), x_scale) / x_scale
-            out[b, base + 4] = (target_y[b] - ey) / lane_w
-            base += EGO_FEATURES
-        if road_features:
-            out[b, base] = ey / lane_w
-            out[b, base + 1] = (n_lanes[b] * lane_w - ey) / lane_w
+    ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
+    for j in range(n):
+        dx = veh[b, j, VEH_X] - ex
+        seen = present[b, j] and (not limited or abs(dx) <= view_range)
+        key[j] = abs(dx) if seen else np.inf
+        if seen and oncoming_last and veh[b, j, VEH_VX] < 0.0:
+            key[j] += 1e9                           # after every same-direction car
+        # Nearest first, stable (equal keys keep the slot order): insertion sort.
+        k = j
+        while k > 0 and key[order[k - 1]] > key[j]:
+            order[k] = order[k - 1]
+            k -= 1
+        order[k] = j
+    for k in range(capacity):
+        j = order[min(k, n - 1)] if n > 0 else 0
+        base = VEHICLE_FEATURES * k
+        if k < n and key[j] < np.inf:
+            out[b, base] = 1.0
+            out[b, base + 1] = (veh[b, j, VEH_X] - ex) / x_scale
+            out[b, base + 2] = (veh[b, j, VEH_Y] - ey) / lane_w
+            out[b, base + 3] = (veh[b, j, VEH_VX] - ev) / v_scale
+        else:
+            for f in range(VEHICLE_FEATURES):
+                out[b, base + f] = 0.0
+    base = VEHICLE_FEATURES * capacity
+    if ego_features:
+        out[b, base] = (ey - lane_y) / lane_w
+        out[b, base + 1] = ego[b, EGO_VY] / vy_scale
+        out[b, base + 2] = ev / v_scale
+        out[b, base + 3] = min(max(target_x[b] - ex, 0.0), x_scale) / x_scale
+        out[b, base + 4] = (target_y[b] - ey) / lane_w
+        base += EGO_FEATURES
+    if road_features:
+        out[b, base] = ey / lane_w
+        out[b, base + 1] = (n_lanes[b] * lane_w - ey) / lane_w
 
 
 @kernel
-def _grid(ego, veh, present, road_lanes, lane_w, view_range, cell, v_scale, out):
+def _vehicle_list(ego, veh, present, target_x, target_y, opts, n_lanes, out):
+    n = max(veh.shape[1], 1)
+    key, order = np.empty(n), np.empty(n, dtype=np.int64)
+    for b in range(ego.shape[0]):
+        _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, key, order,
+                          out)
+
+
+@parallel_kernel
+def _vehicle_list_parallel(ego, veh, present, target_x, target_y, opts, n_lanes, out):
+    n = max(veh.shape[1], 1)
+    for b in prange(ego.shape[0]):
+        key, order = np.empty(n), np.empty(n, dtype=np.int64)
+        _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, key, order,
+                          out)
+
+
+@kernel
+def _grid_env(b, ego, veh, present, road_lanes, lane_w, view_range, cell, v_scale, out):
+    """The grid observation of environment ``b``."""
     n = veh.shape[1]
     n_lanes = out.shape[2]
     cells = out.shape[3]
     centre = cells // 2
-    out[:] = 0.0
+    out[b] = 0.0
+    ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
+    for j in range(n):
+        dx = veh[b, j, VEH_X] - ex
+        lane = int(np.floor(veh[b, j, VEH_Y] / lane_w))
+        if not present[b, j] or abs(dx) > view_range or lane < 0 or lane >= n_lanes:
+            continue
+        # The car covers the cells from its rear to its front bumper.
+        half = 0.5 * veh[b, j, VEH_LENGTH]
+        first = int(np.floor((dx - half) / cell + 0.5)) + centre
+        last = int(np.floor((dx + half) / cell + 0.5)) + centre
+        dv = (veh[b, j, VEH_VX] - ev) / v_scale
+        for c in range(max(first, 0), min(last, cells - 1) + 1):
+            out[b, 0, lane, c] = 1.0
+            out[b, 1, lane, c] = dv
+    # Lanes this episode's road lacks: off-road, occupied from end to end.
+    for lane in range(road_lanes[b], n_lanes):
+        for c in range(cells):
+            out[b, 0, lane, c] = 1.0
+    # The ego: negative occupancy in the lanes it covers, weighted by its lateral overlap.
+    for lane in range(min(road_lanes[b], n_lanes)):
+        w = 1.0 - abs(ey - (lane + 0.5) * lane_w) / lane_w
+        out[b, 0, lane, centre] = -max(w, 0.0)
+
+
+@kernel
+def _grid(ego, veh, present, road_lanes, lane_w, view_range, cell, v_scale, out):
     for b in range(ego.shape[0]):
-        ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
-        for j in range(n):
-            dx = veh[b, j, VEH_X] - ex
-            lane = int(np.floor(veh[b, j, VEH_Y] / lane_w))
-            if not present[b, j] or abs(dx) > view_range or lane < 0 or lane >= n_lanes:
-                continue
-            # The car covers the cells from its rear to its front bumper.
-            half = 0.5 * veh[b, j, VEH_LENGTH]
-            first = int(np.floor((dx - half) / cell + 0.5)) + centre
-            last = int(np.floor((dx + half) / cell + 0.5)) + centre
-            dv = (veh[b, j, VEH_VX] - ev) / v_scale
-            for c in range(max(first, 0), min(last, cells - 1) + 1):
-                out[b, 0, lane, c] = 1.0
-                out[b, 1, lane, c] = dv
-        # Lanes this episode's road lacks: off-road, occupied from end to end.
-        for lane in range(road_lanes[b], n_lanes):
-            for c in range(cells):
-                out[b, 0, lane, c] = 1.0
-        # The ego: negative occupancy in the lanes it covers, weighted by its lateral overlap.
-        for lane in range(min(road_lanes[b], n_lanes)):
-            w = 1.0 - abs(ey - (lane + 0.5) * lane_w) / lane_w
-            out[b, 0, lane, centre] = -max(w, 0.0)
+        _grid_env(b, ego, veh, present, road_lanes, lane_w, view_range, cell, v_scale, out)
+
+
+@parallel_kernel
+def _grid_parallel(ego, veh, present, road_lanes, lane_w, view_range, cell, v_scale, out):
+    for b in prange(ego.shape[0]):
+        _grid_env(b, ego, veh, present, road_lanes, lane_w, view_range, cell, v_scale, out)
