@@ -25,6 +25,7 @@ import sys
 
 from .config import PRESETS, TrainConfig
 from .evaluation import (TEST_SEED_BASE, evaluate_policy, selection_key, train_config_seeds)
+from .run_state import RunStopped
 
 RUN_NAME = re.compile(r'^(?:(?P<shield>shield)-(?P<sobs>full|limited|grid)|'
                       r'(?P<obs>full|limited|grid)-n(?P<n>\d+))-s(?P<seed>\d+)$')
@@ -225,7 +226,11 @@ def parser():
 def main(argv=None):
     """Entry point of ``highway-generalize``."""
     args = parser().parse_args(argv)
-    return cmd_run(args) if args.command == 'run' else cmd_report(args)
+    try:
+        return cmd_run(args) if args.command == 'run' else cmd_report(args)
+    except RunStopped as exc:
+        print(f'highway-generalize: {exc}; the runs after it were not started')
+        return 130
 
 
 if __name__ == '__main__':

@@ -114,6 +114,14 @@ class RunProgress:
                    state.get('last_eval') or {})
 
 
+class RunStopped(Exception):
+    """A run stopped on request (SIGINT/SIGTERM) after saving its checkpoint: resume it.
+
+    Raised by ``train`` so that a caller with more runs to go (``highway-generalize run``)
+    stops too instead of starting the next one.
+    """
+
+
 class StopRequest:
     """Turns SIGINT/SIGTERM into a flag the loop checks, so that it can save first.
 

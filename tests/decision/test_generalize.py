@@ -2,6 +2,10 @@
 
 import json
 import shutil
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 
@@ -99,3 +103,22 @@ def test_training_on_a_distribution_names_its_capacities(tmp_path):
     # It drives the paper's scenario with its own observation (12 slots, 4 lanes).
     result, _ = evaluate_policy(policy, 'overtake', 'full', 3)
     assert result.episodes == 3
+
+
+def test_ctrl_c_stops_the_whole_run_list_after_saving_the_current_run(tmp_path):
+    # Two runs to go; SIGINT during the first: it saves and resumes later, the second
+    # is never started, and the command says so with exit status 130.
+    cmd = [sys.executable, '-m', 'decision_node.generalize', 'run', '--runs', str(tmp_path),
+           '--observations', 'limited', '--configs', '1', '--seeds', '0', '1',
+           '--total-steps', '50000000', '--eval-every', '10000000', '--no-progress']
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    first = tmp_path / 'limited-n1-s0'
+    deadline = time.monotonic() + 240
+    while not (first / 'progress.csv').exists() and time.monotonic() < deadline:
+        time.sleep(0.5)                 # the first log line comes after the first episodes
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=240)
+    assert proc.returncode == 130, out
+    assert 'continue it with --resume' in out and 'were not started' in out
+    assert (first / 'checkpoint' / 'state.json').exists()
+    assert not (tmp_path / 'limited-n1-s1').exists()
