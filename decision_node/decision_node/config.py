@@ -98,6 +98,9 @@ class TrainConfig:
     progress: bool = _f(True, 'show a progress bar')
     shield: bool = _f(False, 'safety shield (not in the paper): mask unsafe actions in the '
                              'epsilon-greedy choice, the double-DQN target and the evaluations')
+    unsafe_penalty: float = _f(0.0, 'reward subtracted in training for an action the shield '
+                                    'marks unsafe while a safe one was there (the shield as '
+                                    'a teacher: it restricts nothing; 0: off)')
     end_condition: str = _f('free_curvature', "planner's path end: 'free_curvature' (the "
                                               "project's) or 'zero_curvature' (the paper's "
                                               'six boundary conditions)')
@@ -157,8 +160,10 @@ class TrainConfig:
         _check_choice('end_condition', self.end_condition, END_CONDITIONS)
         _check_choice('traffic_model', self.traffic_model, TRAFFIC_MODELS)
         _check_choice('r3_form', self.r3_form, R3_FORMS)
-        if self.shield and self.env_id:
-            raise ValueError('TrainConfig.shield needs a highway scenario, not env_id')
+        if (self.shield or self.unsafe_penalty) and self.env_id:
+            raise ValueError('TrainConfig.shield and unsafe_penalty need a highway scenario, '
+                             'not env_id')
+        _check_penalty(self.unsafe_penalty, self.shield)
         if not self.out_dir:
             name = (self.env_id.replace('/', '_') if self.env_id
                     else f'{self.scenario}-{self.observation}')
@@ -177,7 +182,16 @@ class TrainConfig:
         return values
 
 
+def _check_penalty(value, shield):
+    if not 0.0 <= value < float('inf'):
+        raise ValueError(f'TrainConfig.unsafe_penalty must be finite and >= 0, got {value}')
+    if value and shield:
+        raise ValueError('TrainConfig.unsafe_penalty is for training without the shield: '
+                         'with shield on, no unsafe action is ever taken')
+
+
 HIGHWAY_ONLY = ('scenario', 'observation', 'oncoming_last', 'collision_penalty', 'shield',
+                'unsafe_penalty',
                 'scenario_overrides', 'train_configs', 'vehicle_capacity', 'lane_capacity',
                 'road_features')
 """The TrainConfig fields that a run on ``env_id`` ignores (left out of its config)."""

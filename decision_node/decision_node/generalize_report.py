@@ -183,9 +183,11 @@ INTRO = """# Generalisation: trained on N configurations, tested on held-out one
 
 Written by `highway-generalize report` from the runs of `highway-generalize run` (both in
 `decision_node/decision_node/generalize.py`). The distribution is the `mixed` scenario: a
-mixture of overtake, oncoming and highway variants, each with ranges of lanes (2-4), slow
-and oncoming car counts, speed bounds, initiation ranges and the ego's initial speed; the
-highway variant has 3-4 lanes of MOBIL traffic and a 1,800 m distance goal within the 70 s
+mixture of overtake (1/3), oncoming (1/3) and highway (1/3) variants, each with ranges of
+lanes (2-4), slow and oncoming car counts, speed bounds, initiation ranges and the ego's
+initial speed. The overtake variants keep a lane free of slow cars (their cars never change
+lanes); the highway variants have MOBIL traffic of 2-3 cars per lane within 400 m (3 lanes:
+6-8 cars, 4 lanes: 8-12) and a 1,800 m distance goal within the 70 s
 (`highway_common/scenarios.py`, `docs/traffic.md`). A *configuration* is one draw of those
 ranges; each episode draws its traffic anew within its configuration.
 

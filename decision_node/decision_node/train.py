@@ -43,8 +43,8 @@ from .config import PRESETS, TrainConfig, config_from_args, train_args
 from .evaluation import (EVAL_SEED_BASE, env_options, evaluate_env, evaluate_policy,
                          observation_params_for, train_config_seeds, train_seeds)
 from .logger import TrainLogger
-from .run_state import (RunDirError, RunProgress, StopRequest, load_run, prepare_run_dir,
-                        save_run)
+from .run_state import (RunDirError, RunProgress, RunStopped, StopRequest, load_run,
+                        prepare_run_dir, save_run)
 from .fast_learner import NumbaLearner
 from .td import STATE_FILE as TORCH_STATE_FILE
 from .td import DeviceError, make_learner, td_target, td_update
@@ -72,6 +72,7 @@ def train(config, resume=True, overwrite=False, on_eval=None):
     (out / 'config.yaml').write_text(yaml.safe_dump(config.as_dict(), sort_keys=False))
     policy = learner.policy()              # numpy (or compiled) forward passes, for acting
     valid = envs.unwrapped.action_mask() if config.shield else None
+    safe = envs.unwrapped.action_mask() if config.unsafe_penalty else None
     next_eval = (run.step // config.eval_every + 1) * config.eval_every
     next_ckpt = (run.step // config.checkpoint_every + 1) * config.checkpoint_every
     with StopRequest() as stop, TrainLogger(out, config, run.step, on_eval) as logger:
@@ -81,6 +82,7 @@ def train(config, resume=True, overwrite=False, on_eval=None):
             actions = epsilon_greedy(policy.q_values(obs), epsilon, rng, valid)
             # 2. Step, and store the transitions (to the real last state where one ended).
             next_obs, rewards, terminated, truncated, info = envs.step(actions)
+            rewards, safe = _penalise_unsafe(envs, rewards, actions, safe, config)
             valid, next_masks = _next_masks(envs, info) if config.shield else (None, None)
             store(buffer, nstep, obs, actions, rewards * config.reward_scale,
                   _real_next_obs(next_obs, info), terminated, truncated, next_masks)
@@ -111,7 +113,7 @@ def train(config, resume=True, overwrite=False, on_eval=None):
         save_run(resume_dir, run, learner, buffer, envs, obs, rng, nstep)
     _save_policy(out / 'final.safetensors', learner, config, dict(run.last_eval, step=run.step))
     if stop.requested:
-        print(f'highway-train: stopped at step {run.step:,}; continue it with --resume')
+        raise RunStopped(f'{out}: stopped at step {run.step:,}; continue it with --resume')
     return run.best
 
 
@@ -223,6 +225,20 @@ def _real_next_obs(next_obs, info):
     return real_next
 
 
+def _penalise_unsafe(envs, rewards, actions, safe, config):
+    """The step's rewards less ``unsafe_penalty`` where the action was unsafe; the next mask.
+
+    ``safe`` is the shield's mask of the states the actions were taken in; an action is
+    penalised when it is unsafe and a safe one was there to take. Returns the shaped
+    rewards and the mask of the states the next actions are chosen in (both unchanged,
+    None, without the penalty).
+    """
+    if not config.unsafe_penalty:
+        return rewards, None
+    unsafe = ~safe[np.arange(len(actions)), actions] & safe.any(axis=1)
+    return rewards - config.unsafe_penalty * unsafe, envs.unwrapped.action_mask()
+
+
 def _next_masks(envs, info):
     """The shield's masks after a step: ``(valid, next_masks)``.
 
@@ -288,6 +304,9 @@ def main(argv=None):
     except (RunDirError, DeviceError) as exc:
         print(f'highway-train: {exc}', file=sys.stderr)
         return 2
+    except RunStopped as exc:
+        print(f'highway-train: {exc}')
+        return 130
     print(f'highway-train: best evaluation {json.dumps(best)}')
     print(f'highway-train: policy in {pathlib.Path(config.out_dir) / "best.safetensors"}')
     return 0

@@ -8,7 +8,7 @@ from decision_node.agent import load_checkpoint
 from decision_node.buffers import NStepAccumulator, ReplayBuffer
 from decision_node.config import TrainConfig, config_from_args
 from decision_node.td import td_target
-from decision_node.train import epsilon_at, learning_rate_at, make_envs, train
+from decision_node.train import _penalise_unsafe, epsilon_at, learning_rate_at, make_envs, train
 
 
 class Fixed(torch.nn.Module):
@@ -108,6 +108,31 @@ def test_training_collision_penalty_reaches_the_environments():
     assert make_envs(config).unwrapped.core.reward_params.collision_penalty == 50_000.0
     with pytest.raises(ValueError, match='TrainConfig.collision_penalty'):
         TrainConfig(collision_penalty=float('nan'))
+
+
+def test_the_unsafe_penalty_is_taken_exactly_where_the_shield_says_unsafe():
+    config = TrainConfig(scenario='mixed', observation='full', num_envs=32, unsafe_penalty=700.0)
+    envs = make_envs(config)
+    envs.reset(seed=list(range(32)))
+    rng = np.random.default_rng(0)
+    plain = make_envs(TrainConfig(scenario='mixed', observation='full', num_envs=32))
+    plain.reset(seed=list(range(32)))
+    unsafe_seen = 0
+    safe = envs.unwrapped.action_mask()
+    for _ in range(30):
+        actions = rng.integers(0, envs.single_action_space.n, 32)
+        unsafe = ~safe[np.arange(32), actions] & safe.any(axis=1)
+        _, rewards, *_ = envs.step(actions)
+        _, want, *_ = plain.step(actions)         # the same episodes, unshaped
+        shaped, safe = _penalise_unsafe(envs, rewards, actions, safe, config)
+        np.testing.assert_array_equal(shaped, want - 700.0 * unsafe)
+        np.testing.assert_array_equal(safe, envs.unwrapped.action_mask())
+        unsafe_seen += unsafe.sum()
+    assert unsafe_seen > 0                        # the random actions were unsafe at times
+    with pytest.raises(ValueError, match='TrainConfig.unsafe_penalty must be finite'):
+        TrainConfig(unsafe_penalty=-1.0)
+    with pytest.raises(ValueError, match='TrainConfig.unsafe_penalty is for training without'):
+        TrainConfig(unsafe_penalty=1.0, shield=True)
 
 
 def test_config_errors_name_the_field():
