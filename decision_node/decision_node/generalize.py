@@ -8,13 +8,16 @@ uses episodes whose configurations come from their own seeds (``TEST_SEED_BASE +
 no run trained on: held-out configurations of the same distribution.
 
 ``highway-generalize run`` trains the grid of runs (observation x N x seed) into
-``runs/generalize/<obs>-n<N>-s<seed>`` and, with ``--shield``, the shield-trained
-generalists ``runs/generalize/shield-<obs>-s<seed>`` (unlimited configurations); each run
-resumes where it stopped. ``highway-generalize report`` tests every run found (cached in
-``results.json``): on its training configurations, on ``--episodes`` held-out episodes and on
-the paper's two scenarios, and writes ``docs/generalization.md`` with a plot of completion
-and collisions against N; ``--ship`` copies the best seed of each unlimited run set into the
-shipped policies (``mixed-<obs>``, ``mixed-<obs>-shielded``) with sidecars of these figures.
+``runs/generalize/<obs>-n<N>-s<seed>``, with ``--shield`` the shield-trained generalists
+``runs/generalize/shield-<obs>-s<seed>`` and with ``--taught P`` the shield-taught ones
+``runs/generalize/taught-<obs>-s<seed>`` (trained without the shield, penalised by P for each
+action it marks unsafe: ``TrainConfig.unsafe_penalty``; tested without it), all on unlimited
+configurations; each run resumes where it stopped. ``highway-generalize report`` tests every
+run found (cached in ``results.json``): on its training configurations, on ``--episodes``
+held-out episodes and on the paper's two scenarios, and writes ``docs/generalization.md``
+with a plot of completion and collisions against N; ``--ship`` copies the best seed of each
+unlimited run set into the shipped policies (``mixed-<obs>``: the best plain or shield-taught
+run; ``mixed-<obs>-shielded``) with sidecars of these figures.
 """
 
 import argparse
@@ -27,50 +30,56 @@ from .config import PRESETS, TrainConfig
 from .evaluation import (TEST_SEED_BASE, evaluate_policy, selection_key, train_config_seeds)
 from .run_state import RunStopped
 
-RUN_NAME = re.compile(r'^(?:(?P<shield>shield)-(?P<sobs>full|limited|grid)|'
+RUN_NAME = re.compile(r'^(?:(?P<mode>shield|taught)-(?P<sobs>full|limited|grid)|'
                       r'(?P<obs>full|limited|grid)-n(?P<n>\d+))-s(?P<seed>\d+)$')
-"""Folder names of the runs: ``<obs>-n<N>-s<seed>`` and ``shield-<obs>-s<seed>``."""
+"""Folder names of the runs: ``<obs>-n<N>-s<seed>``, ``shield-<obs>-s<seed>`` and
+``taught-<obs>-s<seed>``."""
+
+MODES = ('plain', 'shield', 'taught')
+"""How a run trains and is tested: plain, with the shield, taught by it (tested without)."""
 
 PAPER_SCENARIOS = ('overtake', 'oncoming')
 
 
-def run_name(observation, n_configs, seed, shield=False):
-    """Folder name of one run (``n_configs`` 0: unlimited)."""
-    if shield:
-        return f'shield-{observation}-s{seed}'
+def run_name(observation, n_configs, seed, mode='plain'):
+    """Folder name of one run (``n_configs`` 0: unlimited; ``mode`` one of :data:`MODES`)."""
+    if mode != 'plain':
+        return f'{mode}-{observation}-s{seed}'
     return f'{observation}-n{n_configs}-s{seed}'
 
 
 def parse_run_name(name):
-    """``(observation, n_configs, seed, shield)`` of a run folder name, or None."""
+    """``(observation, n_configs, seed, mode)`` of a run folder name, or None."""
     m = RUN_NAME.match(name)
     if m is None:
         return None
-    if m['shield']:
-        return m['sobs'], 0, int(m['seed']), True
-    return m['obs'], int(m['n']), int(m['seed']), False
+    if m['mode']:
+        return m['sobs'], 0, int(m['seed']), m['mode']
+    return m['obs'], int(m['n']), int(m['seed']), 'plain'
 
 
-def run_config(args, observation, n_configs, seed, shield):
+def run_config(args, observation, n_configs, seed, mode):
     """The TrainConfig of one run: the ``mixed`` preset with the run's settings."""
     steps = args.grid_steps if observation == 'grid' else args.total_steps
     return TrainConfig(**{**PRESETS[args.preset], 'observation': observation,
-                          'train_configs': 0 if shield else n_configs, 'seed': seed,
-                          'shield': shield, 'total_steps': steps,
+                          'train_configs': n_configs if mode == 'plain' else 0, 'seed': seed,
+                          'shield': mode == 'shield', 'total_steps': steps,
+                          'unsafe_penalty': args.taught if mode == 'taught' else 0.0,
                           'eval_every': args.eval_every, 'progress': args.progress,
                           'out_dir': str(args.runs / run_name(observation, n_configs, seed,
-                                                              shield))})
+                                                              mode))})
 
 
 def cmd_run(args):
     """Train every run of the grid that is not finished (each resumes)."""
     from .train import train
-    jobs = [(o, n, s, False) for o in args.observations for n in args.configs
+    jobs = [(o, n, s, 'plain') for o in args.observations for n in args.configs
             for s in args.seeds]
-    if args.shield:
-        jobs += [(o, 0, s, True) for o in args.observations for s in args.seeds]
-    for k, (obs, n, seed, shield) in enumerate(jobs):
-        config = run_config(args, obs, n, seed, shield)
+    for mode, wanted in (('shield', args.shield), ('taught', args.taught)):
+        if wanted:
+            jobs += [(o, 0, s, mode) for o in args.observations for s in args.seeds]
+    for k, (obs, n, seed, mode) in enumerate(jobs):
+        config = run_config(args, obs, n, seed, mode)
         print(f'highway-generalize: run {k + 1}/{len(jobs)}: {config.out_dir}', flush=True)
         train(config, resume=True)
     return 0
@@ -86,11 +95,13 @@ def test_run(folder, args):
     """The figures of one run's best policy: training configurations, held out, paper."""
     from highway_gym.shield import ShieldParams
     from .agent import Policy
-    observation, n_configs, _, shield = parse_run_name(folder.name)
+    observation, n_configs, _, mode = parse_run_name(folder.name)
     policy = Policy.load(folder / 'best.safetensors')
-    shield_params = ShieldParams() if shield else None
-    out = {'selection_eval': (policy.metadata.get('eval') or {})}
-    held, _ = evaluate_policy(policy, 'mixed', observation, episodes_of(args, shield),
+    shield_params = ShieldParams() if mode == 'shield' else None
+    out = {'selection_eval': (policy.metadata.get('eval') or {}),
+           'unsafe_penalty': float((policy.metadata.get('config') or {}).get('unsafe_penalty',
+                                                                              0.0))}
+    held, _ = evaluate_policy(policy, 'mixed', observation, episodes_of(args, mode),
                               TEST_SEED_BASE, shield_params=shield_params)
     out['test'] = _figures(held)
     if n_configs:
@@ -110,13 +121,13 @@ def test_variants(folder, args):
     from highway_common.scenarios import SCENARIOS
     from highway_gym.shield import ShieldParams
     from .agent import Policy
-    observation, _, _, shield = parse_run_name(folder.name)
+    observation, _, _, mode = parse_run_name(folder.name)
     policy = Policy.load(folder / 'best.safetensors')
     out = {'episodes': args.variant_episodes}
     for variant in SCENARIOS['mixed'].variants:
         result, _ = evaluate_policy(policy, 'mixed', observation, args.variant_episodes,
                                     TEST_SEED_BASE, scenario_params=variant,
-                                    shield_params=ShieldParams() if shield else None)
+                                    shield_params=ShieldParams() if mode == 'shield' else None)
         out[variant.name] = _figures(result)
     return out
 
@@ -144,8 +155,8 @@ def cmd_report(args):
             if parse_run_name(k) and (args.runs / k).exists()}
     if args.variant_episodes:
         for obs in ('full', 'limited', 'grid'):
-            for shield in (False, True):
-                best = best_seed(rows, obs, shield)
+            for mode in MODES:
+                best = best_seed(rows, obs, mode)
                 if best is None or best.get('variants', {}).get('episodes') == \
                         args.variant_episodes:
                     continue
@@ -159,15 +170,15 @@ def cmd_report(args):
     return 0
 
 
-def episodes_of(args, shield):
+def episodes_of(args, mode):
     """Held-out test episodes of a run (``--shield-episodes`` for the shield-trained ones)."""
-    return args.shield_episodes if shield and args.shield_episodes else args.episodes
+    return args.shield_episodes if mode == 'shield' and args.shield_episodes else args.episodes
 
 
-def best_seed(rows, observation, shield):
+def best_seed(rows, observation, mode):
     """The unlimited run of ``observation`` with the best held-out figures (or None)."""
     candidates = [r for r in rows.values() if r['parsed'][0] == observation
-                  and r['parsed'][1] == 0 and r['parsed'][3] == shield]
+                  and r['parsed'][1] == 0 and r['parsed'][3] == mode]
     if not candidates:
         return None
     return max(candidates, key=lambda r: selection_key(r['test']))
@@ -191,6 +202,9 @@ def parser():
     run.add_argument('--seeds', nargs='+', type=int, default=[0, 1, 2])
     run.add_argument('--shield', action='store_true',
                      help='also train the shield-trained generalists (unlimited configurations)')
+    run.add_argument('--taught', type=float, default=0.0, metavar='PENALTY',
+                     help='also train shield-taught generalists: no shield, PENALTY for each '
+                          'action it marks unsafe (unlimited configurations; 0: none)')
     run.add_argument('--preset', default='mixed', choices=sorted(PRESETS))
     run.add_argument('--total-steps', type=int, default=1_000_000,
                      help='env steps of a list-observation run (default: 1,000,000)')

@@ -18,12 +18,12 @@ def _label(n):
     return INF if n == 0 else str(n)
 
 
-def _groups(rows, shield):
-    """{(observation, N): [row, ...]} of the runs with or without the shield."""
+def _groups(rows, mode):
+    """{(observation, N): [row, ...]} of the runs of ``mode`` (plain, shield, taught)."""
     out = {}
     for r in rows.values():
-        obs, n, _, sh = r['parsed']
-        if sh == shield:
+        obs, n, _, m = r['parsed']
+        if m == mode:
             out.setdefault((obs, n), []).append(r)
     return out
 
@@ -96,7 +96,7 @@ def _plot(groups, path):
     plt.close(fig)
 
 
-def _shield_lines(groups):
+def _generalist_lines(groups):
     lines = ['| observation | seeds | episodes (held-out / paper) | held-out done % | '
              'held-out crash % | held-out v m/s | overtake done % (paper best) | '
              'oncoming done % (paper best) | oncoming crash % |',
@@ -121,7 +121,8 @@ def _shield_lines(groups):
 def _variant_lines(rows):
     """The best seeds' held-out figures on each variant of the mixture alone."""
     tested = sorted((r for r in rows.values() if 'variants' in r),
-                    key=lambda r: (r['parsed'][3], OBSERVATIONS.index(r['parsed'][0])))
+                    key=lambda r: (r['parsed'][3] != 'plain', r['parsed'][3],
+                                   OBSERVATIONS.index(r['parsed'][0])))
     if not tested:
         return []
     names = [k for k in tested[0]['variants'] if k != 'episodes']
@@ -139,13 +140,16 @@ def _variant_lines(rows):
 
 def write_report(rows, args):
     """Write ``args.out`` (markdown) and ``args.figure`` from the tested runs."""
-    plain, shielded = _groups(rows, False), _groups(rows, True)
+    plain, shielded, taught = (_groups(rows, m) for m in ('plain', 'shield', 'taught'))
     episodes = max((r['test']['episodes'] for r in rows.values()), default=0)
     _plot(plain, args.figure)
     text = INTRO.format(episodes=f'{episodes:,}', seeds=TEST_SEED_BASE,
                         figure=pathlib.Path('figures') / args.figure.name)
     text += '\n'.join(_table(plain, True)) + '\n\n' + SHIELD_INTRO
-    text += '\n'.join(_shield_lines(shielded) if shielded else ['(no shield-trained runs)'])
+    text += '\n'.join(_generalist_lines(shielded) if shielded else ['(no shield-trained runs)'])
+    if taught:
+        text += TAUGHT_INTRO.format(penalty=_penalty(taught))
+        text += '\n'.join(_generalist_lines(taught))
     text += '\n' + '\n'.join(_variant_lines(rows)) + '\n' + FOOTER
     notes = args.out.with_name(args.out.stem + '_notes.md')
     if notes.exists():                     # the reading of these figures, written by hand
@@ -154,13 +158,22 @@ def write_report(rows, args):
     print(f'highway-generalize: wrote {args.out} and {args.figure}')
 
 
+def _penalty(groups):
+    """The unsafe penalty the shield-taught runs trained with (read from a checkpoint)."""
+    return '{:,.0f}'.format(float(next(iter(groups.values()))[0].get('unsafe_penalty', 0)))
+
+
 def ship(rows, args, target=None):
-    """Copy the best unlimited run of each observation into ``target`` (the shipped ones)."""
+    """Copy the best unlimited run of each observation into ``target`` (the shipped ones).
+
+    ``mixed-<obs>`` is the best of the plain and the shield-taught runs (both drive without
+    the shield), ``mixed-<obs>-shielded`` the best shield-trained one.
+    """
     target = target or pathlib.Path(__file__).resolve().parent / 'policies'
     for shield in (False, True):
         for obs in OBSERVATIONS:
             rs = [r for r in rows.values() if r['parsed'][0] == obs and r['parsed'][1] == 0
-                  and r['parsed'][3] == shield]
+                  and (r['parsed'][3] == 'shield') == shield]
             if not rs:
                 continue
             best = max(rs, key=lambda r: selection_key(r['test']))
@@ -220,6 +233,16 @@ lane-keeping cars stay in their lane, a lane-changing car occupies the band from
 its target lane for the whole horizon; MOBIL starts no lane change that makes the new
 follower, the ego included, brake harder than its safe deceleration (docs/traffic.md).
 The paper's best completion (Tables III and IV) is in brackets.
+
+"""
+
+TAUGHT_INTRO = """
+
+## Without the shield, taught by it (shield-taught generalists, unlimited configurations)
+
+Trained without the shield: it restricts nothing, but each action it marks unsafe while a
+safe one was there costs a penalty of {penalty} in the training reward
+(`TrainConfig.unsafe_penalty`); tested without the shield, like the table above.
 
 """
 

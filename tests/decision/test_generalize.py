@@ -17,7 +17,8 @@ from sim_node.sampling import config_seed_of, distribution_table, draw_config
 
 
 def test_run_names_round_trip():
-    for args in (('full', 1, 0, False), ('grid', 100, 2, False), ('limited', 0, 1, True)):
+    for args in (('full', 1, 0, 'plain'), ('grid', 100, 2, 'plain'), ('limited', 0, 1, 'shield'),
+                 ('grid', 0, 2, 'taught')):
         assert generalize.parse_run_name(generalize.run_name(*args)) == args
     assert generalize.parse_run_name('overtake-limited-s0') is None
 
@@ -42,7 +43,7 @@ def test_test_episodes_draw_configurations_no_run_trained_on():
 
 def test_the_report_tests_runs_and_writes_the_page(tmp_path, capsys):
     runs = tmp_path / 'runs'
-    for name in ('limited-n1-s0', 'limited-n0-s0', 'shield-limited-s0'):
+    for name in ('limited-n1-s0', 'limited-n0-s0', 'shield-limited-s0', 'taught-limited-s0'):
         (runs / name).mkdir(parents=True)
         shutil.copyfile(resolve_policy('oncoming-limited'), runs / name / 'best.safetensors')
     out, figure = tmp_path / 'generalization.md', tmp_path / 'generalization.png'
@@ -63,6 +64,8 @@ def test_the_report_tests_runs_and_writes_the_page(tmp_path, capsys):
         v.name for v in SCENARIOS['mixed'].variants}
     assert 'variants' in cache['shield-limited-s0'] and 'variants' not in cache['limited-n1-s0']
     assert '## Per variant' in text
+    assert '## Without the shield, taught by it' in text
+    assert cache['taught-limited-s0']['test']['episodes'] == 12     # tested without the shield
     assert figure.stat().st_size > 10_000
     rows = {k: dict(v, run=k, parsed=generalize.parse_run_name(k)) for k, v in cache.items()}
     args = generalize.parser().parse_args(argv)
