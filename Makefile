@@ -80,10 +80,10 @@ reproduce-paper: setup
 	$(VENV)/bin/highway-reproduce report --target paper
 
 ## generalize: the generalisation benchmark on the mixed scenario (N = 1, 10, 100, unlimited
-## training configurations x 3 seeds x 3 observations, and the shield-trained generalists),
-## tested on held-out configurations: docs/generalization.md, the shipped mixed-* policies
+## training configurations x 3 seeds x 3 observations, the shield-trained and the shield-taught
+## generalists), tested on held-out configurations: docs/generalization.md, the shipped mixed-*
 generalize: setup
-	$(VENV)/bin/highway-generalize run --shield
+	$(VENV)/bin/highway-generalize run --shield --taught 1000
 	$(VENV)/bin/highway-generalize report --ship
 
 clean:

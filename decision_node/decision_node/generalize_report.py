@@ -248,9 +248,9 @@ safe one was there costs a penalty of {penalty} in the training reward
 
 FOOTER = """
 
-Reproduce: `make generalize` (`highway-generalize run --shield`: about 1,000,000 env steps
-per list run and 500,000 per grid run, then `highway-generalize report --ship`). The shipped
-generalists
-(`mixed-{full,limited,grid}`, `-shielded`) are the best seeds of the unlimited runs; their
-sidecars hold these held-out figures.
+Reproduce: `make generalize` (`highway-generalize run --shield --taught 1000`: 1,000,000 env
+steps per list run and 500,000 per grid run, then `highway-generalize report --ship`). The
+shipped generalists are the best seeds of the unlimited runs: `mixed-{full,limited,grid}` of
+the plain and the shield-taught runs together, `mixed-{full,limited,grid}-shielded` of the
+shield-trained ones; their sidecars hold these held-out figures.
 """
