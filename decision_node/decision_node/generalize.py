@@ -198,7 +198,7 @@ def parser():
                      choices=['full', 'limited', 'grid'])
     run.add_argument('--configs', nargs='*', type=int, default=[1, 10, 100, 0],
                      help='numbers of training configurations N (0: unlimited; none given: '
-                          'only the shield-trained runs of --shield)')
+                          'only the runs of --shield and --taught)')
     run.add_argument('--seeds', nargs='+', type=int, default=[0, 1, 2])
     run.add_argument('--shield', action='store_true',
                      help='also train the shield-trained generalists (unlimited configurations)')
