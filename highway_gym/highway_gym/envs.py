@@ -78,6 +78,7 @@ class HighwayCore:
         self.obs_shape = self.obs_params.shape(s.n_vehicles, s.max_lanes)
         self.ep_return = np.zeros(num_envs)
         self.ep_speed_sum = np.zeros(num_envs)
+        self._obs_order = np.tile(np.arange(s.n_vehicles, dtype=np.int64), (num_envs, 1))
         self._args = (planner_params.kernel_args(), controller_params.kernel_args(),
                       self.sim._idm_args, self.sim._mobil_args, self.sim._scen_args,
                       reward_params.kernel_args())
@@ -108,10 +109,11 @@ class HighwayCore:
         """Observations of the current state, float32 (B, *obs_shape) or (len(indices), ...)."""
         s = self.scenario
         world = self.sim.world()
+        order = self._obs_order                  # the last step's list order: cheap to sort
         if indices is not None:
-            world = world.take(indices)
+            world, order = world.take(indices), None
         return observe(world, self.obs_params, s.max_lanes, s.lane_width_m, s.ego_lane,
-                       parallel=world.batch_size >= PARALLEL_MIN_ENVS)
+                       parallel=world.batch_size >= PARALLEL_MIN_ENVS, order=order)
 
     def reset(self, indices=None, seeds=None):
         """Start new episodes in ``indices`` (default all), optionally re-seeded."""

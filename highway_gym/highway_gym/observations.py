@@ -121,7 +121,8 @@ class ObservationParams:
                 + (ROAD_FEATURES if self.road_features else 0),)
 
 
-def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None, parallel=False):
+def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None, parallel=False,
+            order=None):
     """Return the observations of a batch of worlds, float32 of shape (B, *params.shape(...)).
 
     ``world`` is a ``highway_common.world.WorldState`` (each episode's lane count is its
@@ -130,6 +131,10 @@ def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None, parallel=F
     the lane index the ego started in (its offset from that lane is in the ego block).
     ``out`` may be a preallocated array of that shape. ``parallel`` spreads the environments
     over the cores (large batches; each is computed as in the serial kernel, bit for bit).
+    ``order`` (B, N) int64, each row a permutation of the vehicle slots, is a cache that a
+    caller observing the same batch step after step may keep: the list views sort the cars
+    from it (the last step's order makes sorting cheap) and leave this step's there; the
+    observation is the same whatever the rows hold.
     """
     params = params.resolved(world.n_vehicles, n_lanes)
     shape = (world.batch_size, *params.shape(world.n_vehicles, n_lanes))
@@ -143,6 +148,13 @@ def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None, parallel=F
              float(params.view_range_m), float(params.grid_cell_m), float(params.v_scale_mps),
              out)
     else:
+        n = world.n_vehicles
+        if order is None:
+            order = np.empty((world.batch_size, n), dtype=np.int64)
+            order[:] = np.arange(n)
+        elif order.shape != (world.batch_size, n) or order.dtype != np.int64:
+            raise ValueError(f'order must be int64 of shape {(world.batch_size, n)}, got '
+                             f'{order.dtype} {order.shape}')
         vehicle_list = _vehicle_list_parallel if parallel else _vehicle_list
         vehicle_list(world.ego, world.vehicles, world.present, world.target_x_m,
                      world.target_y_m, (params.kind == 'limited', float(params.view_range_m),
@@ -151,14 +163,17 @@ def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None, parallel=F
                                         float((ego_lane + 0.5) * lane_width_m),
                                         params.ego_features, params.oncoming_last,
                                         params.vehicle_capacity, params.road_features),
-                     world.n_lanes, out)
+                     world.n_lanes, order, out)
     return out
 
 
 @kernel
 def _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, key, order,
                       out):
-    """The list observation of environment ``b`` (``key``, ``order``: scratch of N)."""
+    """The list observation of environment ``b`` (``key``: scratch of N).
+
+    ``order`` (N,) is a permutation of the slots; it leaves sorted nearest first.
+    """
     (limited, view_range, x_scale, v_scale, vy_scale, lane_w, lane_y, ego_features,
      oncoming_last, capacity, road_features) = opts
     n = veh.shape[1]
@@ -169,9 +184,13 @@ def _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, k
         key[j] = abs(dx) if seen else np.inf
         if seen and oncoming_last and veh[b, j, VEH_VX] < 0.0:
             key[j] += 1e9                           # after every same-direction car
-        # Nearest first, stable (equal keys keep the slot order): insertion sort.
-        k = j
-        while k > 0 and key[order[k - 1]] > key[j]:
+    # Nearest first, equal keys in slot order: an insertion sort by (key, slot), whose
+    # result does not depend on the order it starts from.
+    for q in range(1, n):
+        j = order[q]
+        k = q
+        while k > 0 and (key[order[k - 1]] > key[j]
+                         or (key[order[k - 1]] == key[j] and order[k - 1] > j)):
             order[k] = order[k - 1]
             k -= 1
         order[k] = j
@@ -200,21 +219,19 @@ def _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, k
 
 
 @kernel
-def _vehicle_list(ego, veh, present, target_x, target_y, opts, n_lanes, out):
-    n = max(veh.shape[1], 1)
-    key, order = np.empty(n), np.empty(n, dtype=np.int64)
+def _vehicle_list(ego, veh, present, target_x, target_y, opts, n_lanes, order, out):
+    key = np.empty(max(veh.shape[1], 1))
     for b in range(ego.shape[0]):
-        _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, key, order,
-                          out)
+        _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, key,
+                          order[b], out)
 
 
 @parallel_kernel
-def _vehicle_list_parallel(ego, veh, present, target_x, target_y, opts, n_lanes, out):
-    n = max(veh.shape[1], 1)
+def _vehicle_list_parallel(ego, veh, present, target_x, target_y, opts, n_lanes, order, out):
     for b in prange(ego.shape[0]):
-        key, order = np.empty(n), np.empty(n, dtype=np.int64)
-        _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, key, order,
-                          out)
+        key = np.empty(max(veh.shape[1], 1))
+        _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, key,
+                          order[b], out)
 
 
 @kernel

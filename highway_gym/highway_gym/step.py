@@ -19,8 +19,8 @@ from .reward import reward_env
 
 @kernel
 def _decision_env(b, coeffs, actions, keep_action, d_max, lane_w, v_max, ego, veh, present, px0,
-                  plen, py0, pc, step_count, n_lanes, goal_x, traffic_lanes, target_x, target_y,
-                  planner_args, ctrl_args, idm_args, mobil_args, scen_args, reward_args,
+                  plen, py0, pc, step_count, n_lanes, goal_x, traffic_lanes, order, target_x,
+                  target_y, planner_args, ctrl_args, idm_args, mobil_args, scen_args, reward_args,
                   out_status, out_terminated, out_truncated, out_infeasible, out_accel, out_reward,
                   out_terms, ep_return, ep_speed_sum):
     """The decision step of environment ``b`` (``coeffs``: scratch of 6)."""
@@ -56,7 +56,7 @@ def _decision_env(b, coeffs, actions, keep_action, d_max, lane_w, v_max, ego, ve
     out_accel[b] = acc
     # 3. Simulate 0.2 s, then the reward (eqs. 11-13) of the new state.
     status = step_env(b, acc, ego, veh, present, px0, plen, py0, pc, step_count, n_lanes,
-                      goal_x, traffic_lanes, idm_args, mobil_args, scen_args)
+                      goal_x, traffic_lanes, order, idm_args, mobil_args, scen_args)
     out_status[b] = status
     crashed = status == EpisodeStatus.COLLISION or status == EpisodeStatus.OFF_ROAD
     completed = status == EpisodeStatus.COMPLETED
@@ -70,10 +70,10 @@ def _decision_env(b, coeffs, actions, keep_action, d_max, lane_w, v_max, ego, ve
 
 @kernel
 def decision_step(actions, keep_action, d_max, lane_w, v_max, ego, veh, present, px0, plen, py0,
-                  pc, step_count, n_lanes, goal_x, traffic_lanes, target_x, target_y, planner_args,
-                  ctrl_args, idm_args, mobil_args, scen_args, reward_args, out_status,
-                  out_terminated, out_truncated, out_infeasible, out_accel, out_reward, out_terms,
-                  ep_return, ep_speed_sum):
+                  pc, step_count, n_lanes, goal_x, traffic_lanes, order, target_x, target_y,
+                  planner_args, ctrl_args, idm_args, mobil_args, scen_args, reward_args,
+                  out_status, out_terminated, out_truncated, out_infeasible, out_accel, out_reward,
+                  out_terms, ep_return, ep_speed_sum):
     """One decision step of every environment: target, plan, control, simulate, reward.
 
     A target in a lane the episode's road lacks is infeasible (the current path is kept).
@@ -85,8 +85,8 @@ def decision_step(actions, keep_action, d_max, lane_w, v_max, ego, veh, present,
     coeffs = np.empty(6)
     for b in range(ego.shape[0]):
         _decision_env(b, coeffs, actions, keep_action, d_max, lane_w, v_max, ego, veh, present,
-                      px0, plen, py0, pc, step_count, n_lanes, goal_x, traffic_lanes, target_x,
-                      target_y, planner_args, ctrl_args, idm_args, mobil_args, scen_args,
+                      px0, plen, py0, pc, step_count, n_lanes, goal_x, traffic_lanes, order,
+                      target_x, target_y, planner_args, ctrl_args, idm_args, mobil_args, scen_args,
                       reward_args, out_status, out_terminated, out_truncated, out_infeasible,
                       out_accel, out_reward, out_terms, ep_return, ep_speed_sum)
     return 0
@@ -94,10 +94,11 @@ def decision_step(actions, keep_action, d_max, lane_w, v_max, ego, veh, present,
 
 @parallel_kernel
 def decision_step_parallel(actions, keep_action, d_max, lane_w, v_max, ego, veh, present, px0,
-                           plen, py0, pc, step_count, n_lanes, goal_x, traffic_lanes, target_x,
-                           target_y, planner_args, ctrl_args, idm_args, mobil_args, scen_args,
-                           reward_args, out_status, out_terminated, out_truncated, out_infeasible,
-                           out_accel, out_reward, out_terms, ep_return, ep_speed_sum):
+                           plen, py0, pc, step_count, n_lanes, goal_x, traffic_lanes, order,
+                           target_x, target_y, planner_args, ctrl_args, idm_args, mobil_args,
+                           scen_args, reward_args, out_status, out_terminated, out_truncated,
+                           out_infeasible, out_accel, out_reward, out_terms, ep_return,
+                           ep_speed_sum):
     """:func:`decision_step` with the environments spread over the cores (large batches).
 
     Every environment is computed exactly as in the serial kernel (they share nothing), so
@@ -109,8 +110,8 @@ def decision_step_parallel(actions, keep_action, d_max, lane_w, v_max, ego, veh,
     for b in prange(ego.shape[0]):
         coeffs = np.empty(6)
         _decision_env(b, coeffs, actions, keep_action, d_max, lane_w, v_max, ego, veh, present,
-                      px0, plen, py0, pc, step_count, n_lanes, goal_x, traffic_lanes, target_x,
-                      target_y, planner_args, ctrl_args, idm_args, mobil_args, scen_args,
+                      px0, plen, py0, pc, step_count, n_lanes, goal_x, traffic_lanes, order,
+                      target_x, target_y, planner_args, ctrl_args, idm_args, mobil_args, scen_args,
                       reward_args, out_status, out_terminated, out_truncated, out_infeasible,
                       out_accel, out_reward, out_terms, ep_return, ep_speed_sum)
     return 0

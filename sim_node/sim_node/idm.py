@@ -99,18 +99,50 @@ def idm_accel(v_mps, v_desired_mps, gap_m, v_lead_mps, params):
     """
     if params[7] == 1:
         return eq10_traffic_accel(v_mps, v_desired_mps, gap_m, v_lead_mps, params)
-    a_max, b_comf, b_limit, time_gap, s0, delta = (params[0], params[1], params[2], params[3],
-                                                   params[4], params[5])
+    return _idm_with_free(idm_free_term(v_mps, v_desired_mps, params), v_mps, gap_m,
+                          v_lead_mps, params)
+
+
+@kernel
+def idm_free_term(v_mps, v_desired_mps, params):
+    """The IDM's free-road term 1 - (v / v_des)^delta of a car (-1 or 0 when v_des is 0).
+
+    It depends on the car alone: a step computes it once per car for every leader the car
+    is given (:func:`traffic_accel`).
+    """
     v = max(v_mps, 0.0)
     if v_desired_mps > 0.0:
-        free = 1.0 - (v / v_desired_mps) ** delta
-    else:
-        free = -1.0 if v > 0.0 else 0.0
+        return 1.0 - (v / v_desired_mps) ** params[5]
+    return -1.0 if v > 0.0 else 0.0
+
+
+@kernel
+def _idm_with_free(free, v_mps, gap_m, v_lead_mps, params):
+    a_max, b_comf, b_limit, time_gap, s0 = params[0], params[1], params[2], params[3], params[4]
+    v = max(v_mps, 0.0)
     interaction = 0.0
     if gap_m < np.inf:
         s_star = s0 + v * time_gap + v * (v - v_lead_mps) / (2.0 * math.sqrt(a_max * b_comf))
         interaction = (max(s_star, s0) / max(gap_m, 0.1)) ** 2
     return min(max(a_max * (free - interaction), -b_limit), a_max)
+
+
+@kernel
+def traffic_accel(free, v_mps, v_desired_mps, gap_m, v_lead_mps, params):
+    """:func:`idm_accel` of a car whose :func:`idm_free_term` is ``free`` (unused by 'eq10')."""
+    if params[7] == 1:
+        return eq10_traffic_accel(v_mps, v_desired_mps, gap_m, v_lead_mps, params)
+    return _idm_with_free(free, v_mps, gap_m, v_lead_mps, params)
+
+
+@kernel
+def free_terms(v, v_desired, order, m, params, out):
+    """:func:`idm_free_term` of the cars ``order[:m]`` into ``out`` (N,) (nothing for 'eq10')."""
+    if params[7] == 1:
+        return
+    for q in range(m):
+        i = order[q]
+        out[i] = idm_free_term(v[i], v_desired[i], params)
 
 
 @kernel
@@ -132,6 +164,35 @@ def eq10_traffic_accel(v_mps, v_desired_mps, gap_m, v_lead_mps, params):
 
 
 @kernel
+def sort_by_x(x, v, length, present, order):
+    """Sort the present same-direction cars of one environment by x; returns (m, longest).
+
+    ``order`` (N,) is a permutation of the car slots, reordered in place: its first m entries
+    become the present cars with speed ``v`` >= 0 in increasing ``x`` (ties keep their order
+    in ``order``), the other slots follow in any order. ``longest`` is the largest ``length``
+    [m] among the m. An insertion sort: any permutation is a valid start, and the order of
+    the step before, where few cars have overtaken, makes it about N steps instead of N^2 / 4.
+    """
+    m = 0
+    longest = 0.0
+    for q in range(x.shape[0]):
+        i = order[q]
+        if present[i] and v[i] >= 0.0:
+            # order[:m] holds the sorted cars, order[m:q] the others: one of those moves to
+            # q, and car i is inserted into the sorted ones.
+            if m < q:
+                order[q] = order[m]
+            k = m
+            while k > 0 and x[order[k - 1]] > x[i]:
+                order[k] = order[k - 1]
+                k -= 1
+            order[k] = i
+            m += 1
+            longest = max(longest, length[i])
+    return m, longest
+
+
+@kernel
 def idm_accels(ex, ey, ev, el, ew, x, v, veh, present, params, acc):
     """IDM accelerations [m/s^2] of the cars of one environment, written into ``acc`` (N,).
 
@@ -142,26 +203,30 @@ def idm_accels(ex, ey, ev, el, ew, x, v, veh, present, params, acc):
     ``lateral_margin_m``), the ego included (at x ``ex``, y ``ey``, speed ``ev``, length
     ``el``, width ``ew``); oncoming and absent cars get 0 (they keep their speed).
 
-    The cars are sorted by x once, and each car scans forward only until no car farther ahead
-    can be nearer (bumper to bumper, with the longest car's length): the same leader as a
-    scan of every pair (ties to the lower slot), in about N log N instead of N^2 steps.
+    :func:`sort_by_x` from the slot order, then :func:`idm_accels_sorted`; a caller that steps
+    the same cars again keeps its order and calls the two itself.
     """
-    n = x.shape[0]
+    order = np.arange(x.shape[0])
+    m, longest = sort_by_x(x, v, veh[:, VEH_LENGTH], present, order)
+    free = np.empty(x.shape[0])
+    free_terms(v, veh[:, VEH_VDES], order, m, params, free)
+    idm_accels_sorted(ex, ey, ev, el, ew, x, v, veh, order, m, longest, free, params, acc)
+
+
+@kernel
+def idm_accels_sorted(ex, ey, ev, el, ew, x, v, veh, order, m, longest, free, params, acc):
+    """:func:`idm_accels` given the cars' x order and free-road terms.
+
+    ``order``, ``m`` and ``longest`` are :func:`sort_by_x`'s on the same ``x`` and ``v``,
+    ``free`` (N,) :func:`free_terms`'s.
+
+    Each car scans forward in the order only until no car farther ahead can be nearer
+    (bumper to bumper, with the longest car's length): the same leader as a scan of every
+    pair (ties to the lower slot), in about N log N instead of N^2 steps.
+    """
     margin = params[6]
-    order = np.empty(n, dtype=np.int64)
-    m = 0
-    longest = 0.0
-    for i in range(n):
+    for i in range(x.shape[0]):
         acc[i] = 0.0
-        if present[i] and v[i] >= 0.0:
-            # Insertion into the x order of the same-direction cars (n is small).
-            k = m
-            while k > 0 and x[order[k - 1]] > x[i]:
-                order[k] = order[k - 1]
-                k -= 1
-            order[k] = i
-            m += 1
-            longest = max(longest, veh[i, VEH_LENGTH])
     for p in range(m):
         i = order[p]
         xi, yi, wi, li = x[i], veh[i, VEH_Y], veh[i, VEH_WIDTH], veh[i, VEH_LENGTH]
@@ -183,4 +248,4 @@ def idm_accels(ex, ey, ev, el, ew, x, v, veh, present, params, acc):
                     gap = g
                     lead = j
                     v_lead = v[j]
-        acc[i] = idm_accel(v[i], veh[i, VEH_VDES], gap, v_lead, params)
+        acc[i] = traffic_accel(free[i], v[i], veh[i, VEH_VDES], gap, v_lead, params)

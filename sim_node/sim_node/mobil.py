@@ -29,7 +29,7 @@ from highway_common.jit import kernel
 from highway_common.world import (VEH_LENGTH, VEH_TARGET_Y, VEH_VDES, VEH_VX, VEH_VY, VEH_WIDTH,
                                   VEH_X, VEH_Y)
 
-from .idm import idm_accel
+from .idm import free_terms, idm_free_term, sort_by_x, traffic_accel
 
 NO_CAR = -1
 """Neighbour index meaning: no such car."""
@@ -95,21 +95,25 @@ class MobilParams:
 
 
 @kernel
-def _kinematics(k, ex, ev, el, ego_v_des, veh):
-    """(x, speed, desired speed, length) of car ``k``, or of the ego when ``k`` is EGO."""
+def _kinematics(k, me, veh, free):
+    """(x, speed, desired speed, length, IDM free term) of car ``k`` or, for EGO, the ego.
+
+    ``me`` is the ego's (x, speed, length, desired speed, free term), ``free`` (N,) the
+    cars' free terms (:func:`sim_node.idm.free_terms`).
+    """
     if k == EGO:
-        return ex, ev, ego_v_des, el
-    return veh[k, VEH_X], veh[k, VEH_VX], veh[k, VEH_VDES], veh[k, VEH_LENGTH]
+        return me[0], me[1], me[3], me[2], me[4]
+    return veh[k, VEH_X], veh[k, VEH_VX], veh[k, VEH_VDES], veh[k, VEH_LENGTH], free[k]
 
 
 @kernel
-def _accel_behind(f, lead, ex, ev, el, ego_v_des, veh, idm):
+def _accel_behind(f, lead, me, veh, free, idm):
     """IDM acceleration [m/s^2] of car ``f`` (an index or EGO) behind ``lead`` (or NO_CAR)."""
-    fx, fv, fvd, fl = _kinematics(f, ex, ev, el, ego_v_des, veh)
+    fx, fv, fvd, fl, ff = _kinematics(f, me, veh, free)
     if lead == NO_CAR:
-        return idm_accel(fv, fvd, np.inf, 0.0, idm)
-    lx, lv, _, ll = _kinematics(lead, ex, ev, el, ego_v_des, veh)
-    return idm_accel(fv, fvd, lx - fx - 0.5 * (ll + fl), lv, idm)
+        return traffic_accel(ff, fv, fvd, np.inf, 0.0, idm)
+    lx, lv, _, ll, _ = _kinematics(lead, me, veh, free)
+    return traffic_accel(ff, fv, fvd, lx - fx - 0.5 * (ll + fl), lv, idm)
 
 
 OWN, RIGHT, LEFT = 0, 1, 2
@@ -117,7 +121,8 @@ OWN, RIGHT, LEFT = 0, 1, 2
 
 
 @kernel
-def _neighbours(i, own_y, right_y, left_y, ex, ey, ety, el, ew, veh, present, margin, out):
+def _neighbours(i, p, own_y, right_y, left_y, use_right, use_left, ex, ey, ety, el, ew, veh,
+                present, order, m, longest, margin, out):
     """Car ``i``'s leader and follower in three lanes, centred at the given y [m], at once.
 
     Row k of ``out`` (3, 5) gets (leader, leader gap, follower, follower gap, blocked) of
@@ -128,7 +133,13 @@ def _neighbours(i, own_y, right_y, left_y, ex, ey, ety, el, ew, veh, present, ma
     cars cannot start into the same gap from both sides. The ego, at y ``ey`` on a path that
     ends at y ``ety``, belongs to every lane that the band between the two overlaps: a car
     does not start into the lane the ego is changing to. On equal gaps the ego, then the
-    lower slot, wins. One pass over the cars serves the three lanes.
+    lower slot, wins.
+
+    ``order``, ``m``, ``longest`` are :func:`sim_node.idm.sort_by_x`'s, ``p`` is car ``i``'s
+    place in the order. The search walks out from ``p`` both ways and stops where no car
+    farther out can be nearer in any lane it looks at (the own lane, and the right / left
+    one when ``use_right`` / ``use_left``; the rows of the others hold only the ego); the
+    oncoming cars, after the m, are all looked at.
     """
     xi, wi, li = veh[i, VEH_X], veh[i, VEH_WIDTH], veh[i, VEH_LENGTH]
     lanes = (own_y, right_y, left_y)
@@ -142,28 +153,80 @@ def _neighbours(i, own_y, right_y, left_y, ex, ey, ety, el, ew, veh, present, ma
                 out[k, 0], out[k, 1] = EGO, ex - xi - 0.5 * (el + li)
             else:
                 out[k, 2], out[k, 3] = EGO, xi - ex - 0.5 * (el + li)
-    for j in range(veh.shape[0]):
-        if not present[j] or j == i:
+    reach_max = 0.5 * (longest + li)
+    for q in range(p + 1, m):                       # ahead (and level with it)
+        j = order[q]
+        xj = veh[j, VEH_X]
+        if xj > xi:
+            farthest = out[OWN, 1]
+            if use_right:
+                farthest = max(farthest, out[RIGHT, 1])
+            if use_left:
+                farthest = max(farthest, out[LEFT, 1])
+            if xj - xi - reach_max > farthest:
+                break                               # every car from here on is farther
+        _consider(j, xi, wi, li, xj > xi, own_y, right_y, left_y, use_right, use_left, veh,
+                  margin, out)
+    for q in range(p - 1, -1, -1):                  # behind
+        j = order[q]
+        xj = veh[j, VEH_X]
+        farthest = out[OWN, 3]
+        if use_right:
+            farthest = max(farthest, out[RIGHT, 3])
+        if use_left:
+            farthest = max(farthest, out[LEFT, 3])
+        if xi - xj - reach_max > farthest:
+            break
+        _consider(j, xi, wi, li, False, own_y, right_y, left_y, use_right, use_left, veh,
+                  margin, out)
+    for q in range(m, order.shape[0]):              # oncoming (and absent) cars
+        j = order[q]
+        if not present[j] or veh[j, VEH_VX] >= 0.0:
             continue
-        xj, yj, target_y = veh[j, VEH_X], veh[j, VEH_Y], veh[j, VEH_TARGET_Y]
         reach = 0.5 * (veh[j, VEH_WIDTH] + wi) + margin
-        half_l = 0.5 * (veh[j, VEH_LENGTH] + li)
-        oncoming = veh[j, VEH_VX] < 0.0
+        if veh[j, VEH_X] + 0.5 * (veh[j, VEH_LENGTH] + li) <= xi:
+            continue
         for k in range(3):
-            if abs(yj - lanes[k]) >= reach and abs(target_y - lanes[k]) >= reach:
+            if (k == RIGHT and not use_right) or (k == LEFT and not use_left):
                 continue
-            if oncoming:
-                if xj + half_l > xi:
-                    out[k, 4] = 1.0
-            elif xj > xi:
-                if xj - xi - half_l < out[k, 1]:
-                    out[k, 0], out[k, 1] = j, xj - xi - half_l
-            elif xi - xj - half_l < out[k, 3]:
-                out[k, 2], out[k, 3] = j, xi - xj - half_l
+            if abs(veh[j, VEH_Y] - lanes[k]) < reach \
+                    or abs(veh[j, VEH_TARGET_Y] - lanes[k]) < reach:
+                out[k, 4] = 1.0
 
 
 @kernel
-def _target_lane_terms(i, nb, ex, ev, el, ego_v_des, veh, idm, mobil):
+def _consider(j, xi, wi, li, ahead, own_y, right_y, left_y, use_right, use_left, veh, margin,
+              out):
+    """Same-direction car ``j`` as the leader or follower of car ``i``, lane by lane.
+
+    Car ``i`` is at x ``xi`` with width ``wi`` and length ``li``; ``j`` is ahead of it when
+    ``ahead``. Every lane of :func:`_neighbours` that ``j`` belongs to is updated.
+    """
+    yj, target_y = veh[j, VEH_Y], veh[j, VEH_TARGET_Y]
+    reach = 0.5 * (veh[j, VEH_WIDTH] + wi) + margin
+    gap = (veh[j, VEH_X] - xi if ahead else xi - veh[j, VEH_X]) - 0.5 * (veh[j, VEH_LENGTH] + li)
+    col = 0 if ahead else 2
+    if abs(yj - own_y) < reach or abs(target_y - own_y) < reach:
+        _offer(j, gap, OWN, col, out)
+    if use_right and (abs(yj - right_y) < reach or abs(target_y - right_y) < reach):
+        _offer(j, gap, RIGHT, col, out)
+    if use_left and (abs(yj - left_y) < reach or abs(target_y - left_y) < reach):
+        _offer(j, gap, LEFT, col, out)
+
+
+@kernel
+def _offer(j, gap, row, col, out):
+    """Car ``j`` at ``gap`` replaces ``out[row]``'s leader (col 0) or follower (2) if better.
+
+    On equal gaps the ego, then the lower slot, wins.
+    """
+    best = int(out[row, col])
+    if gap < out[row, col + 1] or (gap == out[row, col + 1] and best != EGO and j < best):
+        out[row, col], out[row, col + 1] = j, gap
+
+
+@kernel
+def _target_lane_terms(i, nb, me, veh, free, idm, mobil):
     """(a_c', a_n' - a_n) of car ``i`` changing to the lane of neighbours ``nb`` [m/s^2].
 
     ``nb`` is that lane's row of :func:`_neighbours`. a_c' is -inf when the change is
@@ -176,51 +239,55 @@ def _target_lane_terms(i, nb, ex, ev, el, ego_v_des, veh, idm, mobil):
         return -np.inf, 0.0
     follower_gain = 0.0
     if fol != NO_CAR:
-        a_n_new = _accel_behind(fol, i, ex, ev, el, ego_v_des, veh, idm)
+        a_n_new = _accel_behind(fol, i, me, veh, free, idm)
         if a_n_new < -mobil[2]:
             return -np.inf, 0.0
-        follower_gain = a_n_new - _accel_behind(fol, lead, ex, ev, el, ego_v_des, veh, idm)
-    return _accel_behind(i, lead, ex, ev, el, ego_v_des, veh, idm), follower_gain
+        follower_gain = a_n_new - _accel_behind(fol, lead, me, veh, free, idm)
+    return _accel_behind(i, lead, me, veh, free, idm), follower_gain
 
 
 @kernel
-def _own_lane_terms(i, nb, ex, ev, el, ego_v_des, veh, idm):
+def _own_lane_terms(i, nb, me, veh, free, idm):
     """(a_c, a_o' - a_o) of car ``i`` in its own lane (neighbours ``nb``) [m/s^2].
 
     a_c is its acceleration now, a_o' - a_o what its follower o would gain if it left.
     """
     lead, fol = int(nb[0]), int(nb[2])
-    a_c = _accel_behind(i, lead, ex, ev, el, ego_v_des, veh, idm)
+    a_c = _accel_behind(i, lead, me, veh, free, idm)
     if fol == NO_CAR:
         return a_c, 0.0
-    return a_c, (_accel_behind(fol, lead, ex, ev, el, ego_v_des, veh, idm)
-                 - _accel_behind(fol, i, ex, ev, el, ego_v_des, veh, idm))
+    return a_c, (_accel_behind(fol, lead, me, veh, free, idm)
+                 - _accel_behind(fol, i, me, veh, free, idm))
 
 
 @kernel
-def _decide_car(i, ex, ey, ety, ev, el, ew, ego_v_des, veh, present, usable_lanes, lane_w,
-                idm, mobil, nb):
+def _decide_car(i, p, me, ey, ety, ew, veh, present, order, m, longest, free, usable_lanes,
+                lane_w, idm, mobil, nb):
     """The lane car ``i`` changes to (an index in [0, usable_lanes)), or -1 to keep its own.
 
-    ``nb`` (3, 5) is scratch space for :func:`_neighbours`.
+    ``p`` is its place in the x order (``order``, ``m``, ``longest``: see
+    :func:`_neighbours`), ``me`` and ``free`` are :func:`_kinematics`'s; ``nb`` (3, 5) is
+    scratch space for :func:`_neighbours`.
     """
+    ex, el = me[0], me[2]
     lane = int(np.floor(veh[i, VEH_TARGET_Y] / lane_w))
     if lane < 0 or lane >= usable_lanes:
         return -1
-    _neighbours(i, veh[i, VEH_TARGET_Y], (lane - 0.5) * lane_w, (lane + 1.5) * lane_w, ex, ey,
-                ety, el, ew, veh, present, idm[6], nb)
+    _neighbours(i, p, veh[i, VEH_TARGET_Y], (lane - 0.5) * lane_w, (lane + 1.5) * lane_w,
+                lane > 0, lane + 1 < usable_lanes, ex, ey, ety, el, ew, veh, present, order, m,
+                longest, idm[6], nb)
     best_lane, best_margin = -1, 0.0
     own_known, a_c, old_gain = False, 0.0, 0.0
     for side in (-1, 1):                  # -1: to the right (lane 0 is the rightmost)
         target = lane + side
         if target < 0 or target >= usable_lanes:
             continue
-        a_c_new, new_gain = _target_lane_terms(i, nb[RIGHT if side < 0 else LEFT], ex, ev, el,
-                                               ego_v_des, veh, idm, mobil)
+        a_c_new, new_gain = _target_lane_terms(i, nb[RIGHT if side < 0 else LEFT], me, veh,
+                                               free, idm, mobil)
         if a_c_new == -np.inf:
             continue
         if not own_known:
-            a_c, old_gain = _own_lane_terms(i, nb[OWN], ex, ev, el, ego_v_des, veh, idm)
+            a_c, old_gain = _own_lane_terms(i, nb[OWN], me, veh, free, idm)
             own_known = True
         incentive = a_c_new - a_c + mobil[0] * (new_gain + old_gain)
         margin = incentive - (mobil[1] + side * mobil[3])
@@ -247,16 +314,41 @@ def mobil_decide(step, ex, ey, ety, ev, el, ew, ego_v_des, veh, present, usable_
     right of its own within the usable ones; when a change is safe and its incentive beats
     the threshold of its side (the better margin wins when both do), the new lane's centre is
     written into ``veh[i, VEH_TARGET_Y]``. Oncoming and absent cars are never touched.
+
+    The cars are sorted by x first (:func:`sim_node.idm.sort_by_x`); the simulator, which
+    keeps their order from step to step, calls :func:`mobil_decide_sorted` itself.
     """
+    order = np.arange(veh.shape[0])
+    m, longest = sort_by_x(veh[:, VEH_X], veh[:, VEH_VX], veh[:, VEH_LENGTH], present, order)
+    free = np.empty(veh.shape[0])
+    free_terms(veh[:, VEH_VX], veh[:, VEH_VDES], order, m, idm, free)
+    return mobil_decide_sorted(step, ex, ey, ety, ev, el, ew, ego_v_des, veh, present, order, m,
+                               longest, free, usable_lanes, lane_w, idm, mobil)
+
+
+@kernel
+def mobil_decide_sorted(step, ex, ey, ety, ev, el, ew, ego_v_des, veh, present, order, m,
+                        longest, free, usable_lanes, lane_w, idm, mobil):
+    """:func:`mobil_decide` given the cars' x order and IDM free terms.
+
+    ``order``, ``m`` and ``longest`` are :func:`sim_node.idm.sort_by_x`'s on the cars' x and
+    speed, ``free`` :func:`sim_node.idm.free_terms`'s. The cars decide in slot order, as in
+    :func:`mobil_decide`.
+    """
+    me = (ex, ev, el, ego_v_des, idm_free_term(ev, ego_v_des, idm))
     interval = mobil[7]
     started = 0
     nb = np.empty((3, 5))
-    for i in range(veh.shape[0]):
-        if not present[i] or veh[i, VEH_VX] < 0.0 or (step + i) % interval != 0:
+    first = (interval - step % interval) % interval      # (step + first) % interval == 0
+    for i in range(first, veh.shape[0], interval):
+        if not present[i] or veh[i, VEH_VX] < 0.0:
             continue
         if abs(veh[i, VEH_Y] - veh[i, VEH_TARGET_Y]) >= LANE_TOL_M:
             continue
-        target = _decide_car(i, ex, ey, ety, ev, el, ew, ego_v_des, veh, present,
+        p = 0
+        while order[p] != i:                # its place in the x order
+            p += 1
+        target = _decide_car(i, p, me, ey, ety, ew, veh, present, order, m, longest, free,
                              usable_lanes, lane_w, idm, mobil, nb)
         if target >= 0:
             veh[i, VEH_TARGET_Y] = (target + 0.5) * lane_w

@@ -31,8 +31,8 @@ from highway_common.world import (EGO_AX, EGO_AY, EGO_LENGTH, EGO_VX, EGO_VY, EG
                                   EGO_Y, VEH_LENGTH, VEH_TARGET_Y, VEH_VDES, VEH_VX, VEH_VY,
                                   VEH_WIDTH, VEH_X, VEH_Y, EpisodeStatus, WorldState)
 
-from .idm import IDMParams, idm_accels
-from .mobil import MobilParams, lateral_step, mobil_decide
+from .idm import IDMParams, free_terms, idm_accels_sorted, sort_by_x
+from .mobil import MobilParams, lateral_step, mobil_decide_sorted
 from .sampling import (ROAD_COLUMNS, check_seed, config_seed_of,
                        distribution_table, draw_config, sample_episode)
 
@@ -46,8 +46,15 @@ def scenario_kernel_args(params):
 
 
 @kernel
-def _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm, lane_changes, mobil):
-    """Advance environment ``b`` by ``dt`` seconds; return whether the ego collided."""
+def _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, sorted_m, longest, acc_cmd,
+             dt, idm, lane_changes, mobil):
+    """Advance environment ``b`` by ``dt`` seconds; return whether the ego collided.
+
+    ``order`` (N,) is the environment's x order of its cars (:func:`sim_node.idm.sort_by_x`),
+    and ``free`` (N,) their IDM free terms: both computed here, unless ``sorted_m`` >= 0 says
+    that the step has sorted this state already (``sorted_m``, ``longest``: what the sort
+    returned).
+    """
     n = veh.shape[1]
     ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
     el, ew = ego[b, EGO_LENGTH], ego[b, EGO_WIDTH]
@@ -55,8 +62,13 @@ def _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm, lane_ch
     #    same-direction car follows the nearest same-direction car (the ego included) ahead of
     #    it that overlaps it laterally; oncoming cars keep their speed.
     acc = np.empty(n)
-    idm_accels(ex, ey, ev, el, ew, veh[b, :, VEH_X], veh[b, :, VEH_VX], veh[b], present[b], idm,
-               acc)
+    m = sorted_m
+    if m < 0:
+        m, longest = sort_by_x(veh[b, :, VEH_X], veh[b, :, VEH_VX], veh[b, :, VEH_LENGTH],
+                               present[b], order[b])
+        free_terms(veh[b, :, VEH_VX], veh[b, :, VEH_VDES], order[b], m, idm, free)
+    idm_accels_sorted(ex, ey, ev, el, ew, veh[b, :, VEH_X], veh[b, :, VEH_VX], veh[b], order[b],
+                      m, longest, free, idm, acc)
     # 2. The ego: longitudinal from the command (it stops, it does not reverse), lateral from
     #    its path, which it follows exactly.
     ev_new = max(ev + acc_cmd * dt, 0.0)
@@ -162,29 +174,38 @@ def _status(b, ego, veh, present, step_count, collided, n_lanes, goal_x, scen):
 
 @kernel
 def step_env(b, acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, n_lanes, goal_x,
-             traffic_lanes, idm, mobil, scen):
+             traffic_lanes, order, idm, mobil, scen):
     """One decision step of environment ``b`` with ego acceleration ``acc_cmd`` [m/s^2].
 
     Updates the packed state arrays in place and returns the ``EpisodeStatus`` value.
     ``n_lanes``, ``goal_x`` (B,) are the episodes' roads, ``traffic_lanes`` (B,) the lanes
-    lane-changing cars may use (0: no lane changes). ``idm`` is ``IDMParams.kernel_args()``,
+    lane-changing cars may use (0: no lane changes), ``order`` (B, N) the cars' x order of
+    each environment, kept from step to step (:func:`sim_node.idm.sort_by_x`; any permutation
+    of the slots will do, the last step's makes sorting cheap; it changes no result).
+    ``idm`` is ``IDMParams.kernel_args()``,
     ``mobil`` ``MobilParams.kernel_args()``, ``scen`` :func:`scenario_kernel_args`.
     """
     substeps = scen[6]
     dt = scen[5] / substeps
     lanes = traffic_lanes[b]
+    free = np.empty(veh.shape[1])
+    m, longest = -1, 0.0                   # not sorted yet
     if lanes > 0:
         # Lane-change decisions once per decision step, from the state at its start.
         # The ego counts in the lanes from its y to the end of its path (the lane it heads
         # for), as a changing car counts in both of its lanes.
         ety = eval_quintic(px0[b] + plen[b], px0[b], plen[b], py0[b], pc[b])[0]
-        mobil_decide(step_count[b], ego[b, EGO_X], ego[b, EGO_Y], ety, ego[b, EGO_VX],
-                     ego[b, EGO_LENGTH], ego[b, EGO_WIDTH], scen[7], veh[b], present[b], lanes,
-                     scen[0], idm, mobil)
+        m, longest = sort_by_x(veh[b, :, VEH_X], veh[b, :, VEH_VX], veh[b, :, VEH_LENGTH],
+                               present[b], order[b])
+        free_terms(veh[b, :, VEH_VX], veh[b, :, VEH_VDES], order[b], m, idm, free)
+        mobil_decide_sorted(step_count[b], ego[b, EGO_X], ego[b, EGO_Y], ety, ego[b, EGO_VX],
+                            ego[b, EGO_LENGTH], ego[b, EGO_WIDTH], scen[7], veh[b], present[b],
+                            order[b], m, longest, free, lanes, scen[0], idm, mobil)
     collided = False
-    for _ in range(substeps):
-        if _substep(b, ego, veh, present, px0, plen, py0, pc, acc_cmd, dt, idm, lanes > 0,
-                    mobil):
+    for k in range(substeps):
+        # MOBIL's sort and free terms hold for the first substep (lane decisions move no car).
+        if _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, m if k == 0 else -1,
+                    longest, acc_cmd, dt, idm, lanes > 0, mobil):
             collided = True
     step_count[b] += 1
     return _status(b, ego, veh, present, step_count, collided, n_lanes, goal_x, scen)
@@ -192,10 +213,11 @@ def step_env(b, acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, n_la
 
 @kernel
 def _step_batch(acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, n_lanes, goal_x,
-                traffic_lanes, status, idm, mobil, scen):
+                traffic_lanes, order, status, idm, mobil, scen):
     for b in range(ego.shape[0]):
         status[b] = step_env(b, acc_cmd[b], ego, veh, present, px0, plen, py0, pc,
-                             step_count, n_lanes, goal_x, traffic_lanes, idm, mobil, scen)
+                             step_count, n_lanes, goal_x, traffic_lanes, order, idm, mobil,
+                             scen)
     return status
 
 
@@ -239,6 +261,8 @@ class HighwaySim:
         self._table = distribution_table(params)
         self.road = np.zeros((b, ROAD_COLUMNS))
         self.traffic_lanes = np.zeros(b, dtype=np.int64)
+        # The cars' x order per environment: a cache of the step (any permutation is valid).
+        self.order = np.tile(np.arange(params.n_vehicles, dtype=np.int64), (b, 1))
         self.path = QuinticPath.straight(np.zeros(b), np.zeros(b))
         self.status = np.zeros(b, dtype=np.int8)
         self._idm_args = idm_params.kernel_args()
@@ -293,8 +317,9 @@ class HighwaySim:
         self._sync_target(indices)
 
     def _sync_target(self, indices):
-        self.state.target_x_m[indices] = self.path.end_x_m[indices]
-        self.state.target_y_m[indices] = self.path.end_y_m[indices]
+        path = self.path
+        self.state.target_x_m[indices] = path.x0_m[indices] + path.length_m[indices]
+        self.state.target_y_m[indices] = path.y0_m[indices] + path.coeffs[indices].sum(axis=1)
 
     def world(self):
         """Return the current :class:`WorldState` (the simulator's own arrays, not copies)."""
@@ -304,7 +329,7 @@ class HighwaySim:
         """The state arrays in the order :func:`step_env` takes them after ``acc_cmd``."""
         st, path = self.state, self.path
         return (st.ego, st.vehicles, st.present, path.x0_m, path.length_m, path.y0_m,
-                path.coeffs, st.step, st.n_lanes, st.goal_x_m, self.traffic_lanes)
+                path.coeffs, st.step, st.n_lanes, st.goal_x_m, self.traffic_lanes, self.order)
 
     # -- dynamics -------------------------------------------------------------------------
 

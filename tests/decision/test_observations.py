@@ -112,3 +112,27 @@ def test_bad_parameters_name_the_field():
         ObservationParams(kind='camera')
     with pytest.raises(ValueError, match='view_range_m'):
         ObservationParams(view_range_m=0.0)
+
+
+@pytest.mark.parametrize('kind, oncoming_last', [('full', False), ('limited', True)])
+def test_the_order_cache_changes_no_observation(kind, oncoming_last):
+    # Random worlds with cars level with each other (equal keys keep the slot order), from
+    # caches holding random permutations, step after step; a bad cache is refused.
+    rng = np.random.default_rng(4)
+    params = ObservationParams(kind=kind, oncoming_last=oncoming_last)
+    world = WorldState.empty(64, 12)
+    order = np.stack([rng.permutation(12) for _ in range(64)])
+    for _ in range(5):
+        world.ego[:, [EGO_X, EGO_Y, EGO_VX, EGO_LENGTH, EGO_WIDTH]] = (100.0, 1.75, 30.0, 5.0,
+                                                                      2.0)
+        world.vehicles[:, :, VEH_X] = np.where(rng.random((64, 12)) < 0.4,
+                                               100.0 + 20.0 * rng.integers(-10, 10, (64, 12)),
+                                               rng.uniform(-200.0, 400.0, (64, 12)))
+        world.vehicles[:, :, VEH_Y] = 1.75 + 3.5 * rng.integers(0, 2, (64, 12))
+        world.vehicles[:, :, VEH_VX] = rng.choice([-20.0, 25.0], (64, 12))
+        world.present[:] = rng.random((64, 12)) < 0.8
+        want = observe(world, params, 2, LANE_W, 0)
+        np.testing.assert_array_equal(observe(world, params, 2, LANE_W, 0, order=order), want)
+        assert all(sorted(row) == list(range(12)) for row in order.tolist())
+    with pytest.raises(ValueError, match='order must be int64 of shape'):
+        observe(world, params, 2, LANE_W, 0, order=order[:, :5].copy())

@@ -5,7 +5,7 @@ import pytest
 
 from highway_common.world import (VEH_COLUMNS, VEH_LENGTH, VEH_TARGET_Y, VEH_VDES, VEH_VX,
                                   VEH_VY, VEH_WIDTH, VEH_X, VEH_Y)
-from sim_node.idm import IDMParams, idm_accel
+from sim_node.idm import IDMParams, idm_accel, sort_by_x
 from sim_node.mobil import EGO, NO_CAR, MobilParams, _neighbours, lateral_step, mobil_decide
 
 IDM = IDMParams().kernel_args()
@@ -254,6 +254,27 @@ def test_kernel_args_follow_the_declaration_order():
     assert isinstance(args[-1], int)
 
 
+def test_sort_by_x_orders_the_present_same_direction_cars_from_any_start():
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        n = int(rng.integers(0, 30))
+        x = np.where(rng.random(n) < 0.3, 10.0 * rng.integers(0, 5, n), rng.uniform(0, 100, n))
+        v = np.where(rng.random(n) < 0.2, -20.0, rng.uniform(0.0, 30.0, n))
+        length = rng.uniform(4.0, 12.0, n)
+        present = rng.random(n) < 0.8
+        order = rng.permutation(n)
+        m, longest = sort_by_x(x, v, length, present, order)
+        cars = present & (v >= 0.0)
+        assert sorted(order.tolist()) == list(range(n))            # still a permutation
+        assert m == cars.sum() and set(order[:m]) == set(np.flatnonzero(cars))
+        assert np.all(np.diff(x[order[:m]]) >= 0.0)
+        assert longest == (length[cars].max() if m else 0.0)
+        slot_order = np.arange(n)                              # from the slots: a stable sort
+        sort_by_x(x, v, length, present, slot_order)
+        want = np.flatnonzero(cars)[np.argsort(x[cars], kind='stable')]
+        assert np.array_equal(slot_order[:m], want)
+
+
 def _reference_neighbours(i, lane_centre, ex, ey, ety, veh, present, margin):
     """The documented rule, car by car, in plain Python: (leader, gap, follower, gap, blocked)."""
     xi, wi, li = veh[i, VEH_X], veh[i, VEH_WIDTH], veh[i, VEH_LENGTH]
@@ -280,26 +301,32 @@ def _reference_neighbours(i, lane_centre, ex, ey, ety, veh, present, margin):
     return lead, lead_gap, fol, fol_gap, blocked
 
 
-def test_one_pass_finds_each_lanes_neighbours_as_the_rule_says():
-    # Random dense scenes: cars mid-change, trucks, oncoming and absent cars, the ego.
+def test_the_search_finds_each_lanes_neighbours_as_the_rule_says():
+    # Random dense scenes: cars mid-change, trucks, oncoming and absent cars, the ego; cars
+    # level with each other and equal gaps (x on a 10 m grid) for the tie rule; the x order
+    # the search walks starts from a random permutation.
     rng = np.random.default_rng(0)
     n, lanes = 24, 4
     out = np.empty((3, 5))
     for _ in range(200):
         veh = np.zeros((n, VEH_COLUMNS))
         lane = rng.integers(0, lanes, n)
-        veh[:, VEH_X] = rng.uniform(0.0, 400.0, n)
+        veh[:, VEH_X] = np.where(rng.random(n) < 0.3, 10.0 * rng.integers(0, 40, n),
+                                 rng.uniform(0.0, 400.0, n))
         veh[:, VEH_VX] = np.where(rng.random(n) < 0.1, -25.0, rng.uniform(15.0, 30.0, n))
         veh[:, VEH_Y] = lane_y(lane) + np.where(rng.random(n) < 0.2, rng.uniform(-1.5, 1.5, n), 0)
         veh[:, VEH_TARGET_Y] = lane_y(np.clip(lane + rng.integers(-1, 2, n), 0, lanes - 1))
         veh[:, VEH_LENGTH] = rng.choice([4.5, 5.0, 12.0], n)
-        veh[:, VEH_WIDTH] = WIDTH_M
+        veh[:, VEH_WIDTH] = rng.choice([WIDTH_M, 1.7, 2.5], n)
         present = rng.random(n) < 0.9
         ex, ey = 200.0, rng.uniform(0.0, lanes * LANE_W_M)
         ety = lane_y(rng.integers(0, lanes)) if rng.random() < 0.5 else ey
-        for i in range(n):
+        order = rng.permutation(n)
+        m, longest = sort_by_x(veh[:, VEH_X], veh[:, VEH_VX], veh[:, VEH_LENGTH], present, order)
+        for p, i in enumerate(order[:m]):
             centres = (veh[i, VEH_TARGET_Y], rng.uniform(0, 14), lane_y(rng.integers(0, lanes)))
-            _neighbours(i, *centres, ex, ey, ety, LENGTH_M, WIDTH_M, veh, present, IDM[6], out)
+            _neighbours(i, p, *centres, True, True, ex, ey, ety, LENGTH_M, WIDTH_M, veh, present,
+                        order, m, longest, IDM[6], out)
             for k, centre in enumerate(centres):
                 want = _reference_neighbours(i, centre, ex, ey, ety, veh, present, IDM[6])
                 got = (int(out[k, 0]), out[k, 1], int(out[k, 2]), out[k, 3], out[k, 4] > 0)
