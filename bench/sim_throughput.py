@@ -44,7 +44,19 @@ PEER_ENVS = (('two-way-v0', ('oncoming',)), ('highway-fast-v0', ('overtake', 'hi
 BENCH_OVERRIDES = {'highway': {'n_lanes': 4, 'n_slow': 24, 'slow_lanes': 4,
                                'init_range_m': 600.0}}
 """Scenario fields the benchmark sets: ``highway`` is measured with 4 lanes and 24 cars that
-change lanes (MOBIL on), denser than the named scenario's 3-4 lanes and 6-12 cars."""
+change lanes (MOBIL on), denser than the named scenario's 3-4 lanes and 6-12 cars
+(``--highway-cars`` sets the count)."""
+
+HIGHWAY_MIN_CARS = 20
+"""The highway batch target holds for 4 lanes and at least this many cars."""
+
+
+def bench_overrides(scenario, highway_cars=None):
+    """The scenario fields measured for ``scenario`` (``highway_cars``: its car count)."""
+    overrides = dict(BENCH_OVERRIDES.get(scenario, {}))
+    if scenario == 'highway' and highway_cars is not None:
+        overrides['n_slow'] = int(highway_cars)
+    return overrides or None
 
 SCENARIO_TARGETS = {'highway': (10_000, 500_000)}
 """(one env, batch) targets of the scenarios whose targets are not DESIGN.md's."""
@@ -164,7 +176,8 @@ def _action_pool(rng, n_envs, n_targets, keep, replan_prob):
     return acts
 
 
-def measure_ours(kind, scenario, batch, observation, replan_prob, seconds, repeats, seed):
+def measure_ours(kind, scenario, batch, observation, replan_prob, seconds, repeats, seed,
+                 highway_cars=None):
     """Measure one configuration of ours; ``kind`` is 'vec', 'single' or 'make'."""
     import gymnasium as gym
     import numpy as np
@@ -173,7 +186,7 @@ def measure_ours(kind, scenario, batch, observation, replan_prob, seconds, repea
     from highway_gym.envs import HighwayEnv, HighwayVecEnv
 
     t0 = time.perf_counter()
-    overrides = BENCH_OVERRIDES.get(scenario)
+    overrides = bench_overrides(scenario, highway_cars)
     if kind == 'vec':
         env = HighwayVecEnv(batch, scenario, observation=observation,
                             scenario_overrides=overrides)
@@ -241,8 +254,9 @@ def measure_ours(kind, scenario, batch, observation, replan_prob, seconds, repea
         'interface': {'vec': 'HighwayVecEnv', 'single': 'HighwayEnv',
                       'make': 'gymnasium.make'}[kind],
         'kind': kind, 'scenario': scenario, 'batch': batch, 'observation': observation,
-        'steps_per_s': statistics.median(rates), 'min_steps_per_s': min(rates),
-        'max_steps_per_s': max(rates), 'runs': [[n * batch, t] for n, t in runs],
+        'overrides': overrides or {}, 'steps_per_s': statistics.median(rates),
+        'min_steps_per_s': min(rates), 'max_steps_per_s': max(rates),
+        'runs': [[n * batch, t] for n, t in runs],
         'env_steps': env_steps, 'replan_rate': replans / env_steps,
         'infeasible_per_step': n_infeasible / env_steps,
         'infeasible_per_target': n_infeasible / max(replans, 1),
@@ -322,12 +336,19 @@ def targets(results, batch_sizes):
         for kind, label in (('single', 'HighwayEnv'), ('vec', 'HighwayVecEnv B=1')):
             r = find(results, kind, scenario, 1)
             if r:
-                rows.append((f'one env, {label}, {scenario}', r['steps_per_s'], single))
+                rows.append((f'one env, {label}, {scenario}', r['steps_per_s'], single, True))
         r = find(results, 'vec', scenario, big)
         if r and big > 1:
             note = '' if big == TARGET_BATCH_SIZE else f' (target is at B={TARGET_BATCH_SIZE})'
-            rows.append((f'batch B={big}, {scenario}{note}', r['steps_per_s'], batch))
-    return [(name, x, t, x >= t) for name, x, t in rows]
+            cars = r.get('overrides', {}).get('n_slow')
+            if scenario == 'highway' and cars is not None:
+                note = f', 4 lanes, {cars} cars' + note
+            counts = not (scenario == 'highway' and cars is not None
+                          and cars < HIGHWAY_MIN_CARS)
+            if not counts:
+                note += f' (target is for >= {HIGHWAY_MIN_CARS})'
+            rows.append((f'batch B={big}, {scenario}{note}', r['steps_per_s'], batch, counts))
+    return [(name, x, t, applies and x >= t) for name, x, t, applies in rows]
 
 
 def peer_ratios(results, peers, batch_sizes):
@@ -363,7 +384,10 @@ def main(argv=None):
                     'the median is reported')
     ap.add_argument('--scenario', choices=('overtake', 'oncoming', 'highway', 'both', 'all'),
                     default='all', help="'both': the paper's two; 'all': and highway (4 lanes, "
-                                        '24 cars changing lanes)')
+                                        '--highway-cars cars changing lanes)')
+    ap.add_argument('--highway-cars', type=int, default=BENCH_OVERRIDES['highway']['n_slow'],
+                    metavar='N', help='cars of the 4-lane highway measured (its batch target '
+                                      f'holds for >= {HIGHWAY_MIN_CARS})')
     ap.add_argument('--observation', choices=('full', 'limited', 'grid'), default='full')
     ap.add_argument('--replan-prob', type=float, default=0.2,
                     help='probability per env and step of a random target action instead of '
@@ -384,6 +408,8 @@ def main(argv=None):
         ap.error('--replan-prob must be in [0, 1]')
     if any(b < 1 for b in args.batch_sizes):
         ap.error('batch sizes must be >= 1')
+    if args.highway_cars < 1:
+        ap.error('--highway-cars must be >= 1')
     if args.peer_worker:
         peer_worker(args.peer_worker, args.seconds, args.repeats, args.seed)
         return 0
@@ -409,7 +435,7 @@ def main(argv=None):
             kinds = ['vec'] + (['single', 'make'] if batch == 1 and args.single else [])
             for kind in kinds:
                 r = measure_ours(kind, scenario, batch, args.observation, args.replan_prob,
-                                 args.seconds, args.repeats, args.seed)
+                                 args.seconds, args.repeats, args.seed, args.highway_cars)
                 results.append(r)
                 print(f"  {r['interface']:<15} {scenario:<9} B={batch:<5} "
                       f"{_fmt_rate(r['steps_per_s']):>12} env steps/s", flush=True)
@@ -418,7 +444,7 @@ def main(argv=None):
             for kind in ('single', 'make'):
                 results.append(measure_ours(kind, scenario, 1, args.observation,
                                             args.replan_prob, args.seconds, args.repeats,
-                                            args.seed))
+                                            args.seed, args.highway_cars))
     peers = []
     if args.peer:
         for env_id, _ in PEER_ENVS:
