@@ -99,9 +99,12 @@ class ObservationParams:
                                  f"the scenario's), got {value!r}")
 
     def resolved(self, n_vehicles, n_lanes):
-        """These parameters with the -1 capacities replaced by ``n_vehicles`` and ``n_lanes``."""
+        """These parameters with the -1 capacities replaced by ``n_vehicles`` and ``n_lanes``.
+
+        A road without cars (``n_vehicles`` 0) gets one vehicle slot, always empty.
+        """
         return replace(self, vehicle_capacity=(self.vehicle_capacity if self.vehicle_capacity > 0
-                                                else int(n_vehicles)),
+                                                else max(int(n_vehicles), 1)),
                        lane_capacity=(self.lane_capacity if self.lane_capacity > 0
                                       else int(n_lanes)))
 

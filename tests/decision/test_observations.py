@@ -136,3 +136,20 @@ def test_the_order_cache_changes_no_observation(kind, oncoming_last):
         assert all(sorted(row) == list(range(12)) for row in order.tolist())
     with pytest.raises(ValueError, match='order must be int64 of shape'):
         observe(world, params, 2, LANE_W, 0, order=order[:, :5].copy())
+
+
+@pytest.mark.parametrize('kind', ['full', 'limited', 'grid'])
+def test_a_road_without_cars_has_one_empty_slot_and_steps(kind):
+    from highway_common.scenarios import get_scenario
+    from highway_gym.envs import HighwayVecEnv
+    params = get_scenario('highway', n_slow=0)
+    assert params.n_vehicles == 0
+    assert ObservationParams(kind='full').resolved(0, 4).vehicle_capacity == 1
+    env = HighwayVecEnv(3, 'highway', kind, scenario_params=params)
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):
+        obs, _, terminated, truncated, info = env.step([env.single_action_space.n - 1] * 3)
+    assert obs.shape == (3, *env.single_observation_space.shape)
+    assert np.all(info['status'] == 0)                      # driving on, nothing to hit
+    if kind != 'grid':
+        np.testing.assert_array_equal(obs[:, :VEHICLE_FEATURES], 0.0)    # the empty slot
