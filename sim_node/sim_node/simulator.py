@@ -317,9 +317,9 @@ class HighwaySim:
         self._sync_target(indices)
 
     def _sync_target(self, indices):
-        path = self.path
-        self.state.target_x_m[indices] = path.x0_m[indices] + path.length_m[indices]
-        self.state.target_y_m[indices] = path.y0_m[indices] + path.coeffs[indices].sum(axis=1)
+        ends = self.path.take(indices)           # the rows of these environments only
+        self.state.target_x_m[indices] = ends.end_x_m
+        self.state.target_y_m[indices] = ends.end_y_m
 
     def world(self):
         """Return the current :class:`WorldState` (the simulator's own arrays, not copies)."""
