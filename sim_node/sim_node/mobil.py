@@ -143,16 +143,7 @@ def _neighbours(i, p, own_y, right_y, left_y, use_right, use_left, ex, ey, ety, 
     """
     xi, wi, li = veh[i, VEH_X], veh[i, VEH_WIDTH], veh[i, VEH_LENGTH]
     lanes = (own_y, right_y, left_y)
-    ego_lo, ego_hi = min(ey, ety) - 0.5 * (ew + wi) - margin, max(ey, ety) + 0.5 * (ew + wi) \
-        + margin
-    for k in range(3):
-        out[k, 0], out[k, 1], out[k, 2], out[k, 3], out[k, 4] = NO_CAR, np.inf, NO_CAR, \
-            np.inf, 0.0
-        if ego_lo < lanes[k] < ego_hi:
-            if ex > xi:
-                out[k, 0], out[k, 1] = EGO, ex - xi - 0.5 * (el + li)
-            else:
-                out[k, 2], out[k, 3] = EGO, xi - ex - 0.5 * (el + li)
+    _ego_rows(xi, wi, li, lanes, ex, ey, ety, el, ew, margin, out)
     reach_max = 0.5 * (longest + li)
     for q in range(p + 1, m):                       # ahead (and level with it)
         j = order[q]
@@ -181,17 +172,29 @@ def _neighbours(i, p, own_y, right_y, left_y, use_right, use_left, ex, ey, ety, 
                   margin, out)
     for q in range(m, order.shape[0]):              # oncoming (and absent) cars
         j = order[q]
-        if not present[j] or veh[j, VEH_VX] >= 0.0:
-            continue
-        reach = 0.5 * (veh[j, VEH_WIDTH] + wi) + margin
-        if veh[j, VEH_X] + 0.5 * (veh[j, VEH_LENGTH] + li) <= xi:
-            continue
-        for k in range(3):
-            if (k == RIGHT and not use_right) or (k == LEFT and not use_left):
-                continue
-            if abs(veh[j, VEH_Y] - lanes[k]) < reach \
-                    or abs(veh[j, VEH_TARGET_Y] - lanes[k]) < reach:
-                out[k, 4] = 1.0
+        if present[j] and veh[j, VEH_VX] < 0.0 \
+                and veh[j, VEH_X] + 0.5 * (veh[j, VEH_LENGTH] + li) > xi:
+            reach = 0.5 * (veh[j, VEH_WIDTH] + wi) + margin
+            for k in range(3):
+                if (k != RIGHT or use_right) and (k != LEFT or use_left) and (
+                        abs(veh[j, VEH_Y] - lanes[k]) < reach
+                        or abs(veh[j, VEH_TARGET_Y] - lanes[k]) < reach):
+                    out[k, 4] = 1.0
+
+
+@kernel
+def _ego_rows(xi, wi, li, lanes, ex, ey, ety, el, ew, margin, out):
+    """Start :func:`_neighbours`' rows: no car, nothing blocked, the ego where it belongs."""
+    ego_lo, ego_hi = min(ey, ety) - 0.5 * (ew + wi) - margin, max(ey, ety) + 0.5 * (ew + wi) \
+        + margin
+    for k in range(3):
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3], out[k, 4] = NO_CAR, np.inf, NO_CAR, \
+            np.inf, 0.0
+        if ego_lo < lanes[k] < ego_hi:
+            if ex > xi:
+                out[k, 0], out[k, 1] = EGO, ex - xi - 0.5 * (el + li)
+            else:
+                out[k, 2], out[k, 3] = EGO, xi - ex - 0.5 * (el + li)
 
 
 @kernel

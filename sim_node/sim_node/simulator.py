@@ -56,19 +56,12 @@ def _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, sorted_m, lo
     returned).
     """
     n = veh.shape[1]
-    ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
+    ex, ev = ego[b, EGO_X], ego[b, EGO_VX]
     el, ew = ego[b, EGO_LENGTH], ego[b, EGO_WIDTH]
     # 1. Accelerations of the other cars from the state at the start of the substep: each
     #    same-direction car follows the nearest same-direction car (the ego included) ahead of
     #    it that overlaps it laterally; oncoming cars keep their speed.
-    acc = np.empty(n)
-    m = sorted_m
-    if m < 0:
-        m, longest = sort_by_x(veh[b, :, VEH_X], veh[b, :, VEH_VX], veh[b, :, VEH_LENGTH],
-                               present[b], order[b])
-        free_terms(veh[b, :, VEH_VX], veh[b, :, VEH_VDES], order[b], m, idm, free)
-    idm_accels_sorted(ex, ey, ev, el, ew, veh[b, :, VEH_X], veh[b, :, VEH_VX], veh[b], order[b],
-                      m, longest, free, idm, acc)
+    acc = _traffic_accels(b, ego, veh, present, order, free, sorted_m, longest, idm)
     # 2. The ego: longitudinal from the command (it stops, it does not reverse), lateral from
     #    its path, which it follows exactly.
     ev_new = max(ev + acc_cmd * dt, 0.0)
@@ -109,6 +102,25 @@ def _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, sorted_m, lo
                       px0[b], plen[b], py0[b], pc[b]):
             hit = True
     return hit
+
+
+@kernel
+def _traffic_accels(b, ego, veh, present, order, free, sorted_m, longest, idm):
+    """The other cars' accelerations (N,) from the state of environment ``b``.
+
+    ``order`` and ``free`` are brought up to date unless ``sorted_m`` >= 0 (see
+    :func:`_substep`).
+    """
+    m = sorted_m
+    if m < 0:
+        m, longest = sort_by_x(veh[b, :, VEH_X], veh[b, :, VEH_VX], veh[b, :, VEH_LENGTH],
+                               present[b], order[b])
+        free_terms(veh[b, :, VEH_VX], veh[b, :, VEH_VDES], order[b], m, idm, free)
+    acc = np.empty(veh.shape[1])
+    idm_accels_sorted(ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX], ego[b, EGO_LENGTH],
+                      ego[b, EGO_WIDTH], veh[b, :, VEH_X], veh[b, :, VEH_VX], veh[b], order[b],
+                      m, longest, free, idm, acc)
+    return acc
 
 
 @kernel
