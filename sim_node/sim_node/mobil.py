@@ -148,25 +148,14 @@ def _neighbours(i, p, own_y, right_y, left_y, use_right, use_left, ex, ey, ety, 
     for q in range(p + 1, m):                       # ahead (and level with it)
         j = order[q]
         xj = veh[j, VEH_X]
-        if xj > xi:
-            farthest = out[OWN, 1]
-            if use_right:
-                farthest = max(farthest, out[RIGHT, 1])
-            if use_left:
-                farthest = max(farthest, out[LEFT, 1])
-            if xj - xi - reach_max > farthest:
-                break                               # every car from here on is farther
+        if xj > xi and xj - xi - reach_max > _farthest(out, 1, use_right, use_left):
+            break                                   # every car from here on is farther
         _consider(j, xi, wi, li, xj > xi, own_y, right_y, left_y, use_right, use_left, veh,
                   margin, out)
     for q in range(p - 1, -1, -1):                  # behind
         j = order[q]
         xj = veh[j, VEH_X]
-        farthest = out[OWN, 3]
-        if use_right:
-            farthest = max(farthest, out[RIGHT, 3])
-        if use_left:
-            farthest = max(farthest, out[LEFT, 3])
-        if xi - xj - reach_max > farthest:
+        if xi - xj - reach_max > _farthest(out, 3, use_right, use_left):
             break
         _consider(j, xi, wi, li, False, own_y, right_y, left_y, use_right, use_left, veh,
                   margin, out)
@@ -180,6 +169,17 @@ def _neighbours(i, p, own_y, right_y, left_y, use_right, use_left, ex, ey, ety, 
                         abs(veh[j, VEH_Y] - lanes[k]) < reach
                         or abs(veh[j, VEH_TARGET_Y] - lanes[k]) < reach):
                     out[k, 4] = 1.0
+
+
+@kernel
+def _farthest(out, col, use_right, use_left):
+    """The largest gap in column ``col`` of the rows :func:`_neighbours` searches."""
+    farthest = out[OWN, col]
+    if use_right:
+        farthest = max(farthest, out[RIGHT, col])
+    if use_left:
+        farthest = max(farthest, out[LEFT, col])
+    return farthest
 
 
 @kernel
