@@ -83,8 +83,10 @@ reproduce-paper: setup
 ## training configurations x 3 seeds x 3 observations, the shield-trained and the shield-taught
 ## generalists), tested on held-out configurations: docs/generalization.md, the shipped mixed-*
 generalize: setup
-	$(VENV)/bin/highway-generalize run --shield --taught 1000
-	$(VENV)/bin/highway-generalize report --ship
+	$(VENV)/bin/highway-generalize run --taught 1000
+	$(VENV)/bin/highway-generalize run --configs --shield --hidden-units 128 \
+		--buffer-size 1000000 --total-steps 4000000 --grid-steps 2000000 --eval-every 200000
+	$(VENV)/bin/highway-generalize report --ship --variant-episodes 500
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log out

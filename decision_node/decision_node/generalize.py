@@ -12,15 +12,18 @@ no run trained on: held-out configurations of the same distribution.
 ``runs/generalize/shield-<obs>-s<seed>`` and with ``--taught P`` the shield-taught ones
 ``runs/generalize/taught-<obs>-s<seed>`` (trained without the shield, penalised by P for each
 action it marks unsafe: ``TrainConfig.unsafe_penalty``; tested without it), all on unlimited
-configurations; each run resumes where it stopped. ``highway-generalize report`` tests every
-run found (cached in ``results.json``): on its training configurations, on ``--episodes``
-held-out episodes and on the paper's two scenarios, and writes ``docs/generalization.md``
-with a plot of completion and collisions against N; ``--ship`` copies the best seed of each
-unlimited run set into the shipped policies (``mixed-<obs>``: the best plain or shield-taught
+configurations; each run resumes where it stopped (``--hidden-units``, ``--buffer-size``
+and the budgets set the runs of one call: the shield-trained ones can take their own).
+``highway-generalize report`` tests every run found (cached in ``results.json`` with the
+digest of the weights tested): on its training configurations, on ``--episodes`` held-out
+episodes and on the paper's two scenarios, and writes ``docs/generalization.md`` with a plot
+of completion and collisions against N; ``--ship`` copies the best seed of each unlimited
+run set into the shipped policies (``mixed-<obs>``: the best plain or shield-taught
 run; ``mixed-<obs>-shielded``) with sidecars of these figures.
 """
 
 import argparse
+import hashlib
 import json
 import pathlib
 import re
@@ -61,7 +64,9 @@ def parse_run_name(name):
 def run_config(args, observation, n_configs, seed, mode):
     """The TrainConfig of one run: the ``mixed`` preset with the run's settings."""
     steps = args.grid_steps if observation == 'grid' else args.total_steps
-    return TrainConfig(**{**PRESETS[args.preset], 'observation': observation,
+    sizes = {k: v for k, v in (('hidden_units', args.hidden_units),
+                               ('buffer_size', args.buffer_size)) if v}
+    return TrainConfig(**{**PRESETS[args.preset], **sizes, 'observation': observation,
                           'train_configs': n_configs if mode == 'plain' else 0, 'seed': seed,
                           'shield': mode == 'shield', 'total_steps': steps,
                           'unsafe_penalty': args.taught if mode == 'taught' else 0.0,
@@ -145,11 +150,13 @@ def cmd_report(args):
     for folder in folders:
         key = folder.name
         wanted = episodes_of(args, parse_run_name(key)[3])
-        if key in cache and not args.retest and (args.keep_cached
-                                                 or cache[key]['test']['episodes'] == wanted):
+        digest = checkpoint_digest(folder)
+        if key in cache and not args.retest and (args.keep_cached or (
+                cache[key]['test']['episodes'] == wanted
+                and cache[key].get('checkpoint') == digest)):
             continue
         print(f'highway-generalize: testing {key}', flush=True)
-        cache[key] = test_run(folder, args)
+        cache[key] = dict(test_run(folder, args), checkpoint=digest)
         cache_path.write_text(json.dumps(cache, indent=2, sort_keys=True) + '\n')
     rows = {k: dict(v, run=k, parsed=parse_run_name(k)) for k, v in cache.items()
             if parse_run_name(k) and (args.runs / k).exists()}
@@ -168,6 +175,11 @@ def cmd_report(args):
     if args.ship:
         ship(rows, args)
     return 0
+
+
+def checkpoint_digest(folder):
+    """SHA-256 of a run's ``best.safetensors``: a cached result is of these weights only."""
+    return hashlib.sha256((folder / 'best.safetensors').read_bytes()).hexdigest()
 
 
 def episodes_of(args, mode):
@@ -210,7 +222,13 @@ def parser():
                      help='env steps of a list-observation run (default: 1,000,000)')
     run.add_argument('--grid-steps', type=int, default=500_000,
                      help='env steps of a grid run (default: 500,000)')
-    run.add_argument('--eval-every', type=int, default=50_000)
+    run.add_argument('--hidden-units', type=int, default=0,
+                     help="units per hidden layer (0: the preset's; TrainConfig.hidden_units)")
+    run.add_argument('--buffer-size', type=int, default=0,
+                     help="replay buffer capacity (0: the preset's; TrainConfig.buffer_size)")
+    run.add_argument('--eval-every', type=int, default=50_000,
+                     help='env steps between evaluations that select best.safetensors '
+                          '(default: 50,000)')
     run.add_argument('--progress', action=argparse.BooleanOptionalAction, default=True)
     report.add_argument('--episodes', type=int, default=10_000,
                         help='held-out test episodes per run (default: 10,000)')

@@ -5,6 +5,7 @@ import pathlib
 import shutil
 
 import numpy as np
+import yaml
 
 from .agent import Policy
 from .evaluation import TEST_SEED_BASE, selection_key
@@ -138,6 +139,30 @@ def _variant_lines(rows):
     return lines
 
 
+def _recipe(groups, runs):
+    """One line of how a section's runs trained (read from their ``config.yaml``)."""
+    seen = {}
+    for (obs, _), rs in groups.items():
+        for r in rs:
+            path = runs / r['run'] / 'config.yaml'
+            c = yaml.safe_load(path.read_text()) if path.exists() else None
+            if isinstance(c, dict):
+                seen.setdefault(obs, set()).add(
+                    (c.get('total_steps'), c.get('hidden_units'), c.get('hidden_layers'),
+                     c.get('buffer_size'), c.get('eval_every')))
+    if not seen:
+        return ''
+    shapes = sorted({f'{u} x {n}' for v in seen.values() for _, u, n, _, _ in v})
+    buffers = sorted({b for v in seen.values() for *_, b, _ in v})
+    evals = sorted({e for v in seen.values() for *_, e in v})
+    steps = '; '.join(f"{obs} {', '.join(f'{t:,}' for t in sorted({v[0] for v in seen[obs]}))}"
+                      for obs in OBSERVATIONS if obs in seen)
+    return (f"Networks {' / '.join(shapes)} (units x hidden layers), replay buffer "
+            f"{' / '.join(f'{b:,}' for b in buffers)}; env steps per run: {steps}; the best "
+            f"checkpoint chosen on evaluations every {' / '.join(f'{e:,}' for e in evals)} "
+            'env steps.\n\n')
+
+
 def write_report(rows, args):
     """Write ``args.out`` (markdown) and ``args.figure`` from the tested runs."""
     plain, shielded, taught = (_groups(rows, m) for m in ('plain', 'shield', 'taught'))
@@ -145,10 +170,11 @@ def write_report(rows, args):
     _plot(plain, args.figure)
     text = INTRO.format(episodes=f'{episodes:,}', seeds=TEST_SEED_BASE,
                         figure=pathlib.Path('figures') / args.figure.name)
-    text += '\n'.join(_table(plain, True)) + '\n\n' + SHIELD_INTRO
+    text += _recipe(plain, args.runs) + '\n'.join(_table(plain, True)) + '\n\n' + SHIELD_INTRO
+    text += _recipe(shielded, args.runs)
     text += '\n'.join(_generalist_lines(shielded) if shielded else ['(no shield-trained runs)'])
     if taught:
-        text += TAUGHT_INTRO.format(penalty=_penalty(taught))
+        text += TAUGHT_INTRO.format(penalty=_penalty(taught)) + _recipe(taught, args.runs)
         text += '\n'.join(_generalist_lines(taught))
     text += '\n' + '\n'.join(_variant_lines(rows)) + '\n' + FOOTER
     notes = args.out.with_name(args.out.stem + '_notes.md')
@@ -248,8 +274,11 @@ safe one was there costs a penalty of {penalty} in the training reward
 
 FOOTER = """
 
-Reproduce: `make generalize` (`highway-generalize run --shield --taught 1000`: 1,000,000 env
-steps per list run and 500,000 per grid run, then `highway-generalize report --ship`). The
+Reproduce: `make generalize` (`highway-generalize run --taught 1000`: the plain and the
+shield-taught runs, 1,000,000 env steps per list run and 500,000 per grid run;
+`highway-generalize run --configs --shield --hidden-units 128 --buffer-size 1000000
+--total-steps 4000000 --grid-steps 2000000 --eval-every 200000`: the shield-trained runs;
+then `highway-generalize report --ship --variant-episodes 500`). The
 shipped generalists are the best seeds of the unlimited runs: `mixed-{full,limited,grid}` of
 the plain and the shield-taught runs together, `mixed-{full,limited,grid}-shielded` of the
 shield-trained ones; their sidecars hold these held-out figures.

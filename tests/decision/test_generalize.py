@@ -79,10 +79,31 @@ def test_the_report_tests_runs_and_writes_the_page(tmp_path, capsys):
     assert sidecar['scenario'] == 'mixed' and not sidecar['shield']
     assert np.isclose(sidecar['test']['completion_pct'],
                       cache['limited-n0-s0']['test']['completion_pct'])
-    # A second report tests nothing again.
+    # A second report tests nothing again; new weights in a run's folder are tested anew.
     capsys.readouterr()
     assert generalize.main(argv) == 0
     assert 'testing' not in capsys.readouterr().out
+    shutil.copyfile(resolve_policy('oncoming-full'), runs / 'limited-n1-s0' / 'best.safetensors')
+    assert generalize.main(argv) == 0
+    assert capsys.readouterr().out.count('testing') == 1
+    again = json.loads((runs / 'results.json').read_text())
+    assert again['limited-n1-s0']['checkpoint'] != cache['limited-n1-s0']['checkpoint']
+    assert again['limited-n0-s0'] == cache['limited-n0-s0']
+
+
+def test_run_flags_set_the_width_buffer_and_budget_of_the_runs(tmp_path):
+    args = generalize.parser().parse_args(
+        ['run', '--runs', str(tmp_path), '--configs', '--shield', '--hidden-units', '128',
+         '--buffer-size', '1000000', '--total-steps', '4000000', '--grid-steps', '2000000'])
+    listed = generalize.run_config(args, 'limited', 0, 1, 'shield')
+    assert (listed.hidden_units, listed.buffer_size, listed.total_steps) == (128, 10**6, 4 * 10**6)
+    assert listed.shield and listed.seed == 1 and listed.scenario == 'mixed'
+    assert generalize.run_config(args, 'grid', 0, 1, 'shield').total_steps == 2 * 10**6
+    default = generalize.run_config(generalize.parser().parse_args(['run']), 'full', 10, 0,
+                                    'plain')
+    preset = generalize.PRESETS['mixed']
+    assert default.hidden_units == preset.get('hidden_units', 50) and default.train_configs == 10
+    assert default.buffer_size == preset.get('buffer_size', 100_000)
 
 
 def test_training_on_a_distribution_names_its_capacities(tmp_path):
