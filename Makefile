@@ -86,6 +86,7 @@ generalize: setup
 	$(VENV)/bin/highway-generalize run --taught 1000
 	$(VENV)/bin/highway-generalize run --configs --shield --hidden-units 128 \
 		--buffer-size 1000000 --total-steps 4000000 --grid-steps 2000000 --eval-every 200000
+	$(VENV)/bin/highway-generalize select --modes shield
 	$(VENV)/bin/highway-generalize report --ship --variant-episodes 500
 
 clean:

@@ -14,8 +14,10 @@ no run trained on: held-out configurations of the same distribution.
 action it marks unsafe: ``TrainConfig.unsafe_penalty``; tested without it), all on unlimited
 configurations; each run resumes where it stopped (``--hidden-units``, ``--buffer-size``
 and the budgets set the runs of one call: the shield-trained ones can take their own).
-``highway-generalize report`` tests every run found (cached in ``results.json`` with the
-digest of the weights tested): on its training configurations, on ``--episodes`` held-out
+``highway-generalize select`` chooses between each unlimited run's best and final weights
+on fresh evaluation episodes. ``highway-generalize report`` tests every run found (cached
+in ``results.json`` with the digest of the weights tested: the selected ones where there
+are): on its training configurations, on ``--episodes`` held-out
 episodes and on the paper's two scenarios, and writes ``docs/generalization.md`` with a plot
 of completion and collisions against N; ``--ship`` copies the best seed of each unlimited
 run set into the shipped policies (``mixed-<obs>``: the best plain or shield-taught
@@ -27,10 +29,12 @@ import hashlib
 import json
 import pathlib
 import re
+import shutil
 import sys
 
 from .config import PRESETS, TrainConfig
-from .evaluation import (TEST_SEED_BASE, evaluate_policy, selection_key, train_config_seeds)
+from .evaluation import (EVAL_SEED_BASE, TEST_SEED_BASE, evaluate_policy, selection_key,
+                         train_config_seeds)
 from .run_state import RunStopped
 
 RUN_NAME = re.compile(r'^(?:(?P<mode>shield|taught)-(?P<sobs>full|limited|grid)|'
@@ -42,6 +46,9 @@ MODES = ('plain', 'shield', 'taught')
 """How a run trains and is tested: plain, with the shield, taught by it (tested without)."""
 
 PAPER_SCENARIOS = ('overtake', 'oncoming')
+
+SELECTED = 'selected.safetensors'
+"""A run's weights chosen by ``highway-generalize select`` (tested instead of the best)."""
 
 
 def run_name(observation, n_configs, seed, mode='plain'):
@@ -90,6 +97,58 @@ def cmd_run(args):
     return 0
 
 
+def tested_weights(folder):
+    """The weights of a run that the report tests and ships.
+
+    ``selected.safetensors`` (of :func:`cmd_select`) where there is one, else
+    ``best.safetensors``.
+    """
+    selected = folder / SELECTED
+    return selected if selected.exists() else folder / 'best.safetensors'
+
+
+def cmd_select(args):
+    """Choose between each run's best and final weights on fresh evaluation episodes.
+
+    The periodic evaluations that chose ``best.safetensors`` saw the first ``eval_episodes``
+    evaluation seeds only (200 in the ``mixed`` preset); both weight files are evaluated on
+    the ``--episodes`` seeds after those (``EVAL_SEED_BASE + eval_episodes + k``), never on
+    a test seed, and the better by :func:`~decision_node.evaluation.selection_key` is copied
+    to ``selected.safetensors``, with both figures in ``selection.json``.
+    """
+    from highway_gym.shield import ShieldParams
+    from .agent import Policy
+    for folder in sorted(args.runs.iterdir()):
+        parsed = parse_run_name(folder.name)
+        if not parsed or parsed[1] or parsed[3] not in args.modes or not all(
+                (folder / f).exists() for f in ('best.safetensors', 'final.safetensors')):
+            continue
+        files = {w: folder / f'{w}.safetensors' for w in ('best', 'final')}
+        digests = {w: hashlib.sha256(f.read_bytes()).hexdigest() for w, f in files.items()}
+        record = folder / 'selection.json'
+        old = json.loads(record.read_text()) if record.exists() else {}
+        if old.get('digests') == digests and old.get('episodes') == args.episodes:
+            continue
+        figures = {}
+        for which, path in files.items():
+            policy = Policy.load(path)
+            start = EVAL_SEED_BASE + int((policy.metadata.get('config') or {})
+                                         .get('eval_episodes', 0))
+            result, _ = evaluate_policy(policy, 'mixed', parsed[0], args.episodes, start,
+                                        shield_params=ShieldParams() if parsed[3] == 'shield'
+                                        else None)
+            figures[which] = _figures(result)
+        chosen = max(figures, key=lambda w: selection_key(figures[w]))
+        shutil.copyfile(files[chosen], folder / SELECTED)
+        record.write_text(json.dumps({'episodes': args.episodes, 'first_seed': start,
+                                      'chosen': chosen, 'digests': digests, **figures},
+                                     indent=2) + '\n')
+        done = ' / '.join(f"{figures[w]['completion_pct']:.2f}" for w in files)
+        print(f'highway-generalize: {folder.name}: {chosen} ({done} % best / final)',
+              flush=True)
+    return 0
+
+
 def _figures(result):
     keys = ('episodes', 'completion_pct', 'collision_pct', 'timeout_pct', 'mean_speed_mps',
             'mean_return')
@@ -101,7 +160,7 @@ def test_run(folder, args):
     from highway_gym.shield import ShieldParams
     from .agent import Policy
     observation, n_configs, _, mode = parse_run_name(folder.name)
-    policy = Policy.load(folder / 'best.safetensors')
+    policy = Policy.load(tested_weights(folder))
     shield_params = ShieldParams() if mode == 'shield' else None
     out = {'selection_eval': (policy.metadata.get('eval') or {}),
            'unsafe_penalty': float((policy.metadata.get('config') or {}).get('unsafe_penalty',
@@ -127,7 +186,7 @@ def test_variants(folder, args):
     from highway_gym.shield import ShieldParams
     from .agent import Policy
     observation, _, _, mode = parse_run_name(folder.name)
-    policy = Policy.load(folder / 'best.safetensors')
+    policy = Policy.load(tested_weights(folder))
     out = {'episodes': args.variant_episodes}
     for variant in SCENARIOS['mixed'].variants:
         result, _ = evaluate_policy(policy, 'mixed', observation, args.variant_episodes,
@@ -178,8 +237,8 @@ def cmd_report(args):
 
 
 def checkpoint_digest(folder):
-    """SHA-256 of a run's ``best.safetensors``: a cached result is of these weights only."""
-    return hashlib.sha256((folder / 'best.safetensors').read_bytes()).hexdigest()
+    """SHA-256 of the weights a run is tested with: a cached result is of these only."""
+    return hashlib.sha256(tested_weights(folder).read_bytes()).hexdigest()
 
 
 def episodes_of(args, mode):
@@ -202,8 +261,14 @@ def parser():
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest='command', required=True)
     run = sub.add_parser('run', help='train the runs (each resumes)')
+    select = sub.add_parser('select', help="choose between each unlimited run's best and final "
+                                           'weights on fresh evaluation episodes')
     report = sub.add_parser('report', help='test the runs, write docs/generalization.md')
-    for q in (run, report):
+    select.add_argument('--modes', nargs='+', default=list(MODES), choices=MODES,
+                        help='the run sets to select in (default: all)')
+    select.add_argument('--episodes', type=int, default=1_000,
+                        help='evaluation episodes per weight file (default: 1,000)')
+    for q in (run, select, report):
         q.add_argument('--runs', type=pathlib.Path, default=pathlib.Path('runs/generalize'),
                        help='folder of the runs (default: runs/generalize)')
     run.add_argument('--observations', nargs='+', default=['full', 'limited', 'grid'],
@@ -230,6 +295,12 @@ def parser():
                      help='env steps between evaluations that select best.safetensors '
                           '(default: 50,000)')
     run.add_argument('--progress', action=argparse.BooleanOptionalAction, default=True)
+    _report_arguments(report)
+    return p
+
+
+def _report_arguments(report):
+    """The options of ``highway-generalize report``."""
     report.add_argument('--episodes', type=int, default=10_000,
                         help='held-out test episodes per run (default: 10,000)')
     report.add_argument('--shield-episodes', type=int, default=0,
@@ -252,14 +323,13 @@ def parser():
                         default=pathlib.Path('docs/generalization.md'))
     report.add_argument('--figure', type=pathlib.Path,
                         default=pathlib.Path('docs/figures/generalization.png'))
-    return p
 
 
 def main(argv=None):
     """Entry point of ``highway-generalize``."""
     args = parser().parse_args(argv)
     try:
-        return cmd_run(args) if args.command == 'run' else cmd_report(args)
+        return {'run': cmd_run, 'select': cmd_select, 'report': cmd_report}[args.command](args)
     except RunStopped as exc:
         print(f'highway-generalize: {exc}; the runs after it were not started')
         return 130

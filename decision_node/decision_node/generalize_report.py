@@ -9,6 +9,7 @@ import yaml
 
 from .agent import Policy
 from .evaluation import TEST_SEED_BASE, selection_key
+from .generalize import tested_weights
 from .reproduce import PAPER_TABLE_III, PAPER_TABLE_IV
 
 OBSERVATIONS = ('full', 'limited', 'grid')
@@ -141,9 +142,12 @@ def _variant_lines(rows):
 
 def _recipe(groups, runs):
     """One line of how a section's runs trained (read from their ``config.yaml``)."""
-    seen = {}
+    seen, chosen = {}, []
     for (obs, _), rs in groups.items():
         for r in rs:
+            record = runs / r['run'] / 'selection.json'
+            if record.exists():
+                chosen.append(json.loads(record.read_text()))
             path = runs / r['run'] / 'config.yaml'
             c = yaml.safe_load(path.read_text()) if path.exists() else None
             if isinstance(c, dict):
@@ -160,7 +164,19 @@ def _recipe(groups, runs):
     return (f"Networks {' / '.join(shapes)} (units x hidden layers), replay buffer "
             f"{' / '.join(f'{b:,}' for b in buffers)}; env steps per run: {steps}; the best "
             f"checkpoint chosen on evaluations every {' / '.join(f'{e:,}' for e in evals)} "
-            'env steps.\n\n')
+            f'env steps.{_selection(chosen, sum(len(rs) for rs in groups.values()))}\n\n')
+
+
+def _selection(records, n_runs):
+    """A sentence on the runs whose weights ``highway-generalize select`` chose."""
+    if not records:
+        return ''
+    episodes = sorted({r['episodes'] for r in records})
+    finals = sum(r['chosen'] == 'final' for r in records)
+    return (f' Tested: the better of the best and the final weights on '
+            f"{' / '.join(f'{e:,}' for e in episodes)} evaluation episodes after those "
+            f'(`highway-generalize select`) in {len(records)} of the {n_runs} runs, the final '
+            f'ones in {finals}.')
 
 
 def write_report(rows, args):
@@ -205,11 +221,13 @@ def ship(rows, args, target=None):
             best = max(rs, key=lambda r: selection_key(r['test']))
             name = f'mixed-{obs}' + ('-shielded' if shield else '')
             folder = args.runs / best['run']
-            shutil.copyfile(folder / 'best.safetensors', target / f'{name}.safetensors')
-            config = Policy.load(folder / 'best.safetensors').metadata.get('config')
+            weights = tested_weights(folder)
+            shutil.copyfile(weights, target / f'{name}.safetensors')
+            config = Policy.load(weights).metadata.get('config')
             seeds = f'{TEST_SEED_BASE} + 0..{best["test"]["episodes"] - 1}'
             sidecar = {'name': name, 'scenario': 'mixed', 'observation': obs,
-                       'trained_in': str(folder), 'config': config, 'shield': shield,
+                       'trained_in': str(folder), 'weights': weights.name, 'config': config,
+                       'shield': shield,
                        'selection_eval': best.get('selection_eval'),
                        'test': dict(best['test'], seeds=seeds,
                                     configurations='held out: drawn from each test seed'),
@@ -278,7 +296,8 @@ Reproduce: `make generalize` (`highway-generalize run --taught 1000`: the plain 
 shield-taught runs, 1,000,000 env steps per list run and 500,000 per grid run;
 `highway-generalize run --configs --shield --hidden-units 128 --buffer-size 1000000
 --total-steps 4000000 --grid-steps 2000000 --eval-every 200000`: the shield-trained runs;
-then `highway-generalize report --ship --variant-episodes 500`). The
+`highway-generalize select --modes shield`: their best or final weights; then
+`highway-generalize report --ship --variant-episodes 500`). The
 shipped generalists are the best seeds of the unlimited runs: `mixed-{full,limited,grid}` of
 the plain and the shield-taught runs together, `mixed-{full,limited,grid}-shielded` of the
 shield-trained ones; their sidecars hold these held-out figures.

@@ -91,6 +91,31 @@ def test_the_report_tests_runs_and_writes_the_page(tmp_path, capsys):
     assert again['limited-n0-s0'] == cache['limited-n0-s0']
 
 
+def test_select_keeps_the_better_of_best_and_final_on_fresh_evaluation_seeds(tmp_path, capsys):
+    from decision_node.evaluation import EVAL_SEED_BASE, selection_key
+    runs = tmp_path / 'runs'
+    for name in ('shield-limited-s0', 'limited-n0-s0', 'limited-n1-s0'):
+        (runs / name).mkdir(parents=True)
+        shutil.copyfile(resolve_policy('oncoming-limited'), runs / name / 'best.safetensors')
+        shutil.copyfile(resolve_policy('overtake-limited'), runs / name / 'final.safetensors')
+    argv = ['select', '--runs', str(runs), '--modes', 'plain', '--episodes', '8']
+    assert generalize.main(argv) == 0
+    record = json.loads((runs / 'limited-n0-s0' / 'selection.json').read_text())
+    assert record['episodes'] == 8 and record['first_seed'] > EVAL_SEED_BASE
+    better = max(('best', 'final'), key=lambda w: selection_key(record[w]))
+    assert record['chosen'] == better
+    assert (runs / 'limited-n0-s0' / generalize.SELECTED).read_bytes() == (
+        runs / 'limited-n0-s0' / f'{better}.safetensors').read_bytes()
+    assert generalize.tested_weights(runs / 'limited-n0-s0').name == generalize.SELECTED
+    # Only unlimited runs of the modes asked for; the others keep their best weights.
+    for name in ('shield-limited-s0', 'limited-n1-s0'):
+        assert not (runs / name / 'selection.json').exists()
+        assert generalize.tested_weights(runs / name).name == 'best.safetensors'
+    capsys.readouterr()
+    assert generalize.main(argv) == 0                     # done already: nothing evaluated
+    assert capsys.readouterr().out == ''
+
+
 def test_run_flags_set_the_width_buffer_and_budget_of_the_runs(tmp_path):
     args = generalize.parser().parse_args(
         ['run', '--runs', str(tmp_path), '--configs', '--shield', '--hidden-units', '128',
