@@ -100,9 +100,9 @@ def _plot(groups, path):
 
 def _generalist_lines(groups):
     lines = ['| observation | seeds | episodes (held-out / paper) | held-out done % | '
-             'held-out crash % | held-out v m/s | overtake done % (paper best) | '
-             'oncoming done % (paper best) | oncoming crash % |',
-             '|---|---|---|---|---|---|---|---|---|']
+             'held-out crash % | held-out crashes, all seeds | held-out v m/s | '
+             'overtake done % (paper best) | oncoming done % (paper best) | oncoming crash % |',
+             '|---|---|---|---|---|---|---|---|---|---|']
     for obs in OBSERVATIONS:
         rs = groups.get((obs, 0))
         if not rs:
@@ -110,7 +110,7 @@ def _generalist_lines(groups):
         counts = _counts(rs).replace(' / - /', ' /')
         lines.append(f'| {obs} | {len(rs)} | {counts} | '
                      f'{_best_mean(rs, "test", "completion_pct")} | '
-                     f'{_best_mean(rs, "test", "collision_pct", 2)} | '
+                     f'{_best_mean(rs, "test", "collision_pct", 2)} | {_crashes(rs)} | '
                      f'{_best_mean(rs, "test", "mean_speed_mps", 2)} | '
                      f'{_best_mean(rs, "overtake", "completion_pct")} '
                      f'({PAPER_TABLE_III[obs][0].split()[0]}) | '
@@ -118,6 +118,12 @@ def _generalist_lines(groups):
                      f'({PAPER_TABLE_IV[obs][0].split()[0]}) | '
                      f'{_best_mean(rs, "oncoming", "collision_pct", 2)} |')
     return lines
+
+
+def _crashes(rs):
+    """'k in n': the held-out collisions of a group's runs, counted over all its seeds."""
+    crashes = sum(round(r['test']['collision_pct'] * r['test']['episodes'] / 100) for r in rs)
+    return f"{crashes:,} in {sum(r['test']['episodes'] for r in rs):,}"
 
 
 def _variant_lines(rows):
