@@ -116,7 +116,6 @@ def cmd_select(args):
     a test seed, and the better by :func:`~decision_node.evaluation.selection_key` is copied
     to ``selected.safetensors``, with both figures in ``selection.json``.
     """
-    from highway_gym.shield import ShieldParams
     from .agent import Policy
     for folder in sorted(args.runs.iterdir()):
         parsed = parse_run_name(folder.name)
@@ -124,10 +123,11 @@ def cmd_select(args):
                 (folder / f).exists() for f in ('best.safetensors', 'final.safetensors')):
             continue
         files = {w: folder / f'{w}.safetensors' for w in ('best', 'final')}
-        digests = {w: hashlib.sha256(f.read_bytes()).hexdigest() for w, f in files.items()}
+        digests = {w: file_digest(f) for w, f in files.items()}
         record = folder / 'selection.json'
         old = json.loads(record.read_text()) if record.exists() else {}
-        if old.get('digests') == digests and old.get('episodes') == args.episodes:
+        if old.get('digests') == digests and old.get('episodes') == args.episodes \
+                and (folder / SELECTED).exists():
             continue
         figures = {}
         for which, path in files.items():
@@ -135,8 +135,7 @@ def cmd_select(args):
             start = EVAL_SEED_BASE + int((policy.metadata.get('config') or {})
                                          .get('eval_episodes', 0))
             result, _ = evaluate_policy(policy, 'mixed', parsed[0], args.episodes, start,
-                                        shield_params=ShieldParams() if parsed[3] == 'shield'
-                                        else None)
+                                        shield_params=_shield_of(parsed[3]))
             figures[which] = _figures(result)
         chosen = max(figures, key=lambda w: selection_key(figures[w]))
         shutil.copyfile(files[chosen], folder / SELECTED)
@@ -157,11 +156,10 @@ def _figures(result):
 
 def test_run(folder, args):
     """The figures of one run's best policy: training configurations, held out, paper."""
-    from highway_gym.shield import ShieldParams
     from .agent import Policy
     observation, n_configs, _, mode = parse_run_name(folder.name)
     policy = Policy.load(tested_weights(folder))
-    shield_params = ShieldParams() if mode == 'shield' else None
+    shield_params = _shield_of(mode)
     out = {'selection_eval': (policy.metadata.get('eval') or {}),
            'unsafe_penalty': float((policy.metadata.get('config') or {}).get('unsafe_penalty',
                                                                               0.0))}
@@ -183,7 +181,6 @@ def test_run(folder, args):
 def test_variants(folder, args):
     """Held-out figures of a run's best policy on each variant of the mixture alone."""
     from highway_common.scenarios import SCENARIOS
-    from highway_gym.shield import ShieldParams
     from .agent import Policy
     observation, _, _, mode = parse_run_name(folder.name)
     policy = Policy.load(tested_weights(folder))
@@ -191,7 +188,7 @@ def test_variants(folder, args):
     for variant in SCENARIOS['mixed'].variants:
         result, _ = evaluate_policy(policy, 'mixed', observation, args.variant_episodes,
                                     TEST_SEED_BASE, scenario_params=variant,
-                                    shield_params=ShieldParams() if mode == 'shield' else None)
+                                    shield_params=_shield_of(mode))
         out[variant.name] = _figures(result)
     return out
 
@@ -238,7 +235,18 @@ def cmd_report(args):
 
 def checkpoint_digest(folder):
     """SHA-256 of the weights a run is tested with: a cached result is of these only."""
-    return hashlib.sha256(tested_weights(folder).read_bytes()).hexdigest()
+    return file_digest(tested_weights(folder))
+
+
+def file_digest(path):
+    """SHA-256 (hex) of a file's bytes."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _shield_of(mode):
+    """The shield a run of ``mode`` drives with: ShieldParams() for shield-trained, else None."""
+    from highway_gym.shield import ShieldParams
+    return ShieldParams() if mode == 'shield' else None
 
 
 def episodes_of(args, mode):
