@@ -3,7 +3,8 @@
 ``tests/data/pinned_episodes.json`` holds a fingerprint (SHA-256 of every observation,
 action, reward and the final world arrays, float64 bytes) of one fixed-seed in-process
 episode per scenario and observation (the shipped policy of each, the shield on and off),
-and of a lockstep run of the node graph. They were written before the packages were
+and of a lockstep run of the node graph (its decisions bit for bit, its end states within
+GRAPH_TOLERANCE_M, see graph_fingerprint). They were written before the packages were
 reorganised; a change of behaviour, however small, changes a digest. After a deliberate
 change of behaviour, rewrite the file with ``python tests/test_pinned.py --write`` and say
 why in the commit.
@@ -20,6 +21,8 @@ import pytest
 
 DATA = pathlib.Path(__file__).resolve().parent / 'data' / 'pinned_episodes.json'
 SEED = 2_000_000_017
+GRAPH_TOLERANCE_M = 1e-9
+"""How far the graph run's end states may move between processors [m, m/s]."""
 CASES = [(scenario, kind, shield) for scenario in ('overtake', 'oncoming')
          for kind in ('full', 'limited', 'grid') for shield in (False, True)]
 
@@ -60,7 +63,14 @@ def in_process_fingerprint(scenario, kind, shield, seed=SEED):
 
 
 def graph_fingerprint(out, domain_id):
-    """Digest and summary of a lockstep ``highway-run`` of two oncoming episodes."""
+    """Decisions and end states of a lockstep ``highway-run`` of two oncoming episodes.
+
+    The decisions (episode, action, greedy action) are digested, to be compared bit for bit;
+    the episodes' final ego and car states (the vehicle columns of the pin's time, x ..
+    width; see in_process_fingerprint) are kept as numbers, to be compared within
+    GRAPH_TOLERANCE_M: the planner node's BLAS calls take other kernels on other processors
+    (numpy's OpenBLAS picks them by CPU), which moves the states in their last bits.
+    """
     result = subprocess.run(
         [sys.executable, '-m', 'highway_bringup.run', '--out', str(out), '--domain-id',
          str(domain_id), '--no-record', '--no-filmstrip', '--episodes', '2', '--seed',
@@ -68,17 +78,13 @@ def graph_fingerprint(out, domain_id):
     assert result.returncode == 0, result.stderr
     summary = json.loads((out / 'summary.json').read_text())
     decisions = [json.loads(line) for line in (out / 'decisions.jsonl').read_text().splitlines()]
-    digest = hashlib.sha256()
-    digest.update(json.dumps([[d['episode'], d['action'], d['greedy']] for d in decisions])
-                  .encode())
-    for episode in summary['results']:
-        digest.update(episode['status'].encode())
-        digest.update(np.asarray(episode['final_ego'], dtype=np.float64).tobytes())
-        # The vehicle columns of the pin's time (x .. width; see in_process_fingerprint).
-        vehicles = np.asarray(episode['final_vehicles'], dtype=np.float64)[:, :6]
-        digest.update(np.ascontiguousarray(vehicles).tobytes())
-    return {'digest': digest.hexdigest(), 'steps': len(decisions),
-            'statuses': [e['status'] for e in summary['results']]}
+    digest = hashlib.sha256(json.dumps([[d['episode'], d['action'], d['greedy']]
+                                        for d in decisions]).encode())
+    return {'decisions': digest.hexdigest(), 'steps': len(decisions),
+            'statuses': [e['status'] for e in summary['results']],
+            'final_states': [[float(v) for v in episode['final_ego']]
+                             + [float(v) for row in episode['final_vehicles'] for v in row[:6]]
+                             for episode in summary['results']]}
 
 
 def pinned():
@@ -93,8 +99,12 @@ def test_in_process_episode_is_bit_identical_to_the_pinned_one(scenario, kind, s
 
 
 @pytest.mark.dds
-def test_lockstep_graph_run_is_bit_identical_to_the_pinned_one(tmp_path, domain_id):
-    assert graph_fingerprint(tmp_path / 'run', domain_id) == pinned()['graph']
+def test_lockstep_graph_run_makes_the_pinned_decisions(tmp_path, domain_id):
+    got = graph_fingerprint(tmp_path / 'run', domain_id)
+    want = pinned()['graph']
+    states = got.pop('final_states'), want.pop('final_states')
+    assert got == want
+    np.testing.assert_allclose(*states, rtol=0.0, atol=GRAPH_TOLERANCE_M)
 
 
 def write():
