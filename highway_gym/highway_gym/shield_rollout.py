@@ -47,10 +47,12 @@ def _advance(b, t0, ex, ey, ev, el, ew, px0, plen, py0, c, target_y, veh, presen
         gap, v_front = front_vehicle(ex, ey, target_y, el, half_corridor, x, veh[b, :, VEH_Y],
                                      v, veh[b, :, VEH_LENGTH], present[b])
         a_ego = eq10_accel(ev, v_max, gap, v_front, ctrl)
-        # 2. The other cars: IDM behind the nearest same-direction car (the ego included) that
-        #    overlaps laterally, as the simulator does; oncoming cars keep their speed.
+        # 2. The other cars: IDM behind the nearest same-direction car (the ego included) whose
+        #    band overlaps theirs, as the simulator does, but with the ego's band its y only
+        #    (no car is predicted to yield to the ego's lane change); oncoming cars keep their
+        #    speed.
         if use_idm:
-            idm_accels(ex, ey, ev, el, ew, x, v, veh[b], present[b], idm, acc)
+            idm_accels(ex, ey, ey, ev, el, ew, x, v, veh[b], present[b], idm, acc)
         # 3. Advance the ego along the path (it stops, it does not reverse) and the cars.
         ev_new = max(ev + a_ego * dt, 0.0)
         ex_new = ex + 0.5 * (ev + ev_new) * dt

@@ -1,8 +1,13 @@
 """Longitudinal model of the non-ego cars (IDM or eq. 10), vectorised over a batch.
 
-Every same-direction car follows the nearest car ahead that overlaps it laterally, the ego
-included, so an ego that cuts in makes the car behind brake (which the reward's r3 term sees).
-Oncoming cars drive at constant speed: they are the hazard the decision layer has to time.
+Every same-direction car follows the nearest car ahead whose lateral band overlaps its own,
+the ego included, so an ego that cuts in makes the car behind brake (which the reward's r3
+term sees). A car's band runs from its y to the centre of the lane it heads for
+(``VEH_TARGET_Y``; a car keeping its lane is a point), so a car changing lanes follows the
+nearest car of its own and of its target lane, and the cars of both follow it; the ego's band
+runs from its y to the end of its path in lane-changing traffic (the simulator passes its y
+in the paper scenarios, where no other car changes lanes). Oncoming cars drive at constant
+speed: they are the hazard the decision layer has to time.
 
 The default model is the Intelligent Driver Model. ``IDMParams.model = 'eq10'`` drives the
 cars with the paper's eq. 10 instead (sec. III.A: the non-ego cars move "as described in
@@ -17,7 +22,7 @@ import math
 import numpy as np
 
 from highway_common.jit import kernel
-from highway_common.world import VEH_LENGTH, VEH_VDES, VEH_WIDTH, VEH_Y
+from highway_common.world import VEH_LENGTH, VEH_TARGET_Y, VEH_VDES, VEH_WIDTH, VEH_Y
 
 
 TRAFFIC_MODELS = ('idm', 'eq10')
@@ -193,15 +198,16 @@ def sort_by_x(x, v, length, present, order):
 
 
 @kernel
-def idm_accels(ex, ey, ev, el, ew, x, v, veh, present, params, acc):
+def idm_accels(ex, ey, ety, ev, el, ew, x, v, veh, present, params, acc):
     """IDM accelerations [m/s^2] of the cars of one environment, written into ``acc`` (N,).
 
     ``x`` and ``v`` (N,) are the cars' x [m] and speed [m/s] (the simulator's, or a
-    prediction's); ``veh`` (N, 8) gives their y, width, length and desired speed and
-    ``present`` (N,) which of them exist. Each present same-direction car follows the nearest
-    present same-direction car ahead of it that overlaps it laterally (within
-    ``lateral_margin_m``), the ego included (at x ``ex``, y ``ey``, speed ``ev``, length
-    ``el``, width ``ew``); oncoming and absent cars get 0 (they keep their speed).
+    prediction's); ``veh`` (N, 8) gives their y, target y, width, length and desired speed
+    and ``present`` (N,) which of them exist. Each present same-direction car follows the
+    nearest present same-direction car ahead of it whose band overlaps its own (within
+    ``lateral_margin_m``; a band runs from the car's y to its target y), the ego included (at
+    x ``ex``, band from y ``ey`` to ``ety``, speed ``ev``, length ``el``, width ``ew``);
+    oncoming and absent cars get 0 (they keep their speed).
 
     :func:`sort_by_x` from the slot order, then :func:`idm_accels_sorted`; a caller that steps
     the same cars again keeps its order and calls the two itself.
@@ -210,11 +216,12 @@ def idm_accels(ex, ey, ev, el, ew, x, v, veh, present, params, acc):
     m, longest = sort_by_x(x, v, veh[:, VEH_LENGTH], present, order)
     free = np.empty(x.shape[0])
     free_terms(v, veh[:, VEH_VDES], order, m, params, free)
-    idm_accels_sorted(ex, ey, ev, el, ew, x, v, veh, order, m, longest, free, params, acc)
+    idm_accels_sorted(ex, ey, ety, ev, el, ew, x, v, veh, order, m, longest, free, params,
+                      acc)
 
 
 @kernel
-def idm_accels_sorted(ex, ey, ev, el, ew, x, v, veh, order, m, longest, free, params, acc):
+def idm_accels_sorted(ex, ey, ety, ev, el, ew, x, v, veh, order, m, longest, free, params, acc):
     """:func:`idm_accels` given the cars' x order and free-road terms.
 
     ``order``, ``m`` and ``longest`` are :func:`sort_by_x`'s on the same ``x`` and ``v``,
@@ -222,18 +229,24 @@ def idm_accels_sorted(ex, ey, ev, el, ew, x, v, veh, order, m, longest, free, pa
 
     Each car scans forward in the order only until no car farther ahead can be nearer
     (bumper to bumper, with the longest car's length): the same leader as a scan of every
-    pair (ties to the lower slot), in about N log N instead of N^2 steps.
+    pair (ties to the lower slot), in about N log N instead of N^2 steps. Two bands overlap
+    when their distance (below 0 for an overlap) is less than the half widths plus the
+    margin; for two cars keeping their lanes that is ``|y_i - y_j|``, bit for bit.
     """
     margin = params[6]
+    e_lo, e_hi = min(ey, ety), max(ey, ety)
     for i in range(x.shape[0]):
         acc[i] = 0.0
     for p in range(m):
         i = order[p]
-        xi, yi, wi, li = x[i], veh[i, VEH_Y], veh[i, VEH_WIDTH], veh[i, VEH_LENGTH]
+        xi, wi, li = x[i], veh[i, VEH_WIDTH], veh[i, VEH_LENGTH]
+        lo = min(veh[i, VEH_Y], veh[i, VEH_TARGET_Y])
+        hi = max(veh[i, VEH_Y], veh[i, VEH_TARGET_Y])
         gap = np.inf
         lead = -1
         v_lead = 0.0
-        if ev >= 0.0 and ex > xi and abs(ey - yi) < 0.5 * (ew + wi) + margin:
+        reach = 0.5 * (ew + wi) + margin
+        if ev >= 0.0 and ex > xi and max(e_lo - hi, lo - e_hi) < reach:
             gap = ex - xi - 0.5 * (el + li)
             v_lead = ev
         for q in range(p + 1, m):
@@ -242,7 +255,9 @@ def idm_accels_sorted(ex, ey, ev, el, ew, x, v, veh, order, m, longest, free, pa
                 break                         # every car from here on is farther
             if x[j] <= xi:
                 continue
-            if abs(veh[j, VEH_Y] - yi) < 0.5 * (veh[j, VEH_WIDTH] + wi) + margin:
+            reach = 0.5 * (veh[j, VEH_WIDTH] + wi) + margin
+            yj, tj = veh[j, VEH_Y], veh[j, VEH_TARGET_Y]
+            if max(min(yj, tj) - hi, lo - max(yj, tj)) < reach:      # the bands' distance
                 g = x[j] - xi - 0.5 * (veh[j, VEH_LENGTH] + li)
                 if g < gap or (g == gap and lead >= 0 and j < lead):
                     gap = g

@@ -60,8 +60,12 @@ def _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, sorted_m, lo
     el, ew = ego[b, EGO_LENGTH], ego[b, EGO_WIDTH]
     # 1. Accelerations of the other cars from the state at the start of the substep: each
     #    same-direction car follows the nearest same-direction car (the ego included) ahead of
-    #    it that overlaps it laterally; oncoming cars keep their speed.
-    acc = _traffic_accels(b, ego, veh, present, order, free, sorted_m, longest, idm)
+    #    it whose lateral band overlaps its own (sim_node.idm); oncoming cars keep their speed.
+    #    In lane-changing traffic the ego's band runs from its y to its path's end.
+    ety = ego[b, EGO_Y]
+    if lane_changes:
+        ety = eval_quintic(px0[b] + plen[b], px0[b], plen[b], py0[b], pc[b])[0]
+    acc = _traffic_accels(b, ego, veh, present, order, free, sorted_m, longest, idm, ety)
     # 2. The ego: longitudinal from the command (it stops, it does not reverse), lateral from
     #    its path, which it follows exactly.
     ev_new = max(ev + acc_cmd * dt, 0.0)
@@ -105,9 +109,10 @@ def _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, sorted_m, lo
 
 
 @kernel
-def _traffic_accels(b, ego, veh, present, order, free, sorted_m, longest, idm):
+def _traffic_accels(b, ego, veh, present, order, free, sorted_m, longest, idm, ety):
     """The other cars' accelerations (N,) from the state of environment ``b``.
 
+    ``ety``: the end of the ego's lateral band (its y, or its path's end y).
     ``order`` and ``free`` are brought up to date unless ``sorted_m`` >= 0 (see
     :func:`_substep`).
     """
@@ -117,7 +122,7 @@ def _traffic_accels(b, ego, veh, present, order, free, sorted_m, longest, idm):
                                present[b], order[b])
         free_terms(veh[b, :, VEH_VX], veh[b, :, VEH_VDES], order[b], m, idm, free)
     acc = np.empty(veh.shape[1])
-    idm_accels_sorted(ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX], ego[b, EGO_LENGTH],
+    idm_accels_sorted(ego[b, EGO_X], ego[b, EGO_Y], ety, ego[b, EGO_VX], ego[b, EGO_LENGTH],
                       ego[b, EGO_WIDTH], veh[b, :, VEH_X], veh[b, :, VEH_VX], veh[b], order[b],
                       m, longest, free, idm, acc)
     return acc

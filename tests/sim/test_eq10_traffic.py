@@ -6,7 +6,7 @@ import pytest
 from controller_node.longitudinal import ControllerParams, eq10_accel
 from highway_common.path import QuinticPath
 from highway_common.scenarios import KMH, ScenarioParams
-from highway_common.world import EGO_VX, EGO_X, EGO_Y, VEH_VX, VEH_X
+from highway_common.world import EGO_VX, EGO_X, EGO_Y, VEH_TARGET_Y, VEH_VX, VEH_X
 from sim_node.idm import IDMParams, eq10_traffic_accel, idm_accel
 from sim_node.simulator import HighwaySim
 
@@ -28,6 +28,7 @@ def make_sim(n_slow):
 
 def place_car(sim, i, x_m, vx_mps, v_desired_mps):
     sim.state.vehicles[0, i, :4] = (x_m, LANE_0_M, vx_mps, v_desired_mps)
+    sim.state.vehicles[0, i, VEH_TARGET_Y] = LANE_0_M                  # it keeps its lane
     sim.state.present[0, i] = True
 
 

@@ -7,7 +7,7 @@ from controller_node.longitudinal import LongitudinalController
 from highway_common.path import QuinticPath
 from highway_common.scenarios import KMH, ScenarioParams, get_scenario
 from highway_common.world import (EGO_AX, EGO_AY, EGO_LENGTH, EGO_VX, EGO_VY, EGO_X, EGO_Y,
-                                  VEH_LENGTH, VEH_VX, VEH_X, EpisodeStatus)
+                                  VEH_LENGTH, VEH_TARGET_Y, VEH_VX, VEH_X, EpisodeStatus)
 from highway_gym.envs import HighwayCore, HighwayVecEnv
 from planner_node.quintic import plan_batch
 from sim_node.idm import IDMParams
@@ -35,10 +35,12 @@ def place_ego(sim, x_m, y_m, vx_mps, b=0):
 
 
 def place_car(sim, i, x_m, y_m, vx_mps, v_desired_mps=None, b=0):
-    """Put car ``i`` of environment ``b`` at (x, y) at speed vx (desired speed: vx)."""
+    """Put car ``i`` of environment ``b`` at (x, y) at speed vx (desired speed: vx), keeping
+    its lane (its target y is its y)."""
     st = sim.state
     st.vehicles[b, i, :4] = (x_m, y_m, vx_mps, vx_mps if v_desired_mps is None
                              else v_desired_mps)
+    st.vehicles[b, i, VEH_TARGET_Y] = y_m
     st.present[b, i] = True
 
 
