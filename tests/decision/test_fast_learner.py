@@ -14,6 +14,10 @@ from decision_node.td import Learner, make_learner, td_target, td_update
 from decision_node.train import _make_learner, main, make_envs, train
 
 RTOL = 1e-5
+THETA_TOL = 1e-5
+"""How far float32 weights may differ after a few learning steps done in another order: the
+sums over a batch in parts round differently, by up to 1.4e-6 on the processors seen, while
+the four steps of the test move the weights by up to 4e-3."""
 
 
 def small(tmp_path, name, **kw):
@@ -121,7 +125,7 @@ def test_a_grid_batch_in_parts_is_the_batch_in_one():
     (one, losses_one), others = learners[0], learners[1:]
     for fast, losses in others:
         assert_close([loss for loss, _ in losses], [loss for loss, _ in losses_one], 'loss')
-        assert np.abs(fast.theta - one.theta).max() < 1e-6
+        assert np.abs(fast.theta - one.theta).max() < THETA_TOL
     assert np.abs(one.theta - theta_from_state_dict(
         spec, torch_pair(spec, 14)[0].state_dict())).max() > 1e-4     # it did learn
 
@@ -153,7 +157,7 @@ def test_updates_follow_torch_adam_and_the_clip(max_grad_norm):
     start = theta_from_state_dict(spec, fast.network().state_dict())
     assert_close(fast.theta - start, 0 * start, 'round trip')
     # Three Adam steps move each weight by up to ~3e-3; they agree to a small part of that.
-    assert np.abs(fast.theta - theta).max() < 1e-6
+    assert np.abs(fast.theta - theta).max() < THETA_TOL
     assert fast.adam_step == 3
 
 
