@@ -82,12 +82,14 @@ reproduce-paper: setup
 ## generalize: the generalisation benchmark on the mixed scenario (N = 1, 10, 100, unlimited
 ## training configurations x 3 seeds x 3 observations, the shield-trained and the shield-taught
 ## generalists), tested on held-out configurations: docs/generalization.md, the shipped mixed-*
+## (and mixed-*-distilled: the shield distilled into a safety head of the plain generalists)
 generalize: setup
 	$(VENV)/bin/highway-generalize run --taught 1000
 	$(VENV)/bin/highway-generalize run --configs --shield --hidden-units 128 \
 		--buffer-size 1000000 --total-steps 4000000 --grid-steps 2000000 --eval-every 200000
 	$(VENV)/bin/highway-generalize select --modes shield
 	$(VENV)/bin/highway-generalize report --ship --variant-episodes 500
+	$(VENV)/bin/highway-distil generalists --ship
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log out

@@ -32,6 +32,7 @@ setup(
             'highway-reproduce = decision_node.reproduce:main',
             'highway-sweep = decision_node.sweep:main',
             'highway-generalize = decision_node.generalize:main',
+            'highway-distil = decision_node.distil:main',
         ],
     },
 )

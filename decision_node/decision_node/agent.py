@@ -215,13 +215,16 @@ class NumpyQ:
 class Policy:
     """A Q-network in evaluation mode with a numpy in, numpy out ``act``."""
 
-    def __init__(self, network, metadata=None, q_function=None):
+    def __init__(self, network, metadata=None, q_function=None, safety=None):
         """Wrap ``network``; ``q_function``, optional, computes the Q-values instead.
 
         ``q_function`` maps a float32 (B, *obs_shape) batch to (B, A) Q-values (the numba
         learner's compiled forward pass on its live weights); without it, vector
-        observations go through a numpy copy of ``network``.
+        observations go through a numpy copy of ``network``. ``safety``, optional, is a
+        ``(SafetyHead, threshold)`` pair (:mod:`decision_node.distil`): without a shield
+        mask, :meth:`act` picks among the actions it deems safe.
         """
+        self.safety = safety
         self.network = network.eval()
         self.spec = network.spec
         self.metadata = dict(metadata or {})
@@ -258,9 +261,14 @@ class Policy:
         """Greedy (or epsilon-greedy) actions for a batch of observations, int64 (B,).
 
         ``valid`` (B, A) bool, optional, restricts the choice to those actions (the safety
-        shield's mask).
+        shield's mask). Without it, a policy with a safety head restricts the choice to the
+        actions the head deems safe (:func:`decision_node.distil.safe_mask`).
         """
         q = self.q_values(obs)
+        if valid is None and self.safety is not None:
+            from .distil import safe_mask
+            valid = safe_mask(self.safety[0], np.asarray(obs, np.float32).reshape(len(q), -1),
+                              self.safety[1])
         if epsilon == 0.0:
             if valid is not None:
                 q = np.where(valid, q, -np.inf)
@@ -271,9 +279,20 @@ class Policy:
 
     @classmethod
     def load(cls, path):
-        """Load a policy from a checkpoint file (see :func:`load_checkpoint`)."""
+        """Load a policy from a checkpoint file (see :func:`load_checkpoint`).
+
+        A checkpoint with a safety head (``safety_head`` metadata) gives a policy with it.
+        """
         network, metadata = load_checkpoint(path)
-        return cls(network, metadata)
+        safety = None
+        if 'safety_head' in metadata:
+            from .distil import head_from_checkpoint
+            try:
+                safety = head_from_checkpoint(read_checkpoint(path)[0], metadata['safety_head'],
+                                              network.spec, path)
+            except ValueError as exc:
+                raise CheckpointError(str(exc)) from None
+        return cls(network, metadata, safety=safety)
 
 
 def save_checkpoint(path, network, metadata=None, extra_tensors=None):

@@ -73,7 +73,9 @@ class DqnPolicyNode(TickInputs, Node):
         self.setup_policy(policy_name or best_shipped(self.scenario.name,
                                                       shield=self.shield_params.enabled), d_max)
         self.warm_up()
-        self.get_logger().info('safety shield ' + ('on' if self.shield else 'off'))
+        head = ('' if self.policy.safety is None or self.shield
+                else f', safety head of the policy on (threshold {self.policy.safety[1]})')
+        self.get_logger().info('safety shield ' + ('on' if self.shield else 'off') + head)
         # 3. State (the last answer, for a repeated tick).
         self.last_stamp = -1
         self.last_msg = None

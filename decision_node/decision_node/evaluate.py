@@ -9,7 +9,9 @@ from a YAML file, to try policies on variants of the scenarios.
 
 The safety shield is on with --shield and off with --no-shield; with neither, it follows the
 --params-file's shield.enabled, and is off without a params file. The table and the JSON say
-which, and from where (flag, params file or default). --json prints the figures as JSON on
+which, and from where (flag, params file or default). A policy with a safety head
+(``highway-distil``) drives with its head where the shield is off ("head" in the table,
+``safety_head`` in the JSON). --json prints the figures as JSON on
 stdout instead of the table; --json-file PATH writes them to a file as well.
 
 A checkpoint trained on a Gymnasium env id (highway-train --env-id CartPole-v1) is tested on
@@ -142,7 +144,8 @@ def _test(name, policy, scenario, observation, args, overrides):
                                 overrides, replace(shield, enabled=True) if on else None,
                                 **env_kwargs)
     return {'policy': str(name), 'scenario': scenario, 'observation': observation,
-            'shield': on, 'shield_source': source, **result.as_dict()}
+            'shield': on, 'shield_source': source,
+            'safety_head': policy.safety is not None and not on, **result.as_dict()}
 
 
 def _test_env(name, policy, args):
@@ -195,6 +198,8 @@ def _print_table(rows):
           f"{'crash %':>8s} {'reward':>9s} {'v m/s':>6s}")
     for r in rows:
         shield = f"{'on' if r['shield'] else 'off'} ({r['shield_source']})"
+        if r.get('safety_head'):
+            shield = f"head ({r['shield_source']})"
         print(f"{r['policy'][-40:]:40s} {r['scenario']:9s} {r['observation']:8s} {shield:17s} "
               f"{r['completion_pct']:7.1f} {r['collision_pct']:8.1f} {r['mean_return']:9.1f} "
               f"{r['mean_speed_mps']:6.2f}")

@@ -303,8 +303,10 @@ shield-taught runs, 1,000,000 env steps per list run and 500,000 per grid run;
 `highway-generalize run --configs --shield --hidden-units 128 --buffer-size 1000000
 --total-steps 4000000 --grid-steps 2000000 --eval-every 200000`: the shield-trained runs;
 `highway-generalize select --modes shield`: their best or final weights; then
-`highway-generalize report --ship --variant-episodes 500`). The
+`highway-generalize report --ship --variant-episodes 500`; then `highway-distil
+generalists --ship`: the shield distilled into the shipped `mixed-<obs>`). The
 shipped generalists are the best seeds of the unlimited runs: `mixed-{full,limited,grid}` of
 the plain and the shield-taught runs together, `mixed-{full,limited,grid}-shielded` of the
-shield-trained ones; their sidecars hold these held-out figures.
+shield-trained ones; their sidecars hold these held-out figures. `mixed-<obs>-distilled` is
+`mixed-<obs>` with a safety head that predicts the shield's mask (docs/generalization_notes.md).
 """

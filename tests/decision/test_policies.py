@@ -14,6 +14,8 @@ EXPECTED = [f'{s}-{o}' for s in ('overtake', 'oncoming', 'mixed')
 FRESH_SEED_BASE = TEST_SEED_BASE + 500_000     # not the report's test seeds either
 SHIELDED = [n for n in shipped_policies() if n.endswith('-shielded')]
 """Shield-trained policies (``"shield": true`` in the sidecar): tested with the shield."""
+DISTILLED = [n for n in shipped_policies() if n.endswith('-distilled')]
+"""Generalists with a safety head (``highway-distil``): tested without the shield."""
 
 
 def _sidecar(name):
@@ -21,10 +23,15 @@ def _sidecar(name):
 
 
 def test_every_configuration_is_shipped():
-    assert sorted(n for n in shipped_policies() if n not in SHIELDED) == sorted(EXPECTED)
+    assert sorted(n for n in shipped_policies() if n not in SHIELDED + DISTILLED) \
+        == sorted(EXPECTED)
     for name in SHIELDED:
         assert name.removesuffix('-shielded') in EXPECTED, name
         assert _sidecar(name)['shield'] is True, name
+    for name in DISTILLED:
+        assert name.removesuffix('-distilled') in EXPECTED, name
+        assert _sidecar(name)['shield'] is False and _sidecar(name)['safety_head'], name
+        assert load_policy(name)[0].safety is not None, name
 
 
 def test_the_default_policy_is_one_trained_without_the_shield():
@@ -35,7 +42,7 @@ def test_the_default_policy_is_one_trained_without_the_shield():
         assert not _sidecar(name).get('shield')
 
 
-@pytest.mark.parametrize('name', EXPECTED + SHIELDED)
+@pytest.mark.parametrize('name', EXPECTED + SHIELDED + DISTILLED)
 def test_shipped_policy_matches_its_documented_figures(name):
     sidecar = _sidecar(name)
     policy, scenario, observation = load_policy(name)
@@ -44,7 +51,8 @@ def test_shipped_policy_matches_its_documented_figures(name):
     shielded = bool(sidecar.get('shield'))
     assert shielded == bool(sidecar['config'].get('shield')), name
     n = 200
-    # A shield-trained policy's documented figures are with the shield: test it so.
+    # A shield-trained policy's documented figures are with the shield: test it so. A
+    # distilled one drives with its safety head (no shield mask given).
     result, _ = evaluate_policy(policy, scenario, observation, n, FRESH_SEED_BASE,
                                 shield_params=ShieldParams() if shielded else None)
     documented = sidecar['test']

@@ -1,0 +1,159 @@
+"""Shield distillation: the safety head's file format, how a policy acts with it, its fit."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from decision_node.agent import CheckpointError, NetworkSpec, Policy, QNetwork, \
+    read_checkpoint, save_checkpoint
+from decision_node.distil import DISTIL_SEED_BASE, META_KEY, SafetyHead, collect, fit, \
+    head_tensors, main, safe_mask
+from decision_node.evaluation import selection_key
+from decision_node.registry import load_policy
+from highway_gym.envs import HighwayVecEnv
+from highway_gym.shield import ShieldParams
+
+
+def head_with_safe(n_obs, safe, threshold_bias=8.0):
+    """A head that calls exactly the actions ``safe`` (bools) safe, whatever it sees."""
+    head = SafetyHead(n_obs, len(safe), hidden=4, layers=1)
+    with torch.no_grad():
+        for p in head.parameters():
+            p.zero_()
+        head.net[-1].bias.copy_(torch.tensor([threshold_bias if s else -threshold_bias
+                                              for s in safe]))
+    return head
+
+
+def saved(tmp_path, head, threshold=0.5, **info):
+    spec = NetworkSpec((13,), 5)
+    torch.manual_seed(0)
+    network = QNetwork(spec)
+    path = tmp_path / 'p.safetensors'
+    meta = dict(head.shape, threshold=threshold, **info)
+    save_checkpoint(path, network, {'config': {}, META_KEY: meta}, head_tensors(head))
+    return path, network
+
+
+def test_a_policy_with_a_head_acts_among_the_actions_it_deems_safe(tmp_path):
+    safe = [False, True, False, True, False]
+    path, network = saved(tmp_path, head_with_safe(13, safe))
+    policy = Policy.load(path)
+    plain = Policy(network)
+    obs = np.random.default_rng(0).normal(size=(64, 13)).astype(np.float32)
+    q = plain.q_values(obs)
+    want = np.where(safe, q, -np.inf).argmax(axis=1)
+    assert np.array_equal(policy.act(obs), want)
+    assert not np.array_equal(plain.act(obs), want)          # the head changed the choice
+    # A shield mask, when given, decides alone.
+    valid = np.zeros((64, 5), dtype=bool)
+    valid[:, 0] = True
+    assert np.all(policy.act(obs, valid=valid) == 0)
+    assert read_checkpoint(path)[1][META_KEY]['threshold'] == 0.5
+
+
+def test_with_no_action_above_the_threshold_the_most_probably_safe_one_is_taken():
+    head = head_with_safe(13, [False] * 5)
+    with torch.no_grad():
+        head.net[-1].bias[2] = -1.0                 # p = 0.27, below 0.5, above the others
+    valid = safe_mask(head, np.zeros((3, 13), np.float32), 0.5)
+    assert valid.tolist() == [[False, False, True, False, False]] * 3
+
+
+@pytest.mark.parametrize('change, field', [
+    ({'threshold': 1.5}, 'threshold'), ({'threshold': 'x'}, 'threshold'),
+    ({'n_actions': 7}, 'actions'), ({'hidden': 0}, 'hidden'), ({'obs_dim': 12}, 'inputs')])
+def test_a_bad_head_in_a_checkpoint_is_an_error_naming_the_field(tmp_path, change, field):
+    head = head_with_safe(13, [True] * 5)
+    spec = NetworkSpec((13,), 5)
+    meta = dict(head.shape, threshold=0.5)
+    meta.update(change)
+    path = tmp_path / 'bad.safetensors'
+    save_checkpoint(path, QNetwork(spec), {META_KEY: meta}, head_tensors(head))
+    with pytest.raises(CheckpointError, match=field):
+        Policy.load(path)
+
+
+def test_missing_or_non_finite_head_tensors_are_refused(tmp_path):
+    head = head_with_safe(13, [True] * 5)
+    tensors = head_tensors(head)
+    spec = NetworkSpec((13,), 5)
+    for broken in ({k: v for k, v in tensors.items() if not k.endswith('mean')},
+                   dict(tensors, **{'safety.scale': torch.full((13,), float('nan'))})):
+        path = tmp_path / 'broken.safetensors'
+        save_checkpoint(path, QNetwork(spec), {META_KEY: dict(head.shape, threshold=0.5)},
+                        broken)
+        with pytest.raises(CheckpointError, match='safety'):
+            Policy.load(path)
+
+
+def test_fit_learns_a_rule_of_the_observation():
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(20_000, 6)).astype(np.float32) * 5.0 + 2.0
+    M = np.stack([X[:, 0] > 2.0, X[:, 1] + X[:, 2] < 4.0, np.ones(len(X), bool)], axis=1)
+    head, history = fit(X, M, hidden=32, layers=2, epochs=4, batch_size=256, lr=1e-2)
+    last = history[-1]
+    assert last['unsafe_called_safe'] < 0.05 and last['safe_called_unsafe'] < 0.1
+    assert history[0]['loss'] > last['loss']
+    p = head.safe_probability(np.array([[9, 0, 0, 0, 0, 0], [-9, 9, 9, 0, 0, 0]], np.float32))
+    assert (p > 0.5).tolist() == [[True, True, True], [False, False, True]]
+
+
+def test_collect_records_the_shields_masks_of_the_distillation_seeds():
+    policy, _, _ = load_policy('mixed-limited')
+    X, M = collect(policy, 'mixed', 'limited', 40, seed=2, num_envs=8, explore=0.5)
+    assert X.shape == (40, 55) and M.shape == (40, policy.spec.n_actions)
+    env = HighwayVecEnv(8, 'mixed', 'limited', shield_params=ShieldParams(),
+                        observation_params=_obs_params(policy))
+    obs, _ = env.reset(seed=[DISTIL_SEED_BASE + 2 * 10_000 + i for i in range(8)])
+    assert np.array_equal(X[:8], obs.reshape(8, -1))
+    assert np.array_equal(M[:8], env.action_mask())
+    assert M.all(axis=1).sum() < len(M)                   # some actions were unsafe
+
+
+def _obs_params(policy):
+    from decision_node.evaluation import observation_params_of
+    return observation_params_of(policy, 'limited')
+
+
+def test_the_cli_writes_a_policy_with_a_head_and_refuses_bad_arguments(tmp_path, capsys):
+    out = tmp_path / 'distilled.safetensors'
+    main(['policy', 'mixed-limited', '--out', str(out), '--steps', '3000', '--epochs', '1',
+          '--num-envs', '32', '--no-progress'])
+    summary = json.loads(capsys.readouterr().out)
+    assert summary['steps'] == 3000 and 0.0 < summary['unsafe_share'] < 1.0
+    policy = Policy.load(out)
+    assert policy.safety is not None and policy.safety[1] == 0.5
+    base = load_policy('mixed-limited')[0]
+    for a, b in zip(policy.network.parameters(), base.network.parameters()):
+        assert torch.equal(a, b)                              # the Q-network is unchanged
+    for bad, field in ((['--threshold', '1.5'], 'threshold'), (['--steps', '0'], 'steps')):
+        with pytest.raises(SystemExit):
+            main(['policy', 'mixed-limited', '--out', str(out)] + bad)
+        assert field in capsys.readouterr().err
+
+
+def test_generalists_distils_tests_and_ships_the_best_seed_and_resumes(tmp_path, capsys):
+    runs, target = tmp_path / 'runs', tmp_path / 'policies'
+    target.mkdir()
+    argv = ['generalists', '--runs', str(runs), '--observations', 'limited', '--seeds', '0',
+            '1', '--steps', '2000', '--epochs', '1', '--episodes', '40', '--paper-episodes',
+            '10', '--no-progress', '--ship', '--policy-dir', str(target)]
+    assert main(argv) == 0
+    tests = {s: json.loads((runs / f'distil-limited-s{s}' / 'test.json').read_text())
+             for s in (0, 1)}
+    sidecar = json.loads((target / 'mixed-limited-distilled.json').read_text())
+    best = max(tests.values(), key=lambda r: selection_key(r['test']))
+    assert sidecar['test']['completion_pct'] == best['test']['completion_pct']
+    assert sidecar['shield'] is False and sidecar['safety_head']['threshold'] == 0.5
+    assert sidecar['test']['episodes'] == 40 and sidecar['paper_scenarios']['oncoming']
+    shipped = Policy.load(target / 'mixed-limited-distilled.safetensors')
+    assert shipped.safety is not None
+    # A second call finds every run and test done and changes no file.
+    stamp = {p: p.stat().st_mtime_ns for p in runs.rglob('*.*')}
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert 'testing' not in capsys.readouterr().out
+    assert stamp == {p: p.stat().st_mtime_ns for p in runs.rglob('*.*')}
