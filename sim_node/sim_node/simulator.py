@@ -47,8 +47,10 @@ def scenario_kernel_args(params):
 
 @kernel
 def _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, sorted_m, longest, acc_cmd,
-             dt, idm, lane_changes, mobil):
+             dt, idm, lane_changes, mobil, path_end_y):
     """Advance environment ``b`` by ``dt`` seconds; return whether the ego collided.
+
+    ``path_end_y``: :func:`ego_band_end` of the step (used with ``lane_changes``).
 
     ``order`` (N,) is the environment's x order of its cars (:func:`sim_node.idm.sort_by_x`),
     and ``free`` (N,) their IDM free terms: both computed here, unless ``sorted_m`` >= 0 says
@@ -62,10 +64,8 @@ def _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, sorted_m, lo
     #    same-direction car follows the nearest same-direction car (the ego included) ahead of
     #    it whose lateral band overlaps its own (sim_node.idm); oncoming cars keep their speed.
     #    In lane-changing traffic the ego's band runs from its y to its path's end.
-    ety = ego[b, EGO_Y]
-    if lane_changes:
-        ety = eval_quintic(px0[b] + plen[b], px0[b], plen[b], py0[b], pc[b])[0]
-    acc = _traffic_accels(b, ego, veh, present, order, free, sorted_m, longest, idm, ety)
+    acc = _traffic_accels(b, ego, veh, present, order, free, sorted_m, longest, idm,
+                          path_end_y if lane_changes else ego[b, EGO_Y])
     # 2. The ego: longitudinal from the command (it stops, it does not reverse), lateral from
     #    its path, which it follows exactly.
     ev_new = max(ev + acc_cmd * dt, 0.0)
@@ -106,6 +106,25 @@ def _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, sorted_m, lo
                       px0[b], plen[b], py0[b], pc[b]):
             hit = True
     return hit
+
+
+LANE_SNAP_M = 1e-3
+"""A path end within this of a lane centre [m] ends on it exactly (see :func:`ego_band_end`)."""
+
+
+@kernel
+def ego_band_end(px0, plen, py0, c, lane_w):
+    """The y [m] at which the ego's path ends, for the ego's lateral band.
+
+    A path ends on a lane centre (the action's target, or the lane kept); the evaluated end
+    carries the rounding of the path's coefficients (1e-13 m for a path rebuilt from a
+    message, 1e-6 m for an OSQP solve), which could decide a band test that ties exactly (the
+    other cars move laterally in steps of 0.2 m from lane centres). Within LANE_SNAP_M of a
+    lane centre the end is that centre, bit for bit.
+    """
+    y = eval_quintic(px0 + plen, px0, plen, py0, c)[0]
+    centre = (np.floor(y / lane_w) + 0.5) * lane_w
+    return centre if abs(y - centre) < LANE_SNAP_M else y
 
 
 @kernel
@@ -207,11 +226,12 @@ def step_env(b, acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, n_la
     lanes = traffic_lanes[b]
     free = np.empty(veh.shape[1])
     m, longest = -1, 0.0                   # not sorted yet
+    ety = 0.0
     if lanes > 0:
         # Lane-change decisions once per decision step, from the state at its start.
         # The ego counts in the lanes from its y to the end of its path (the lane it heads
         # for), as a changing car counts in both of its lanes.
-        ety = eval_quintic(px0[b] + plen[b], px0[b], plen[b], py0[b], pc[b])[0]
+        ety = ego_band_end(px0[b], plen[b], py0[b], pc[b], scen[0])
         m, longest = sort_by_x(veh[b, :, VEH_X], veh[b, :, VEH_VX], veh[b, :, VEH_LENGTH],
                                present[b], order[b])
         free_terms(veh[b, :, VEH_VX], veh[b, :, VEH_VDES], order[b], m, idm, free)
@@ -222,7 +242,7 @@ def step_env(b, acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, n_la
     for k in range(substeps):
         # MOBIL's sort and free terms hold for the first substep (lane decisions move no car).
         if _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, m if k == 0 else -1,
-                    longest, acc_cmd, dt, idm, lanes > 0, mobil):
+                    longest, acc_cmd, dt, idm, lanes > 0, mobil, ety):
             collided = True
     step_count[b] += 1
     return _status(b, ego, veh, present, step_count, collided, n_lanes, goal_x, scen)
