@@ -283,13 +283,14 @@ class Policy:
 
         A checkpoint with a safety head (``safety_head`` metadata) gives a policy with it.
         """
-        network, metadata = load_checkpoint(path)
+        tensors, metadata = read_checkpoint(path)
+        network = network_from(tensors, metadata, path)
         safety = None
         if 'safety_head' in metadata:
             from .distil import head_from_checkpoint
             try:
-                safety = head_from_checkpoint(read_checkpoint(path)[0], metadata['safety_head'],
-                                              network.spec, path)
+                safety = head_from_checkpoint(tensors, metadata['safety_head'], network.spec,
+                                              path)
             except ValueError as exc:
                 raise CheckpointError(str(exc)) from None
         return cls(network, metadata, safety=safety)
@@ -359,6 +360,11 @@ def load_checkpoint(path):
     The weights must match the spec exactly (names and shapes) and be finite.
     """
     tensors, metadata = read_checkpoint(path)
+    return network_from(tensors, metadata, path), metadata
+
+
+def network_from(tensors, metadata, path):
+    """The Q-network of :func:`read_checkpoint`'s ``(tensors, metadata)`` of ``path``."""
     network = QNetwork(metadata['network'])
     weights = {k[2:]: v for k, v in tensors.items() if k.startswith('q.')}
     expected = network.state_dict()
@@ -374,4 +380,4 @@ def load_checkpoint(path):
         if not bool(torch.isfinite(tensor).all()):
             raise CheckpointError(f'{path}: weight {name!r} is not finite')
     network.load_state_dict(weights)
-    return network, metadata
+    return network

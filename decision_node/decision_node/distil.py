@@ -8,9 +8,8 @@ sees states off the greedy path), records the shield's mask at every step, fits 
 classifier (one logistic output per action, an MLP on the normalised, flattened
 observation; the unsafe examples weigh more, since calling an unsafe action safe is the
 costly mistake) and writes a checkpoint holding the policy's network unchanged and the
-head. ``highway-distil
-generalists`` does it for the shipped ``mixed`` generalists and ships the best seeds
-(:mod:`decision_node.distil_ship`).
+head. ``highway-distil generalists`` does it for the shipped ``mixed`` generalists and ships
+the best seeds (:mod:`decision_node.distil_ship`).
 
 A policy with a head (:class:`~decision_node.agent.Policy`) that is given no shield mask
 acts greedily among the actions whose predicted probability of being safe exceeds the
@@ -35,7 +34,10 @@ import torch
 from torch import nn
 
 from highway_gym.envs import HighwayVecEnv
+from highway_gym.options import env_options
 from highway_gym.shield import ShieldParams
+
+from .evaluation import observation_params_of, policy_config
 
 DISTIL_SEED_BASE = 1_500_000_000
 """Environment i of distillation seed s starts from DISTIL_SEED_BASE + s * 10_000 + i."""
@@ -139,8 +141,6 @@ def collect(policy, scenario, observation, steps, seed=0, num_envs=256, explore=
     probability ``explore`` per step and environment it takes a random safe action instead.
     ``progress`` (optional) is called with the number of steps collected so far.
     """
-    from .evaluation import observation_params_of, policy_config
-    from highway_gym.options import env_options
     if not 0.0 <= explore <= 1.0:
         raise ValueError(f'explore must be in [0, 1], got {explore!r}')
     kwargs = dict(env_options(policy_config(policy)), fewer_lanes_ok=True,
@@ -167,6 +167,11 @@ def collect(policy, scenario, observation, steps, seed=0, num_envs=256, explore=
     return X[:steps], M[:steps]
 
 
+def held_out_count(n):
+    """How many of ``n`` (observation, mask) pairs :func:`fit` keeps for its check (5 %)."""
+    return max(n // 20, 1)
+
+
 def fit(X, M, hidden=256, layers=3, epochs=6, batch_size=2048, lr=1e-3, unsafe_weight=5.0,
         seed=0, progress=None):
     """Fit a :class:`SafetyHead` to observations ``X`` and masks ``M``; (head, history).
@@ -181,7 +186,7 @@ def fit(X, M, hidden=256, layers=3, epochs=6, batch_size=2048, lr=1e-3, unsafe_w
         raise ValueError(f'fit needs as many masks as observations, 40 or more '
                          f'(got {len(X)} and {len(M)})')
     torch.manual_seed(seed)
-    n_val = max(len(X) // 20, 1)
+    n_val = held_out_count(len(X))
     x_train = torch.from_numpy(X[:-n_val])
     m_train = torch.from_numpy(M[:-n_val].astype(np.float32))
     head = SafetyHead(X.shape[1], M.shape[1], hidden, layers)
@@ -225,8 +230,8 @@ def distil(policy_name, out, steps=3_000_000, epochs=6, threshold=0.5, seed=0, n
     returns its ``safety_head`` metadata.
     """
     from tqdm import tqdm
-    from .agent import read_checkpoint, save_checkpoint
-    from .registry import load_policy, resolve_policy
+    from .agent import save_checkpoint
+    from .registry import load_policy
     if not 0.0 <= threshold < 1.0:
         raise ValueError(f'threshold must be in [0, 1), got {threshold!r}')
     policy, trained_on, observation = load_policy(policy_name)
@@ -235,11 +240,11 @@ def distil(policy_name, out, steps=3_000_000, epochs=6, threshold=0.5, seed=0, n
               disable=not progress) as bar:
         X, M = collect(policy, scenario, observation, steps, seed, num_envs, explore,
                        progress=lambda n: bar.update(n - bar.n))
-    batches = epochs * -(-(len(X) - max(len(X) // 20, 1)) // 2048)
+    batches = epochs * -(-(len(X) - held_out_count(len(X))) // 2048)
     with tqdm(total=batches, unit='batch', desc='safety head', disable=not progress) as bar:
         head, history = fit(X, M, hidden, layers, epochs, seed=seed, progress=bar.update)
-    _, metadata = read_checkpoint(resolve_policy(policy_name))
-    metadata.pop('network')
+    metadata = dict(policy.metadata)
+    metadata.pop('network', None)
     info = dict(head.shape, threshold=float(threshold), teacher='ShieldParams()',
                 scenario=scenario, steps=int(len(X)), seed=int(seed), explore=float(explore),
                 epochs=int(epochs), unsafe_share=float(1.0 - M.mean()), history=history,
