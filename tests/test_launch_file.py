@@ -65,6 +65,7 @@ def test_defaults_four_nodes_in_lockstep_without_recorder(launch_file):
     sim = nodes['highway_sim']['parameters'][2]
     assert sim['episodes'] == 3 and sim['clock_mode'] == 'lockstep' and 'start_file' not in sim
     assert nodes['dqn_policy']['parameters'][2]['path_wait_s'] == 1.0
+    assert nodes['longitudinal_controller']['parameters'][2] == {'trajectory_wait_s': 0.5}
     assert not any(n.get('respawn') for n in nodes.values())
     for node in nodes.values():
         assert node['parameters'][1] == {'scenario.name': 'oncoming'}
@@ -85,7 +86,8 @@ def test_record_respawn_and_realtime(launch_file):
                                              'longitudinal_controller'))
     assert not nodes['highway_sim'].get('respawn')     # its exit ends the launch
     policy = nodes['dqn_policy']['parameters'][2]
-    assert policy == {'policy': 'overtake-grid', 'path_wait_s': 0.02}
+    assert policy == {'policy': 'overtake-grid'}           # the params file's waits
+    assert nodes['longitudinal_controller']['parameters'][2] == {}
 
 
 def test_a_subset_of_the_nodes_with_static_peers_waits_for_the_rest(launch_file):

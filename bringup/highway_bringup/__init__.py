@@ -4,6 +4,16 @@ import os
 import pathlib
 
 PACKAGE = 'highway_bringup'
+LOCKSTEP_WAITS = {'dqn_policy': {'path_wait_s': 1.0},
+                  'longitudinal_controller': {'trajectory_wait_s': 0.5}}
+"""The nodes' waits for a path in lockstep [s, wall], over the real-time ones (20, 50 ms).
+
+Lockstep reproduces the in-process episode only if no answer comes too late: the previous
+tick's path (which the decision node's shield waits for) was published before the tick
+existed, the tick's own path (which the controller waits for) follows the tick's decision and
+solve. A real-time wait would let a load spike pick the action or the command; a node that is
+down still costs no more than these per tick (highway-run and the launch file apply them).
+"""
 
 
 def share_dir():

@@ -18,7 +18,7 @@ import pathlib
 import sys
 import time
 
-from . import hosts, params_file
+from . import LOCKSTEP_WAITS, hosts, params_file
 from .processes import Graph
 
 NODES = {
@@ -32,8 +32,6 @@ NODES = {
 RECORDER_MODULE = 'highway_bringup.record'
 FOXGLOVE_MODULE = 'highway_bringup.foxglove_view_node'
 FOXGLOVE_PORT = 8765
-LOCKSTEP_PATH_WAIT_S = 1.0
-"""How long the decision node waits for the previous tick's path in lockstep [s, wall]."""
 
 
 def graph_environment(domain_id=None, split=False, **discovery):
@@ -170,15 +168,16 @@ def node_overrides(args, files, record):
            'filmstrip_path': str(files['filmstrip']) if args.filmstrip else ''}
     policy = {**common, 'policy': args.policy, 'decision_log': str(files['decisions'].resolve()),
               'shield.enabled': args.shield}
+    controller = dict(common)
     if args.clock_mode == 'lockstep':
-        # The previous tick's path was published before this tick existed: waiting for it is
-        # bounded by its delivery, and a shorter wait would let the load decide the action.
-        policy['path_wait_s'] = LOCKSTEP_PATH_WAIT_S
+        policy.update(LOCKSTEP_WAITS['dqn_policy'])
+        controller.update(LOCKSTEP_WAITS['longitudinal_controller'])
     from decision_node.trained_with import trained_node_parameters  # its path end, traffic
     trained = trained_node_parameters(args.policy)
     planner = {**common, 'solver': args.solver, **trained['trajectory_planner']}
     return {'dqn_policy': policy, 'trajectory_planner': planner,
-            'longitudinal_controller': common, 'highway_sim': {**sim, **trained['highway_sim']}}
+            'longitudinal_controller': controller,
+            'highway_sim': {**sim, **trained['highway_sim']}}
 
 
 def start_graph(graph, params, overrides, files, record):

@@ -29,6 +29,7 @@ from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch_ros.actions import Node
 
+from highway_bringup import LOCKSTEP_WAITS
 from highway_bringup.hosts import (DISCOVERY_RANGES, NODE_NAMES, SPLIT_START_MARGIN_S,
                                    parse_discovery_server, parse_nodes, parse_static_peers)
 
@@ -88,10 +89,11 @@ def graph(context):
                   **({'start_file': ready, 'start_ack_file': ack} if record else {})}
     if len(local) < len(NODE_NAMES):
         sim_values['start_timeout_s'] = float(arg['wait_timeout']) + SPLIT_START_MARGIN_S
-    # In lockstep the previous tick's path is on its way when a tick comes (as highway-run
-    # does): waiting for it keeps the decisions independent of the machine's load.
-    policy = {'policy': arg['policy'],
-              'path_wait_s': 1.0 if arg['clock_mode'] == 'lockstep' else 0.02}
+    # In lockstep the nodes wait longer for a path (as highway-run does): the machine's load
+    # then decides no action and no command.
+    lockstep = LOCKSTEP_WAITS if arg['clock_mode'] == 'lockstep' else {}
+    policy = {'policy': arg['policy'], **lockstep.get('dqn_policy', {})}
+    controller = lockstep.get('longitudinal_controller', {})
     common = {'output': 'screen', 'respawn': respawn, 'respawn_delay': 0.5,
               'additional_env': env}
     nodes = {
@@ -106,7 +108,7 @@ def graph(context):
         'longitudinal_controller': Node(package='controller_node',
                                         executable='longitudinal_controller',
                                         name='longitudinal_controller', **common,
-                                        parameters=[params, scenario]),
+                                        parameters=[params, scenario, controller]),
     }
     actions = [nodes[name] for name in local]
     if 'highway_sim' in local:

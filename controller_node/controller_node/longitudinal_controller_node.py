@@ -118,7 +118,7 @@ class LongitudinalControllerNode(TickInputs, Node):
             self.health.reject(f'eq. 10 gave {accel} for this tick; braking instead')
             accel = -self.params.decel_max_mps2
         # 4. Publish.
-        self.publish_command(stamp, accel)
+        self.publish_command(stamp, accel, source)
 
     def cancel_wait(self):
         """Stop waiting for the path of the pending tick."""
@@ -134,13 +134,19 @@ class LongitudinalControllerNode(TickInputs, Node):
             self.fallbacks += 1
             self.health.set(1, f'trajectory stale ({self.stale_ticks} ticks): lane keeping')
 
-    def publish_command(self, stamp, accel):
-        """Publish the command of a tick (and keep it, for a repeated tick)."""
+    def publish_command(self, stamp, accel, source):
+        """Publish the command of a tick; keep it for a repeat of the tick if made on its path.
+
+        One made without the tick's path is made again when the tick is repeated: the path
+        may have come since (at start-up the simulator repeats its first tick until the
+        planner's first path is in).
+        """
         msg = AccelStamped()
         msg.header.stamp = stamp_of_ns(stamp)
         msg.header.frame_id = EGO_FRAME
         msg.accel.linear.x = accel
-        self.last_stamp, self.last_msg = stamp, msg
+        self.last_stamp = stamp
+        self.last_msg = msg if source is PathSource.TICK else None
         self.health.ticks += 1
         self.health.values['fallback_ticks'] = self.fallbacks
         self.pub_cmd.publish(msg)

@@ -214,6 +214,7 @@ class HighwaySimNode(Node):
             return                     # (before the first tick nothing is answered)
         if give_up_on_path and stamp not in self.paths and not self.first_path_seen:
             self.cancel_grace()
+            del self.commands[stamp]   # made without a path: the controller makes it again
             self.publish_tick()        # repeat: the nodes answer again, the planner joins
             return
         if stamp not in self.paths and not give_up_on_path:

@@ -17,10 +17,11 @@ from sensor_msgs.msg import PointCloud2
 from controller_node.longitudinal import LongitudinalController
 from highway_common.path import QuinticPath
 from highway_common.scenarios import get_scenario
-from highway_common.world import EpisodeStatus
-from highway_ros.conversions import odometry_msg, path_msg
+from highway_common.world import EGO_VX, EpisodeStatus
+from highway_ros.conversions import ego_of_odometry, odometry_msg, path_msg
 from highway_ros.stamps import ns_of_stamp
 from highway_ros.traffic import cloud_msg, episode_msg, world_of
+from sim_node.simulator import HighwaySim
 
 DT = 200_000_000
 SCENARIO = get_scenario('oncoming')
@@ -94,3 +95,85 @@ def test_stale_trajectory_fallback_engages_within_two_ticks(peer, nodes):
         commands.append(msg.accel.linear.x)
     assert commands[:3] == pytest.approx([normal] * 3, abs=1e-12)
     assert commands[3:] == [0.0, 0.0, 0.0]
+
+
+def test_a_tick_answered_without_its_path_is_answered_anew_when_repeated(peer, nodes):
+    """At start-up the simulator repeats tick 0 until the planner's first path is in: the
+    controller's command made without that path (the fallback) must not be replayed."""
+    proc = nodes.start('controller_node.longitudinal_controller_node')
+    pubs = [peer.publisher(Odometry, 'ego/odometry'),
+            peer.publisher(PointCloud2, 'traffic/objects'),
+            peer.publisher(Path, 'planning/trajectory'),
+            peer.publisher(DiagnosticStatus, 'sim/episode')]
+    sub = peer.subscribe(AccelStamped, 'control/command')
+    peer.wait_for(lambda: all(p.get_subscription_count() for p in pubs)
+                  and sub.get_publisher_count(), what='the controller', procs=[proc])
+    odom, objects, path_pub, episodes = pubs
+    n = SCENARIO.n_vehicles
+    vehicles, present = np.zeros((n, 6)), np.zeros(n, dtype=bool)
+    ego = (0.0, 1.75, 25.0, 0.0)                    # below the speed limit, free road
+
+    def tick_zero():
+        odom.publish(odometry_msg(0, *ego))
+        objects.publish(cloud_msg(0, vehicles, present))
+        episodes.publish(episode_msg(0, 'oncoming', {'episode': 0, 'step': 0},
+                                     EpisodeStatus.RUNNING))
+
+    tick_zero()                                     # no path: the fallback, no acceleration
+    peer.wait_for(lambda: peer.messages('control/command'), what='the first command',
+                  procs=[proc])
+    path_pub.publish(path_msg(0, QuinticPath.straight(0.0, 1.75)))
+    tick_zero()                                     # the tick again, its path now in
+    peer.wait_for(lambda: len(peer.messages('control/command')) > 1,
+                  what="the repeated tick's command", procs=[proc])
+    first, second = (m.accel.linear.x for m in peer.messages('control/command')[:2])
+    world = world_of(ego, vehicles, present, (1.0, 1.75), SCENARIO.vehicle_length_m,
+                     SCENARIO.vehicle_width_m)
+    normal = LongitudinalController().command(world, SCENARIO.v_max_mps,
+                                              SCENARIO.lane_width_m)[0]
+    assert first == 0.0 and normal > 0.5
+    assert second == pytest.approx(normal, abs=1e-12)
+
+
+def test_the_first_tick_repeated_for_want_of_a_path_takes_a_new_command(peer, nodes):
+    """A command of tick 0 without its path (no planner yet) is not kept: the simulator
+    publishes the tick again and advances with the command that comes with the path."""
+    seed = 7
+    proc = nodes.start('sim_node.highway_sim_node', '-p', 'scenario.name:=oncoming',
+                       '-p', f'seed:={seed}', '-p', 'episodes:=1', '-p', 'min_subscribers:=1')
+    subs = [peer.subscribe(Odometry, 'ego/odometry'),
+            peer.subscribe(PointCloud2, 'traffic/objects'),
+            peer.subscribe(DiagnosticStatus, 'sim/episode')]
+    cmd_pub = peer.publisher(AccelStamped, 'control/command')
+    path_pub = peer.publisher(Path, 'planning/trajectory')
+    peer.wait_for(lambda: all(s.get_publisher_count() for s in subs)
+                  and cmd_pub.get_subscription_count() and path_pub.get_subscription_count(),
+                  what='the simulator', procs=[proc])
+
+    def odometry_of(stamp):
+        return [m for m in peer.messages('ego/odometry') if ns_of_stamp(m.header.stamp) == stamp]
+
+    def command(accel):
+        msg = AccelStamped()
+        msg.header.frame_id = 'base_link'
+        msg.accel.linear.x = accel
+        cmd_pub.publish(msg)                       # stamp 0: tick 0
+
+    peer.wait_for(lambda: odometry_of(0), what='tick 0', procs=[proc])
+    command(-3.0)                                  # no path follows
+    peer.wait_for(lambda: len(odometry_of(0)) > 1, what='tick 0 again', procs=[proc])
+    x, y, _, _ = ego_of_odometry(odometry_of(0)[0])
+    path = QuinticPath.straight(x, y)
+    path_pub.publish(path_msg(0, path))
+    command(1.0)
+    peer.wait_for(lambda: odometry_of(DT), what='tick 1', procs=[proc])
+    vx = ego_of_odometry(odometry_of(DT)[0])[2]
+    speeds = {}
+    for accel in (-3.0, 1.0):
+        sim = HighwaySim(SCENARIO, 1)
+        sim.reset([0], [seed])
+        sim.set_paths([0], path)
+        sim.step(accel)
+        speeds[accel] = sim.state.ego[0, EGO_VX]
+    assert abs(speeds[1.0] - speeds[-3.0]) > 0.1
+    assert vx == pytest.approx(speeds[1.0], abs=1e-9)
