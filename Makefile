@@ -85,8 +85,10 @@ reproduce-paper: setup
 ## (and mixed-*-distilled: the shield distilled into a safety head of the plain generalists)
 generalize: setup
 	$(VENV)/bin/highway-generalize run --taught 1000
-	$(VENV)/bin/highway-generalize run --configs --shield --hidden-units 128 \
-		--buffer-size 1000000 --total-steps 4000000 --grid-steps 2000000 --eval-every 200000
+	$(VENV)/bin/highway-generalize run --configs --shield --observations full limited \
+		--hidden-units 128 --buffer-size 1000000 --total-steps 12000000 --eval-every 400000
+	$(VENV)/bin/highway-generalize run --configs --shield --observations grid \
+		--hidden-units 128 --buffer-size 1000000 --grid-steps 2000000 --eval-every 200000
 	$(VENV)/bin/highway-generalize select --modes shield
 	$(VENV)/bin/highway-generalize report --ship --variant-episodes 500
 	$(VENV)/bin/highway-distil generalists --ship

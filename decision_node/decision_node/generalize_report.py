@@ -215,7 +215,8 @@ def ship(rows, args, target=None):
     """Copy the best unlimited run of each observation into ``target`` (the shipped ones).
 
     ``mixed-<obs>`` is the best of the plain and the shield-taught runs (both drive without
-    the shield), ``mixed-<obs>-shielded`` the best shield-trained one.
+    the shield), ``mixed-<obs>-shielded`` the best shield-trained one among those that reach
+    the paper's best completion on both of its scenarios (all of them if none does).
     """
     target = target or pathlib.Path(__file__).resolve().parent / 'policies'
     for shield in (False, True):
@@ -224,6 +225,8 @@ def ship(rows, args, target=None):
                   and (r['parsed'][3] == 'shield') == shield]
             if not rs:
                 continue
+            if shield:
+                rs = [r for r in rs if _meets_paper(r, obs)] or rs
             best = max(rs, key=lambda r: selection_key(r['test']))
             name = f'mixed-{obs}' + ('-shielded' if shield else '')
             folder = args.runs / best['run']
@@ -240,6 +243,13 @@ def ship(rows, args, target=None):
                        'paper_scenarios': {s: best[s] for s in ('overtake', 'oncoming')}}
             (target / f'{name}.json').write_text(json.dumps(sidecar, indent=2) + '\n')
             print(f'highway-generalize: shipped {name} from {folder}')
+
+
+def _meets_paper(row, obs):
+    """Whether a run completes at least the paper's best on its overtake and oncoming."""
+    best = {'overtake': PAPER_TABLE_III[obs][0], 'oncoming': PAPER_TABLE_IV[obs][0]}
+    return all(s in row and row[s]['completion_pct'] >= float(b.split()[0])
+               for s, b in best.items())
 
 
 INTRO = """# Generalisation: trained on N configurations, tested on held-out ones
@@ -300,13 +310,15 @@ FOOTER = """
 
 Reproduce: `make generalize` (`highway-generalize run --taught 1000`: the plain and the
 shield-taught runs, 1,000,000 env steps per list run and 500,000 per grid run;
-`highway-generalize run --configs --shield --hidden-units 128 --buffer-size 1000000
---total-steps 4000000 --grid-steps 2000000 --eval-every 200000`: the shield-trained runs;
+`highway-generalize run --configs --shield --hidden-units 128 --buffer-size 1000000`
+with `--observations full limited --total-steps 12000000 --eval-every 400000` and with
+`--observations grid --grid-steps 2000000 --eval-every 200000`: the shield-trained runs;
 `highway-generalize select --modes shield`: their best or final weights; then
 `highway-generalize report --ship --variant-episodes 500`; then `highway-distil
 generalists --ship`: the shield distilled into the shipped `mixed-<obs>`). The
 shipped generalists are the best seeds of the unlimited runs: `mixed-{full,limited,grid}` of
 the plain and the shield-taught runs together, `mixed-{full,limited,grid}-shielded` of the
-shield-trained ones; their sidecars hold these held-out figures. `mixed-<obs>-distilled` is
+shield-trained ones (among the seeds that reach the paper's best on its two scenarios, where
+one does); their sidecars hold these held-out figures. `mixed-<obs>-distilled` is
 `mixed-<obs>` with a safety head that predicts the shield's mask (docs/generalization_notes.md).
 """

@@ -171,3 +171,31 @@ def test_ctrl_c_stops_the_whole_run_list_after_saving_the_current_run(tmp_path):
     assert 'continue it with --resume' in out and 'were not started' in out
     assert (first / 'checkpoint' / 'state.json').exists()
     assert not (tmp_path / 'limited-n1-s1').exists()
+
+
+def test_the_shielded_generalist_shipped_reaches_the_papers_best_where_a_seed_does(tmp_path):
+    runs = tmp_path / 'runs'
+    for seed, policy in ((0, 'oncoming-limited'), (1, 'overtake-limited')):
+        (runs / f'shield-limited-s{seed}').mkdir(parents=True)
+        shutil.copyfile(resolve_policy(policy),
+                        runs / f'shield-limited-s{seed}' / 'best.safetensors')
+
+    def row(seed, done, oncoming):
+        figures = {'episodes': 100, 'completion_pct': done, 'collision_pct': 0.0,
+                   'timeout_pct': 100.0 - done, 'mean_speed_mps': 30.0, 'mean_return': 0.0}
+        name = f'shield-limited-s{seed}'
+        return name, {'run': name, 'parsed': generalize.parse_run_name(name), 'test': figures,
+                      'overtake': dict(figures, completion_pct=100.0),
+                      'oncoming': dict(figures, completion_pct=oncoming)}
+
+    args = generalize.parser().parse_args(['report', '--runs', str(runs)])
+    target = tmp_path / 'policies'
+    target.mkdir()
+    # Seed 0 completes more held out, but less than the paper's 100 % on its oncoming.
+    generalize_report.ship(dict([row(0, 98.0, 99.0), row(1, 97.0, 100.0)]), args, target)
+    sidecar = json.loads((target / 'mixed-limited-shielded.json').read_text())
+    assert sidecar['trained_in'].endswith('shield-limited-s1')
+    # Where no seed reaches it, the best held out is shipped.
+    generalize_report.ship(dict([row(0, 98.0, 99.0), row(1, 97.0, 99.5)]), args, target)
+    sidecar = json.loads((target / 'mixed-limited-shielded.json').read_text())
+    assert sidecar['trained_in'].endswith('shield-limited-s0')
