@@ -59,9 +59,12 @@ def test_node_killed_mid_episode_no_collision_and_the_episode_goes_on(tmp_path, 
     assert len(missed) < episode['steps'] - 41
 
 
-def test_stale_trajectory_fallback_engages_within_two_ticks(peer, nodes):
-    """Paths for ticks 0 and 1 only: tick 2 uses the latest path (1 tick old); from tick 3 on
-    (2 ticks old) the controller falls back: lane keeping, no acceleration."""
+def _controller_on_a_free_road(peer, nodes):
+    """The controller node linked to the peer; an ego below the speed limit on a free road.
+
+    Returns (process, its four input publishers, (ego, vehicles, present), the command of the
+    core on a straight path in the ego's lane).
+    """
     proc = nodes.start('controller_node.longitudinal_controller_node')
     pubs = [peer.publisher(Odometry, 'ego/odometry'),
             peer.publisher(PointCloud2, 'traffic/objects'),
@@ -70,14 +73,21 @@ def test_stale_trajectory_fallback_engages_within_two_ticks(peer, nodes):
     sub = peer.subscribe(AccelStamped, 'control/command')
     peer.wait_for(lambda: all(p.get_subscription_count() for p in pubs)
                   and sub.get_publisher_count(), what='the controller', procs=[proc])
-    odom, objects, path_pub, episodes = pubs
     n = SCENARIO.n_vehicles
     vehicles, present = np.zeros((n, 6)), np.zeros(n, dtype=bool)
-    ego = (0.0, 1.75, 25.0, 0.0)                    # below the speed limit, free road
+    ego = (0.0, 1.75, 25.0, 0.0)
     world = world_of(ego, vehicles, present, (1.0, 1.75), SCENARIO.vehicle_length_m,
                      SCENARIO.vehicle_width_m)
     normal = LongitudinalController().command(world, SCENARIO.v_max_mps,
                                               SCENARIO.lane_width_m)[0]
+    return proc, pubs, (ego, vehicles, present), normal
+
+
+def test_stale_trajectory_fallback_engages_within_two_ticks(peer, nodes):
+    """Paths for ticks 0 and 1 only: tick 2 uses the latest path (1 tick old); from tick 3 on
+    (2 ticks old) the controller falls back: lane keeping, no acceleration."""
+    proc, (odom, objects, path_pub, episodes), (ego, vehicles, present), normal = \
+        _controller_on_a_free_road(peer, nodes)
     assert normal > 0.5
     commands = []
     for k in range(6):
@@ -100,18 +110,8 @@ def test_stale_trajectory_fallback_engages_within_two_ticks(peer, nodes):
 def test_a_tick_answered_without_its_path_is_answered_anew_when_repeated(peer, nodes):
     """At start-up the simulator repeats tick 0 until the planner's first path is in: the
     controller's command made without that path (the fallback) must not be replayed."""
-    proc = nodes.start('controller_node.longitudinal_controller_node')
-    pubs = [peer.publisher(Odometry, 'ego/odometry'),
-            peer.publisher(PointCloud2, 'traffic/objects'),
-            peer.publisher(Path, 'planning/trajectory'),
-            peer.publisher(DiagnosticStatus, 'sim/episode')]
-    sub = peer.subscribe(AccelStamped, 'control/command')
-    peer.wait_for(lambda: all(p.get_subscription_count() for p in pubs)
-                  and sub.get_publisher_count(), what='the controller', procs=[proc])
-    odom, objects, path_pub, episodes = pubs
-    n = SCENARIO.n_vehicles
-    vehicles, present = np.zeros((n, 6)), np.zeros(n, dtype=bool)
-    ego = (0.0, 1.75, 25.0, 0.0)                    # below the speed limit, free road
+    proc, (odom, objects, path_pub, episodes), (ego, vehicles, present), normal = \
+        _controller_on_a_free_road(peer, nodes)
 
     def tick_zero():
         odom.publish(odometry_msg(0, *ego))
@@ -127,10 +127,6 @@ def test_a_tick_answered_without_its_path_is_answered_anew_when_repeated(peer, n
     peer.wait_for(lambda: len(peer.messages('control/command')) > 1,
                   what="the repeated tick's command", procs=[proc])
     first, second = (m.accel.linear.x for m in peer.messages('control/command')[:2])
-    world = world_of(ego, vehicles, present, (1.0, 1.75), SCENARIO.vehicle_length_m,
-                     SCENARIO.vehicle_width_m)
-    normal = LongitudinalController().command(world, SCENARIO.v_max_mps,
-                                              SCENARIO.lane_width_m)[0]
     assert first == 0.0 and normal > 0.5
     assert second == pytest.approx(normal, abs=1e-12)
 
