@@ -91,6 +91,7 @@ class HighwaySimNode(Node):
         self.paths_missed = 0
         self.missed_steps = []        # steps of this episode that had no path from the planner
         self.health = Health(self)
+        self.health.values['ticks_asked_again'] = 0   # commands that came before their path
         self.answers = TickAnswers(self.health, DT_NS)       # the tick's path and command
         self.paths, self.commands = self.answers.paths, self.answers.commands
 
@@ -187,6 +188,8 @@ class HighwaySimNode(Node):
         stamp = ns_of_stamp(msg.header.stamp)
         if (self.answers.is_current('control/command', stamp, self.current_stamp())
                 and self.answers.take('control/command', self.commands, stamp, float(accel))):
+            if stamp not in self.paths:
+                self.answers.commands_first.add(stamp)
             self.latest_accel = float(accel)
             self.try_advance()
 
@@ -206,7 +209,9 @@ class HighwaySimNode(Node):
 
         Without a path within ``path_grace_s`` of the command, advance on the current path;
         but until the planner's first path of the run has come, send the tick again instead
-        (at start-up an endpoint may not be matched yet, which is not an outage).
+        (at start-up an endpoint may not be matched yet, which is not an outage). A command
+        that came before the tick's path is not applied with it: the tick is sent again
+        and the controller's answer to it taken instead.
         """
         stamp = self.stamp_ns
         if (self.clock_mode != 'lockstep' or self.started is None or self.done or self.ending
@@ -214,8 +219,16 @@ class HighwaySimNode(Node):
             return                     # (before the first tick nothing is answered)
         if give_up_on_path and stamp not in self.paths and not self.first_path_seen:
             self.cancel_grace()
-            del self.commands[stamp]   # made without a path: the controller makes it again
+            self.answers.forget_command(stamp)   # made without a path: made again
             self.publish_tick()        # repeat: the nodes answer again, the planner joins
+            return
+        if stamp in self.paths and stamp in self.answers.commands_first:
+            # The command came first: the controller may have made it without this path
+            # (its wait ran out). Ask again; it answers on the path, or repeats its answer.
+            self.answers.forget_command(stamp)
+            self.health.values['ticks_asked_again'] += 1
+            self.cancel_grace()
+            self.publish_tick()
             return
         if stamp not in self.paths and not give_up_on_path:
             if self.grace_timer is None:

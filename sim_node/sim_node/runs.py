@@ -73,6 +73,7 @@ class TickAnswers:
         self.dt_ns = dt_ns
         self.paths = {}                  # stamp -> (QuinticPath, end point)
         self.commands = {}               # stamp -> acceleration [m/s^2]
+        self.commands_first = set()      # stamps whose command came before their path
 
     def is_current(self, topic, stamp_ns, current_ns):
         """Whether ``stamp_ns`` answers the tick ``current_ns`` (None: before the first)."""
@@ -93,10 +94,16 @@ class TickAnswers:
         held[stamp_ns] = value
         return True
 
+    def forget_command(self, stamp_ns):
+        """Forget the command of a tick (it is asked for again)."""
+        self.commands.pop(stamp_ns, None)
+        self.commands_first.discard(stamp_ns)
+
     def clear(self):
         """Forget the answers of the tick that ends."""
         self.paths.clear()
         self.commands.clear()
+        self.commands_first.clear()
 
 
 def same_path(a, b):

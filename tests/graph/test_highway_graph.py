@@ -17,9 +17,11 @@ POLICY = 'oncoming-limited'
 """A paper policy (4 list slots, 2 lanes): it drives the 3-4 lane road with its own view."""
 
 
-# Known open: on a busy 2-core machine this run still leaves the in-process episode now and
-# then (1 fresh CI run of 3 after the start-up fix); the cause is not yet found (issue 11's
-# note). Reruns keep CI from failing on it; a failure 3 times in a row is a bug.
+# Two timing races made this run leave the in-process episode on a busy machine: the first
+# tick's fallback command (fixed in 0fe103c) and a command that reached the simulator before
+# its tick's path (now asked for again; 0 of 16 runs under 8 busy loops left it, 1 of 14
+# before). What is left needs a path to reach the controller 0.5 s after the simulator: the
+# project's rerun marker for races on 2 busy cores; 3 failures in a row are a bug.
 @pytest.mark.flaky(reruns=2, reruns_delay=5)
 def test_lockstep_highway_graph_reproduces_the_in_process_episode(tmp_path, domain_id):
     out = tmp_path / 'run'
@@ -48,10 +50,8 @@ def test_lockstep_highway_graph_reproduces_the_in_process_episode(tmp_path, doma
     assert [d['action'] for d in decisions] == actions
     episode = summary['results'][0]
     assert episode['status'] == EpisodeStatus(info['status']).name.lower()
-    # The planner node solves each QP with OSQP, warm-started from its previous solve, the
-    # in-process step in closed form: the paths agree to about 1e-6 (two graph runs differ
-    # from each other by 5e-7 in the ego's state), and the lane-changing cars react to the
-    # ego, so the cars' final positions agree to centimetres (at most 2 cm seen); the
-    # decisions are the same, action for action.
-    np.testing.assert_allclose(episode['final_ego'], st.ego[0], rtol=0, atol=1e-4)
-    np.testing.assert_allclose(episode['final_vehicles'], st.vehicles[0], rtol=0, atol=0.1)
+    # The planner node solves each QP with OSQP from a cold start, the in-process step in
+    # closed form: over every step of 16 loaded runs the simulator's paths agreed to 2e-12,
+    # the ego's state to 4e-14 and the cars' exactly; the decisions, action for action.
+    np.testing.assert_allclose(episode['final_ego'], st.ego[0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(episode['final_vehicles'], st.vehicles[0], rtol=0, atol=1e-9)
