@@ -262,11 +262,11 @@ class Policy:
 
         ``valid`` (B, A) bool, optional, restricts the choice to those actions (the safety
         shield's mask). Without it, a policy with a safety head restricts the choice to the
-        actions the head deems safe (:func:`decision_node.distil.safe_mask`).
+        actions the head deems safe (:func:`decision_node.safety_head.safe_mask`).
         """
         q = self.q_values(obs)
         if valid is None and self.safety is not None:
-            from .distil import safe_mask
+            from .safety_head import safe_mask
             valid = safe_mask(self.safety[0], np.asarray(obs, np.float32).reshape(len(q), -1),
                               self.safety[1])
         if epsilon == 0.0:
@@ -287,7 +287,7 @@ class Policy:
         network = network_from(tensors, metadata, path)
         safety = None
         if 'safety_head' in metadata:
-            from .distil import head_from_checkpoint
+            from .safety_head import head_from_checkpoint
             try:
                 safety = head_from_checkpoint(tensors, metadata['safety_head'], network.spec,
                                               path)

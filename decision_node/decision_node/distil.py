@@ -5,9 +5,10 @@ other cars; it needs the world state and costs a rollout per action. A *safety h
 its answer from the observation alone: ``highway-distil policy POLICY --out FILE`` drives
 ``POLICY`` with the shield on (and a share of random safe actions, so that the head also
 sees states off the greedy path), records the shield's mask at every step, fits a
-classifier (one logistic output per action, an MLP on the normalised, flattened
-observation; the unsafe examples weigh more, since calling an unsafe action safe is the
-costly mistake) and writes a checkpoint holding the policy's network unchanged and the
+classifier (:class:`~decision_node.safety_head.SafetyHead`: one logistic output per
+action, an MLP on the normalised, flattened observation, for a grid policy two convolutions
+along the road first; the unsafe examples weigh more, since calling an unsafe action safe
+is the costly mistake) and writes a checkpoint holding the policy's network unchanged and the
 head. ``highway-distil generalists`` does it for the shipped ``mixed`` generalists and ships
 the best seeds (:mod:`decision_node.distil_ship`).
 
@@ -17,7 +18,7 @@ head's threshold (the most probably safe one when none does): it drives without 
 the world model and the rollouts, from its observation alone. With a shield mask the mask
 decides and the head is not used. The head's tensors sit in the checkpoint as
 ``safety.<name>`` and its shape and threshold in the metadata (``safety_head``); a checkpoint
-without them loads as before.
+without them loads as before (:mod:`decision_node.safety_head`).
 
 Distillation episodes use seeds of their own: environment i of distillation seed s starts
 from ``DISTIL_SEED_BASE + s * 10_000 + i`` (no evaluation or test seed).
@@ -38,100 +39,13 @@ from highway_gym.options import env_options
 from highway_gym.shield import ShieldParams
 
 from .evaluation import observation_params_of, policy_config
+from .safety_head import HEADS, META_KEY, SafetyHead, head_grid_shape, head_tensors
+
+__all__ = ['DISTIL_SEED_BASE', 'HEADS', 'META_KEY', 'SafetyHead', 'collect', 'distil', 'fit',
+           'held_out_count', 'main']
 
 DISTIL_SEED_BASE = 1_500_000_000
 """Environment i of distillation seed s starts from DISTIL_SEED_BASE + s * 10_000 + i."""
-
-PREFIX = 'safety.'
-"""Name prefix of the head's tensors in a checkpoint."""
-
-META_KEY = 'safety_head'
-"""Metadata key of the head's shape, threshold and how it was made."""
-
-
-class SafetyHead(nn.Module):
-    """P(action safe | observation): normalisation, an MLP, one logit per action."""
-
-    def __init__(self, obs_dim, n_actions, hidden=256, layers=3):
-        """A head for flattened observations of ``obs_dim`` values and ``n_actions`` actions."""
-        super().__init__()
-        for name, value in (('obs_dim', obs_dim), ('n_actions', n_actions), ('hidden', hidden),
-                            ('layers', layers)):
-            if isinstance(value, bool) or int(value) != value or value < 1:
-                raise ValueError(f'SafetyHead {name} must be a positive integer, got {value!r}')
-        self.shape = {'obs_dim': int(obs_dim), 'n_actions': int(n_actions),
-                      'hidden': int(hidden), 'layers': int(layers)}
-        self.register_buffer('mean', torch.zeros(obs_dim))
-        self.register_buffer('scale', torch.ones(obs_dim))
-        blocks, width = [], int(obs_dim)
-        for _ in range(int(layers)):
-            blocks += [nn.Linear(width, int(hidden)), nn.ReLU()]
-            width = int(hidden)
-        self.net = nn.Sequential(*blocks, nn.Linear(width, int(n_actions)))
-
-    def forward(self, x):
-        """Logits (B, n_actions) of float32 observations (B, ...)."""
-        return self.net((x.flatten(1) - self.mean) / self.scale)
-
-    def safe_probability(self, obs):
-        """Probabilities (B, n_actions) that each action is safe, numpy in and out."""
-        x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
-        with torch.no_grad():
-            return torch.sigmoid(self(x)).numpy()
-
-
-def safe_mask(head, obs, threshold):
-    """(B, A) bool: the actions ``head`` deems safe above ``threshold``, at least one a row."""
-    p = head.safe_probability(obs)
-    valid = p > threshold
-    none = ~valid.any(axis=1)
-    if none.any():
-        valid[none] = p[none] == p[none].max(axis=1, keepdims=True)
-    return valid
-
-
-def head_tensors(head):
-    """The head's tensors, named for a checkpoint."""
-    return {PREFIX + k: v for k, v in head.state_dict().items()}
-
-
-def head_from_checkpoint(tensors, info, spec, where):
-    """Rebuild a :class:`SafetyHead` from a checkpoint's tensors and ``safety_head`` metadata.
-
-    ``spec`` is the policy's :class:`~decision_node.agent.NetworkSpec`: the head must take
-    its observation and give its actions. Raises ``ValueError`` naming ``where`` and the
-    field when something does not fit.
-    """
-    if not isinstance(info, dict):
-        raise ValueError(f'{where}: {META_KEY} must be a mapping, got {info!r}')
-    threshold = info.get('threshold')
-    if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) \
-            or not 0.0 <= threshold < 1.0:
-        raise ValueError(f'{where}: {META_KEY}.threshold must be in [0, 1), got {threshold!r}')
-    try:
-        head = SafetyHead(info.get('obs_dim'), info.get('n_actions'), info.get('hidden'),
-                          info.get('layers'))
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{where}: {META_KEY}: {exc}') from None
-    if head.shape['obs_dim'] != math.prod(spec.obs_shape) \
-            or head.shape['n_actions'] != spec.n_actions:
-        raise ValueError(f'{where}: {META_KEY} is for {head.shape["obs_dim"]} inputs and '
-                         f'{head.shape["n_actions"]} actions, the network has '
-                         f'{math.prod(spec.obs_shape)} and {spec.n_actions}')
-    weights = {k[len(PREFIX):]: v for k, v in tensors.items() if k.startswith(PREFIX)}
-    expected = head.state_dict()
-    if set(weights) != set(expected):
-        raise ValueError(f'{where}: the {PREFIX}* tensors do not match {META_KEY} (missing '
-                         f'{sorted(set(expected) - set(weights))[:3]}, unexpected '
-                         f'{sorted(set(weights) - set(expected))[:3]})')
-    for name, tensor in weights.items():
-        if tuple(tensor.shape) != tuple(expected[name].shape) \
-                or not bool(torch.isfinite(tensor).all()):
-            raise ValueError(f'{where}: tensor {PREFIX}{name} has the wrong shape or is not '
-                             f'finite')
-    head.load_state_dict(weights)
-    return head.eval(), float(threshold)
-
 
 def collect(policy, scenario, observation, steps, seed=0, num_envs=256, explore=0.1,
             shield_params=None, progress=None):
@@ -173,14 +87,15 @@ def held_out_count(n):
 
 
 def fit(X, M, hidden=256, layers=3, epochs=6, batch_size=2048, lr=1e-3, unsafe_weight=5.0,
-        seed=0, progress=None):
+        seed=0, progress=None, grid_shape=None):
     """Fit a :class:`SafetyHead` to observations ``X`` and masks ``M``; (head, history).
 
     Adam on the binary cross-entropy of every (observation, action) pair, the unsafe ones
     weighted ``unsafe_weight``; the learning rate falls by 0.3 per epoch. The last 5 % of
     the pairs are held out: ``history`` has per epoch the training loss and, on the held-out
     part, the share of unsafe actions predicted safe (p > 0.5) and of safe ones predicted
-    unsafe. ``progress`` (optional) is called once per batch.
+    unsafe. ``progress`` (optional) is called once per batch. With ``grid_shape`` the head
+    reads ``X``'s rows as grids of that shape with convolutions (:class:`SafetyHead`).
     """
     if len(X) != len(M) or len(X) < 40:
         raise ValueError(f'fit needs as many masks as observations, 40 or more '
@@ -189,9 +104,8 @@ def fit(X, M, hidden=256, layers=3, epochs=6, batch_size=2048, lr=1e-3, unsafe_w
     n_val = held_out_count(len(X))
     x_train = torch.from_numpy(X[:-n_val])
     m_train = torch.from_numpy(M[:-n_val].astype(np.float32))
-    head = SafetyHead(X.shape[1], M.shape[1], hidden, layers)
-    head.mean.copy_(x_train.mean(0))
-    head.scale.copy_(x_train.std(0) + 1e-6)
+    head = SafetyHead(X.shape[1], M.shape[1], hidden, layers, grid_shape)
+    head.normalise_from(x_train)
     opt = torch.optim.Adam(head.parameters(), lr)
     order_rng = np.random.default_rng(seed)
     history = []
@@ -223,11 +137,13 @@ def fit(X, M, hidden=256, layers=3, epochs=6, batch_size=2048, lr=1e-3, unsafe_w
 
 
 def distil(policy_name, out, steps=3_000_000, epochs=6, threshold=0.5, seed=0, num_envs=256,
-           explore=0.1, hidden=256, layers=3, scenario=None, progress=True):
+           explore=0.1, hidden=256, layers=3, scenario=None, progress=True, head='auto'):
     """Distil the shield into a head for shipped policy or checkpoint ``policy_name``.
 
-    Writes the checkpoint ``out`` (the policy's network and metadata, and the head) and
-    returns its ``safety_head`` metadata.
+    ``head``: ``mlp`` (on the flattened observation), ``cnn`` (grid observations: the
+    convolutions first) or ``auto`` (``cnn`` for a grid policy, else ``mlp``). Writes the
+    checkpoint ``out`` (the policy's network and metadata, and the head) and returns its
+    ``safety_head`` metadata.
     """
     from tqdm import tqdm
     from .agent import save_checkpoint
@@ -236,21 +152,23 @@ def distil(policy_name, out, steps=3_000_000, epochs=6, threshold=0.5, seed=0, n
         raise ValueError(f'threshold must be in [0, 1), got {threshold!r}')
     policy, trained_on, observation = load_policy(policy_name)
     scenario = scenario or trained_on
+    grid_shape = head_grid_shape(head, policy.spec)
     with tqdm(total=steps, unit='step', unit_scale=True, desc='shield masks',
               disable=not progress) as bar:
         X, M = collect(policy, scenario, observation, steps, seed, num_envs, explore,
                        progress=lambda n: bar.update(n - bar.n))
     batches = epochs * -(-(len(X) - held_out_count(len(X))) // 2048)
     with tqdm(total=batches, unit='batch', desc='safety head', disable=not progress) as bar:
-        head, history = fit(X, M, hidden, layers, epochs, seed=seed, progress=bar.update)
+        net, history = fit(X, M, hidden, layers, epochs, seed=seed, progress=bar.update,
+                           grid_shape=grid_shape)
     metadata = dict(policy.metadata)
     metadata.pop('network', None)
-    info = dict(head.shape, threshold=float(threshold), teacher='ShieldParams()',
+    info = dict(net.shape, threshold=float(threshold), teacher='ShieldParams()',
                 scenario=scenario, steps=int(len(X)), seed=int(seed), explore=float(explore),
                 epochs=int(epochs), unsafe_share=float(1.0 - M.mean()), history=history,
                 base=str(policy_name))
     metadata[META_KEY] = info
-    save_checkpoint(out, policy.network, metadata, head_tensors(head))
+    save_checkpoint(out, policy.network, metadata, head_tensors(net))
     return info
 
 
@@ -277,6 +195,9 @@ def parser():
         q.add_argument('--threshold', type=float, default=0.5,
                        help='an action is taken as safe above this predicted probability')
         q.add_argument('--progress', action=argparse.BooleanOptionalAction, default=True)
+        q.add_argument('--head', choices=HEADS, default='auto',
+                       help='safety head: an MLP on the flattened observation, or (grid '
+                            'policies) convolutions first; auto: cnn for a grid policy')
     from .distil_ship import add_arguments
     add_arguments(many)
     return p
@@ -297,7 +218,7 @@ def main(argv=None):
             return cmd_generalists(args)
         info = distil(args.policy, args.out, args.steps, args.epochs, args.threshold,
                       args.seed, args.num_envs, args.explore, scenario=args.scenario,
-                      progress=args.progress)
+                      progress=args.progress, head=args.head)
     except (ValueError, OSError) as exc:
         sys.exit(f'highway-distil: {exc}')
     last = info['history'][-1]

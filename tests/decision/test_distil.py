@@ -8,8 +8,9 @@ import torch
 
 from decision_node.agent import CheckpointError, NetworkSpec, Policy, QNetwork, \
     read_checkpoint, save_checkpoint
-from decision_node.distil import DISTIL_SEED_BASE, META_KEY, SafetyHead, collect, fit, \
-    head_tensors, main, safe_mask
+from decision_node.distil import DISTIL_SEED_BASE, collect, fit, main
+from decision_node.safety_head import META_KEY, SafetyHead, head_from_checkpoint, \
+    head_grid_shape, head_tensors, safe_mask
 from decision_node.evaluation import selection_key
 from decision_node.registry import load_policy
 from highway_gym.envs import HighwayVecEnv
@@ -99,6 +100,47 @@ def test_fit_learns_a_rule_of_the_observation():
     assert history[0]['loss'] > last['loss']
     p = head.safe_probability(np.array([[9, 0, 0, 0, 0, 0], [-9, 9, 9, 0, 0, 0]], np.float32))
     assert (p > 0.5).tolist() == [[True, True, True], [False, False, True]]
+
+
+GRID = (2, 3, 9)
+
+
+def test_a_grid_head_reads_the_grid_with_convolutions_and_round_trips(tmp_path):
+    """A rule of where a car is on the grid, learnt by the convolutional head; its checkpoint
+    gives back the same head, and one for another grid is refused naming the shape."""
+    rng = np.random.default_rng(1)
+    grids = np.zeros((12_000, *GRID), np.float32)
+    lane, cell = rng.integers(0, 3, len(grids)), rng.integers(0, 9, len(grids))
+    grids[np.arange(len(grids)), 0, lane, cell] = 1.0
+    grids[:, 1] = rng.normal(size=(len(grids), 3, 9)) * 0.1
+    M = np.stack([cell < 4, lane != 1, np.ones(len(grids), bool)], axis=1)
+    head, history = fit(grids.reshape(len(grids), -1), M, hidden=32, layers=1, epochs=4,
+                        batch_size=256, lr=1e-2, grid_shape=GRID)
+    assert head.shape['grid_shape'] == list(GRID) and head.shape['channels'] == [8, 16]
+    assert history[-1]['unsafe_called_safe'] < 0.02 and history[-1]['safe_called_unsafe'] < 0.02
+    # The normalisation is per layer of the grid: a cell empty in training reads as the rest.
+    assert len(set(head.scale[:27].tolist())) == 1
+    spec = NetworkSpec(GRID, 3)
+    rebuilt, threshold = head_from_checkpoint(head_tensors(head), dict(head.shape, threshold=0.6),
+                                              spec, 'here')
+    x = grids[:50].reshape(50, -1)
+    assert threshold == 0.6
+    assert np.array_equal(rebuilt.safe_probability(x), head.safe_probability(x))
+    with pytest.raises(ValueError, match='shape'):
+        head_from_checkpoint(head_tensors(head), dict(head.shape, threshold=0.6),
+                             NetworkSpec((3, 3, 6), 3), 'here')
+    with pytest.raises(ValueError, match='grid_shape'):
+        head_from_checkpoint(head_tensors(head), dict(head.shape, threshold=0.6,
+                                                      grid_shape=[2, 3, 8]), spec, 'here')
+
+
+def test_the_head_kind_follows_the_policy_unless_asked():
+    grid, flat = NetworkSpec(GRID, 3), NetworkSpec((13,), 3)
+    assert head_grid_shape('auto', grid) == GRID and head_grid_shape('cnn', grid) == GRID
+    assert head_grid_shape('mlp', grid) is None and head_grid_shape('auto', flat) is None
+    for head, spec, field in (('cnn', flat, 'grid policy'), ('rnn', grid, 'head must be')):
+        with pytest.raises(ValueError, match=field):
+            head_grid_shape(head, spec)
 
 
 def test_collect_records_the_shields_masks_of_the_distillation_seeds():
