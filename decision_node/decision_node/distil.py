@@ -47,6 +47,9 @@ __all__ = ['DISTIL_SEED_BASE', 'HEADS', 'META_KEY', 'SafetyHead', 'collect', 'di
 DISTIL_SEED_BASE = 1_500_000_000
 """Environment i of distillation seed s starts from DISTIL_SEED_BASE + s * 10_000 + i."""
 
+CALIBRATION_SEED_OFFSET = 1000
+"""The threshold of distillation seed s is calibrated on distillation seed s + 1000."""
+
 def collect(policy, scenario, observation, steps, seed=0, num_envs=256, explore=0.1,
             shield_params=None, progress=None):
     """(X, M): ``steps`` observations (float32, flattened) and the shield's masks (bool).
@@ -79,6 +82,43 @@ def collect(policy, scenario, observation, steps, seed=0, num_envs=256, explore=
         if progress is not None:
             progress((r + 1) * num_envs)
     return X[:steps], M[:steps]
+
+
+def calibrated_threshold(head, X, M, max_unsafe_called_safe, floor=0.5):
+    """The head's threshold for a share of unsafe actions called safe, on masks ``X``, ``M``.
+
+    The smallest threshold from ``floor`` up (steps of 0.01, at most 0.99) at which at most
+    ``max_unsafe_called_safe`` of the unsafe (observation, action) pairs are predicted safe;
+    0.99 if none is. Returns (threshold, share of unsafe called safe, of safe called unsafe).
+    """
+    if not 0.0 <= max_unsafe_called_safe <= 1.0:
+        raise ValueError(f'max_unsafe_called_safe must be in [0, 1], got '
+                         f'{max_unsafe_called_safe!r}')
+    p = head.safe_probability(X)
+    unsafe = ~M
+    for threshold in np.arange(round(floor * 100), 100) / 100:
+        called_safe = float((p > threshold)[unsafe].mean()) if unsafe.any() else 0.0
+        if called_safe <= max_unsafe_called_safe:
+            break
+    called_unsafe = float((p <= threshold)[M].mean()) if M.any() else 0.0
+    return float(threshold), called_safe, called_unsafe
+
+
+def calibrate(policy, head, scenario, observation, max_unsafe_called_safe, steps=300_000,
+              seed=0, floor=0.5, num_envs=256, explore=0.1):
+    """(threshold, record) for ``head`` on masks of a collection of its own.
+
+    The masks are collected as for the fit, with distillation seed ``seed +
+    CALIBRATION_SEED_OFFSET`` (episodes the fit never saw); :func:`calibrated_threshold`
+    picks the threshold. ``record`` says how, for the checkpoint's metadata.
+    """
+    cal_seed = seed + CALIBRATION_SEED_OFFSET
+    X, M = collect(policy, scenario, observation, steps, cal_seed, num_envs, explore)
+    threshold, called_safe, called_unsafe = calibrated_threshold(
+        head, X, M, max_unsafe_called_safe, floor)
+    return threshold, {'max_unsafe_called_safe': float(max_unsafe_called_safe),
+                       'floor': float(floor), 'steps': int(len(X)), 'seed': int(cal_seed),
+                       'unsafe_called_safe': called_safe, 'safe_called_unsafe': called_unsafe}
 
 
 def held_out_count(n):
@@ -137,16 +177,17 @@ def fit(X, M, hidden=256, layers=3, epochs=6, batch_size=2048, lr=1e-3, unsafe_w
 
 
 def distil(policy_name, out, steps=3_000_000, epochs=6, threshold=0.5, seed=0, num_envs=256,
-           explore=0.1, hidden=256, layers=3, scenario=None, progress=True, head='auto'):
+           explore=0.1, hidden=256, layers=3, scenario=None, progress=True, head='auto',
+           max_unsafe_called_safe=None):
     """Distil the shield into a head for shipped policy or checkpoint ``policy_name``.
 
     ``head``: ``mlp`` (on the flattened observation), ``cnn`` (grid observations: the
-    convolutions first) or ``auto`` (``cnn`` for a grid policy, else ``mlp``). Writes the
-    checkpoint ``out`` (the policy's network and metadata, and the head) and returns its
-    ``safety_head`` metadata.
+    convolutions first) or ``auto`` (``cnn`` for a grid policy, else ``mlp``). With
+    ``max_unsafe_called_safe`` the threshold is calibrated (:func:`calibrate`, from
+    ``threshold`` up). Writes the checkpoint ``out`` (the policy's network and metadata, and
+    the head) and returns its ``safety_head`` metadata.
     """
     from tqdm import tqdm
-    from .agent import save_checkpoint
     from .registry import load_policy
     if not 0.0 <= threshold < 1.0:
         raise ValueError(f'threshold must be in [0, 1), got {threshold!r}')
@@ -161,14 +202,45 @@ def distil(policy_name, out, steps=3_000_000, epochs=6, threshold=0.5, seed=0, n
     with tqdm(total=batches, unit='batch', desc='safety head', disable=not progress) as bar:
         net, history = fit(X, M, hidden, layers, epochs, seed=seed, progress=bar.update,
                            grid_shape=grid_shape)
-    metadata = dict(policy.metadata)
-    metadata.pop('network', None)
+    calibration = {}
+    if max_unsafe_called_safe is not None:
+        threshold, record = calibrate(policy, net, scenario, observation, max_unsafe_called_safe,
+                                      seed=seed, floor=threshold, num_envs=num_envs,
+                                      explore=explore)
+        calibration['calibration'] = record
     info = dict(net.shape, threshold=float(threshold), teacher='ShieldParams()',
                 scenario=scenario, steps=int(len(X)), seed=int(seed), explore=float(explore),
                 epochs=int(epochs), unsafe_share=float(1.0 - M.mean()), history=history,
-                base=str(policy_name))
+                base=str(policy_name), **calibration)
+    _save(out, policy, net, info)
+    return info
+
+
+def _save(out, policy, head, info):
+    """Write ``policy``'s network and metadata with ``head`` and its ``info`` to ``out``."""
+    from .agent import save_checkpoint
+    metadata = dict(policy.metadata)
+    metadata.pop('network', None)
     metadata[META_KEY] = info
-    save_checkpoint(out, policy.network, metadata, head_tensors(net))
+    save_checkpoint(out, policy.network, metadata, head_tensors(head))
+
+
+def recalibrate(policy_name, out, max_unsafe_called_safe, steps=300_000, seed=None, floor=0.5):
+    """Calibrate the threshold of a policy's safety head (:func:`calibrate`); write ``out``.
+
+    ``seed`` defaults to the head's distillation seed. Returns the ``safety_head`` metadata.
+    """
+    from .registry import load_policy
+    policy, trained_on, observation = load_policy(policy_name)
+    if policy.safety is None:
+        raise ValueError(f'{policy_name} has no safety head (highway-distil policy adds one)')
+    info = dict(policy.metadata[META_KEY])
+    seed = int(info.get('seed', 0)) if seed is None else seed
+    threshold, record = calibrate(policy, policy.safety[0], info.get('scenario', trained_on),
+                                  observation, max_unsafe_called_safe, steps, seed, floor,
+                                  explore=float(info.get('explore', 0.1)))
+    info.update(threshold=threshold, calibration=record)
+    _save(out, policy, policy.safety[0], info)
     return info
 
 
@@ -181,6 +253,15 @@ def parser():
                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     many = sub.add_parser('generalists', help='distil, test and ship the mixed generalists',
                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    cal = sub.add_parser('calibrate', help="set the threshold of a policy's safety head "
+                         'from masks of its own',
+                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    cal.add_argument('policy', metavar='POLICY', help='shipped policy or checkpoint with a head')
+    cal.add_argument('--out', type=pathlib.Path, required=True, help='checkpoint to write')
+    cal.add_argument('--steps', type=int, default=300_000, help='shield masks to collect')
+    cal.add_argument('--seed', type=int, default=None,
+                     help="distillation seed (+ 1000 for the masks); default: the head's")
+    cal.add_argument('--floor', type=float, default=0.5, help='lowest threshold taken')
     one.add_argument('policy', metavar='POLICY', help='shipped policy name or checkpoint file')
     one.add_argument('--out', type=pathlib.Path, required=True,
                      help='checkpoint to write (the network and the head)')
@@ -189,6 +270,12 @@ def parser():
     one.add_argument('--explore', type=float, default=0.1,
                      help='share of random safe actions while collecting')
     one.add_argument('--scenario', default=None, help="default: the policy's training scenario")
+    for q, required in ((cal, True), (one, False), (many, False)):
+        q.add_argument('--max-unsafe-called-safe', type=float, required=required,
+                       default=None, metavar='SHARE',
+                       help='calibrate the threshold: the smallest (from --threshold or '
+                            '--floor up) at which at most this share of the unsafe actions of '
+                            'masks of its own are called safe')
     for q in (one, many):
         q.add_argument('--steps', type=int, default=3_000_000, help='shield masks to collect')
         q.add_argument('--epochs', type=int, default=6)
@@ -210,15 +297,26 @@ def main(argv=None):
     for name in ('steps', 'epochs', 'num_envs', 'episodes', 'paper_episodes'):
         if getattr(args, name, 1) < 1:
             p.error(f'--{name.replace("_", "-")} must be >= 1')
-    if not 0.0 <= args.threshold < 1.0:
-        p.error(f'--threshold must be in [0, 1), got {args.threshold}')
+    for name in ('threshold', 'floor'):
+        if not 0.0 <= getattr(args, name, 0.5) < 1.0:
+            p.error(f'--{name} must be in [0, 1), got {getattr(args, name)}')
+    if not 0.0 <= (args.max_unsafe_called_safe or 0.0) <= 1.0:
+        p.error(f'--max-unsafe-called-safe must be in [0, 1], got '
+                f'{args.max_unsafe_called_safe}')
     try:
         if args.command == 'generalists':
             from .distil_ship import cmd_generalists
             return cmd_generalists(args)
+        if args.command == 'calibrate':
+            info = recalibrate(args.policy, args.out, args.max_unsafe_called_safe, args.steps,
+                               args.seed, args.floor)
+            print(json.dumps({'out': str(args.out), 'threshold': info['threshold'],
+                              **info['calibration']}))
+            return 0
         info = distil(args.policy, args.out, args.steps, args.epochs, args.threshold,
                       args.seed, args.num_envs, args.explore, scenario=args.scenario,
-                      progress=args.progress, head=args.head)
+                      progress=args.progress, head=args.head,
+                      max_unsafe_called_safe=args.max_unsafe_called_safe)
     except (ValueError, OSError) as exc:
         sys.exit(f'highway-distil: {exc}')
     last = info['history'][-1]

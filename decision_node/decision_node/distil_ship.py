@@ -27,7 +27,8 @@ def distil_and_test(folder, base, observation, seed, args):
         folder.mkdir(parents=True, exist_ok=True)
         print(f'highway-distil: {base} seed {seed} -> {out}', flush=True)
         distil(base, out, args.steps, args.epochs, args.threshold, seed,
-               progress=args.progress, head=args.head)
+               progress=args.progress, head=args.head,
+               max_unsafe_called_safe=args.max_unsafe_called_safe)
     result_file = folder / 'test.json'
     if result_file.exists():
         result = json.loads(result_file.read_text())

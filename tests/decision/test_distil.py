@@ -8,7 +8,7 @@ import torch
 
 from decision_node.agent import CheckpointError, NetworkSpec, Policy, QNetwork, \
     read_checkpoint, save_checkpoint
-from decision_node.distil import DISTIL_SEED_BASE, collect, fit, main
+from decision_node.distil import DISTIL_SEED_BASE, calibrated_threshold, collect, fit, main
 from decision_node.safety_head import META_KEY, SafetyHead, head_from_checkpoint, \
     head_grid_shape, head_tensors, safe_mask
 from decision_node.evaluation import selection_key
@@ -175,6 +175,47 @@ def test_the_cli_writes_a_policy_with_a_head_and_refuses_bad_arguments(tmp_path,
         with pytest.raises(SystemExit):
             main(['policy', 'mixed-limited', '--out', str(out)] + bad)
         assert field in capsys.readouterr().err
+    # The threshold calibrated on masks of its own, written with the same head.
+    calibrated = tmp_path / 'calibrated.safetensors'
+    main(['calibrate', str(out), '--out', str(calibrated), '--steps', '2000',
+          '--max-unsafe-called-safe', '0.02'])
+    record = json.loads(capsys.readouterr().out)
+    assert record['seed'] == 1000 and record['steps'] == 2000
+    assert record['unsafe_called_safe'] <= 0.02 or record['threshold'] == 0.99
+    again = Policy.load(calibrated)
+    assert again.safety[1] == record['threshold'] >= 0.5
+    assert read_checkpoint(calibrated)[1][META_KEY]['calibration'] == {
+        k: v for k, v in record.items() if k not in ('out', 'threshold')}
+    for k, v in again.safety[0].state_dict().items():
+        assert torch.equal(v, policy.safety[0].state_dict()[k])
+    with pytest.raises(SystemExit, match='no safety head'):
+        main(['calibrate', 'mixed-limited', '--out', str(calibrated),
+              '--max-unsafe-called-safe', '0.02'])
+
+
+class _FixedHead:
+    """A stand-in with fixed probabilities, for the threshold search alone."""
+
+    def __init__(self, p):
+        self.p = np.asarray(p, np.float32)
+
+    def safe_probability(self, obs):
+        return self.p
+
+
+def test_the_calibrated_threshold_is_the_smallest_that_meets_the_share():
+    # 100 unsafe pairs with p = 0.00, 0.01, ..., 0.99 and 100 safe ones with p = 1.
+    p = np.concatenate([np.arange(100) / 100, np.ones(100)]).reshape(-1, 1)
+    M = np.concatenate([np.zeros(100, bool), np.ones(100, bool)]).reshape(-1, 1)
+    X = np.zeros((200, 1), np.float32)
+    # p > t for the unsafe pairs above t: a share of (99 - 100 t) / 100.
+    t, called_safe, called_unsafe = calibrated_threshold(_FixedHead(p), X, M, 0.05)
+    assert t == 0.94 and called_safe == 0.05 and called_unsafe == 0.0
+    assert calibrated_threshold(_FixedHead(p), X, M, 0.5)[0] == 0.5      # the floor
+    assert calibrated_threshold(_FixedHead(p), X, M, 0.5, floor=0.6)[0] == 0.6
+    assert calibrated_threshold(_FixedHead(np.ones((200, 1))), X, M, 0.0)[0] == 0.99
+    with pytest.raises(ValueError, match='max_unsafe_called_safe'):
+        calibrated_threshold(_FixedHead(p), X, M, 1.5)
 
 
 def test_generalists_distils_tests_and_ships_the_best_seed_and_resumes(tmp_path, capsys):
