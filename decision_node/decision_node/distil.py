@@ -18,7 +18,8 @@ head's threshold (the most probably safe one when none does): it drives without 
 the world model and the rollouts, from its observation alone. With a shield mask the mask
 decides and the head is not used. The head's tensors sit in the checkpoint as
 ``safety.<name>`` and its shape and threshold in the metadata (``safety_head``); a checkpoint
-without them loads as before (:mod:`decision_node.safety_head`).
+without them loads as before (:mod:`decision_node.safety_head`). ``highway-distil
+calibrate`` and ``refine`` tune a fitted head (:mod:`decision_node.distil_tune`).
 
 Distillation episodes use seeds of their own: environment i of distillation seed s starts
 from ``DISTIL_SEED_BASE + s * 10_000 + i`` (no evaluation or test seed).
@@ -47,19 +48,21 @@ __all__ = ['DISTIL_SEED_BASE', 'HEADS', 'META_KEY', 'SafetyHead', 'collect', 'di
 DISTIL_SEED_BASE = 1_500_000_000
 """Environment i of distillation seed s starts from DISTIL_SEED_BASE + s * 10_000 + i."""
 
-CALIBRATION_SEED_OFFSET = 1000
-"""The threshold of distillation seed s is calibrated on distillation seed s + 1000."""
-
 def collect(policy, scenario, observation, steps, seed=0, num_envs=256, explore=0.1,
-            shield_params=None, progress=None):
+            shield_params=None, progress=None, driver='shield'):
     """(X, M): ``steps`` observations (float32, flattened) and the shield's masks (bool).
 
-    ``policy`` drives ``num_envs`` environments of ``scenario`` with the shield on; with
-    probability ``explore`` per step and environment it takes a random safe action instead.
-    ``progress`` (optional) is called with the number of steps collected so far.
+    ``policy`` drives ``num_envs`` environments of ``scenario``, greedy among the shield's
+    safe actions (``driver='shield'``) or among those its own safety head lets through
+    (``'head'``: the states it meets when it drives without the shield); with probability
+    ``explore`` per step and environment it takes a random safe action (of the shield)
+    instead. ``progress`` (optional) is called with the number of steps collected so far.
     """
     if not 0.0 <= explore <= 1.0:
         raise ValueError(f'explore must be in [0, 1], got {explore!r}')
+    if driver not in ('shield', 'head') or (driver == 'head' and policy.safety is None):
+        raise ValueError(f"driver must be 'shield', or 'head' for a policy with a safety "
+                         f'head, got {driver!r}')
     kwargs = dict(env_options(policy_config(policy)), fewer_lanes_ok=True,
                   observation_params=observation_params_of(policy, observation))
     env = HighwayVecEnv(num_envs, scenario, observation,
@@ -73,7 +76,7 @@ def collect(policy, scenario, observation, steps, seed=0, num_envs=256, explore=
         mask = env.action_mask()
         X[r * num_envs:(r + 1) * num_envs] = obs.reshape(num_envs, -1)
         M[r * num_envs:(r + 1) * num_envs] = mask
-        actions = policy.act(obs, valid=mask)
+        actions = policy.act(obs, valid=mask if driver == 'shield' else None)
         explore_now = rng.random(num_envs) < explore
         if explore_now.any():
             random_safe = (rng.random(mask.shape) * mask).argmax(axis=1)
@@ -84,50 +87,13 @@ def collect(policy, scenario, observation, steps, seed=0, num_envs=256, explore=
     return X[:steps], M[:steps]
 
 
-def calibrated_threshold(head, X, M, max_unsafe_called_safe, floor=0.5):
-    """The head's threshold for a share of unsafe actions called safe, on masks ``X``, ``M``.
-
-    The smallest threshold from ``floor`` up (steps of 0.01, at most 0.99) at which at most
-    ``max_unsafe_called_safe`` of the unsafe (observation, action) pairs are predicted safe;
-    0.99 if none is. Returns (threshold, share of unsafe called safe, of safe called unsafe).
-    """
-    if not 0.0 <= max_unsafe_called_safe <= 1.0:
-        raise ValueError(f'max_unsafe_called_safe must be in [0, 1], got '
-                         f'{max_unsafe_called_safe!r}')
-    p = head.safe_probability(X)
-    unsafe = ~M
-    for threshold in np.arange(round(floor * 100), 100) / 100:
-        called_safe = float((p > threshold)[unsafe].mean()) if unsafe.any() else 0.0
-        if called_safe <= max_unsafe_called_safe:
-            break
-    called_unsafe = float((p <= threshold)[M].mean()) if M.any() else 0.0
-    return float(threshold), called_safe, called_unsafe
-
-
-def calibrate(policy, head, scenario, observation, max_unsafe_called_safe, steps=300_000,
-              seed=0, floor=0.5, num_envs=256, explore=0.1):
-    """(threshold, record) for ``head`` on masks of a collection of its own.
-
-    The masks are collected as for the fit, with distillation seed ``seed +
-    CALIBRATION_SEED_OFFSET`` (episodes the fit never saw); :func:`calibrated_threshold`
-    picks the threshold. ``record`` says how, for the checkpoint's metadata.
-    """
-    cal_seed = seed + CALIBRATION_SEED_OFFSET
-    X, M = collect(policy, scenario, observation, steps, cal_seed, num_envs, explore)
-    threshold, called_safe, called_unsafe = calibrated_threshold(
-        head, X, M, max_unsafe_called_safe, floor)
-    return threshold, {'max_unsafe_called_safe': float(max_unsafe_called_safe),
-                       'floor': float(floor), 'steps': int(len(X)), 'seed': int(cal_seed),
-                       'unsafe_called_safe': called_safe, 'safe_called_unsafe': called_unsafe}
-
-
 def held_out_count(n):
     """How many of ``n`` (observation, mask) pairs :func:`fit` keeps for its check (5 %)."""
     return max(n // 20, 1)
 
 
 def fit(X, M, hidden=256, layers=3, epochs=6, batch_size=2048, lr=1e-3, unsafe_weight=5.0,
-        seed=0, progress=None, grid_shape=None):
+        seed=0, progress=None, grid_shape=None, head=None):
     """Fit a :class:`SafetyHead` to observations ``X`` and masks ``M``; (head, history).
 
     Adam on the binary cross-entropy of every (observation, action) pair, the unsafe ones
@@ -136,6 +102,7 @@ def fit(X, M, hidden=256, layers=3, epochs=6, batch_size=2048, lr=1e-3, unsafe_w
     part, the share of unsafe actions predicted safe (p > 0.5) and of safe ones predicted
     unsafe. ``progress`` (optional) is called once per batch. With ``grid_shape`` the head
     reads ``X``'s rows as grids of that shape with convolutions (:class:`SafetyHead`).
+    ``head``, optional, is trained further instead (its shape and normalisation kept).
     """
     if len(X) != len(M) or len(X) < 40:
         raise ValueError(f'fit needs as many masks as observations, 40 or more '
@@ -144,8 +111,10 @@ def fit(X, M, hidden=256, layers=3, epochs=6, batch_size=2048, lr=1e-3, unsafe_w
     n_val = held_out_count(len(X))
     x_train = torch.from_numpy(X[:-n_val])
     m_train = torch.from_numpy(M[:-n_val].astype(np.float32))
-    head = SafetyHead(X.shape[1], M.shape[1], hidden, layers, grid_shape)
-    head.normalise_from(x_train)
+    if head is None:
+        head = SafetyHead(X.shape[1], M.shape[1], hidden, layers, grid_shape)
+        head.normalise_from(x_train)
+    head.train()
     opt = torch.optim.Adam(head.parameters(), lr)
     order_rng = np.random.default_rng(seed)
     history = []
@@ -183,7 +152,7 @@ def distil(policy_name, out, steps=3_000_000, epochs=6, threshold=0.5, seed=0, n
 
     ``head``: ``mlp`` (on the flattened observation), ``cnn`` (grid observations: the
     convolutions first) or ``auto`` (``cnn`` for a grid policy, else ``mlp``). With
-    ``max_unsafe_called_safe`` the threshold is calibrated (:func:`calibrate`, from
+    ``max_unsafe_called_safe`` the threshold is calibrated (``distil_tune.calibrate``, from
     ``threshold`` up). Writes the checkpoint ``out`` (the policy's network and metadata, and
     the head) and returns its ``safety_head`` metadata.
     """
@@ -204,6 +173,7 @@ def distil(policy_name, out, steps=3_000_000, epochs=6, threshold=0.5, seed=0, n
                            grid_shape=grid_shape)
     calibration = {}
     if max_unsafe_called_safe is not None:
+        from .distil_tune import calibrate
         threshold, record = calibrate(policy, net, scenario, observation, max_unsafe_called_safe,
                                       seed=seed, floor=threshold, num_envs=num_envs,
                                       explore=explore)
@@ -225,23 +195,14 @@ def _save(out, policy, head, info):
     save_checkpoint(out, policy.network, metadata, head_tensors(head))
 
 
-def recalibrate(policy_name, out, max_unsafe_called_safe, steps=300_000, seed=None, floor=0.5):
-    """Calibrate the threshold of a policy's safety head (:func:`calibrate`); write ``out``.
-
-    ``seed`` defaults to the head's distillation seed. Returns the ``safety_head`` metadata.
-    """
-    from .registry import load_policy
-    policy, trained_on, observation = load_policy(policy_name)
-    if policy.safety is None:
-        raise ValueError(f'{policy_name} has no safety head (highway-distil policy adds one)')
-    info = dict(policy.metadata[META_KEY])
-    seed = int(info.get('seed', 0)) if seed is None else seed
-    threshold, record = calibrate(policy, policy.safety[0], info.get('scenario', trained_on),
-                                  observation, max_unsafe_called_safe, steps, seed, floor,
-                                  explore=float(info.get('explore', 0.1)))
-    info.update(threshold=threshold, calibration=record)
-    _save(out, policy, policy.safety[0], info)
-    return info
+def _head_command(sub, name, help_text, steps):
+    """A subcommand that takes a policy with a safety head and writes a checkpoint."""
+    q = sub.add_parser(name, help=help_text,
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    q.add_argument('policy', metavar='POLICY', help='shipped policy or checkpoint with a head')
+    q.add_argument('--out', type=pathlib.Path, required=True, help='checkpoint to write')
+    q.add_argument('--steps', type=int, default=steps, help='shield masks to collect')
+    return q
 
 
 def parser():
@@ -253,15 +214,22 @@ def parser():
                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     many = sub.add_parser('generalists', help='distil, test and ship the mixed generalists',
                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    cal = sub.add_parser('calibrate', help="set the threshold of a policy's safety head "
-                         'from masks of its own',
-                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    cal.add_argument('policy', metavar='POLICY', help='shipped policy or checkpoint with a head')
-    cal.add_argument('--out', type=pathlib.Path, required=True, help='checkpoint to write')
-    cal.add_argument('--steps', type=int, default=300_000, help='shield masks to collect')
+    cal = _head_command(sub, 'calibrate', "set the threshold of a policy's safety head from "
+                        'masks of its own', 300_000)
     cal.add_argument('--seed', type=int, default=None,
                      help="distillation seed (+ 1000 for the masks); default: the head's")
     cal.add_argument('--floor', type=float, default=0.5, help='lowest threshold taken')
+    cal.add_argument('--driver', choices=('shield', 'head'), default='shield',
+                     help='who drives while the masks are collected: the shield, or the '
+                          'policy with its head (the states it meets without the shield)')
+    ref = _head_command(sub, 'refine', "train a policy's safety head further on the states it "
+                        'drives into (one DAgger round)', 1_000_000)
+    ref.add_argument('--epochs', type=int, default=2)
+    ref.add_argument('--lr', type=float, default=3e-4, help='learning rate of the first epoch')
+    ref.add_argument('--own-share', type=float, default=0.5,
+                     help='share of the masks collected with the head driving')
+    ref.add_argument('--seed', type=int, default=None,
+                     help="distillation seed (+ 2000 and + 3000); default: the head's")
     one.add_argument('policy', metavar='POLICY', help='shipped policy name or checkpoint file')
     one.add_argument('--out', type=pathlib.Path, required=True,
                      help='checkpoint to write (the network and the head)')
@@ -297,19 +265,30 @@ def main(argv=None):
     for name in ('steps', 'epochs', 'num_envs', 'episodes', 'paper_episodes'):
         if getattr(args, name, 1) < 1:
             p.error(f'--{name.replace("_", "-")} must be >= 1')
+    if not getattr(args, 'lr', 1.0) > 0.0:
+        p.error(f'--lr must be > 0, got {args.lr}')
     for name in ('threshold', 'floor'):
         if not 0.0 <= getattr(args, name, 0.5) < 1.0:
             p.error(f'--{name} must be in [0, 1), got {getattr(args, name)}')
-    if not 0.0 <= (args.max_unsafe_called_safe or 0.0) <= 1.0:
-        p.error(f'--max-unsafe-called-safe must be in [0, 1], got '
-                f'{args.max_unsafe_called_safe}')
+    share = getattr(args, 'max_unsafe_called_safe', None)
+    if share is not None and not 0.0 <= share <= 1.0:
+        p.error(f'--max-unsafe-called-safe must be in [0, 1], got {share}')
     try:
         if args.command == 'generalists':
             from .distil_ship import cmd_generalists
             return cmd_generalists(args)
+        from .distil_tune import recalibrate, refine
+        if args.command == 'refine':
+            info = refine(args.policy, args.out, args.steps, args.epochs, args.lr, args.seed,
+                          args.own_share)
+            last = info['refined'][-1]['history'][-1]
+            print(json.dumps({'out': str(args.out), 'steps': info['refined'][-1]['steps'],
+                              'unsafe_called_safe': round(last['unsafe_called_safe'], 4),
+                              'safe_called_unsafe': round(last['safe_called_unsafe'], 4)}))
+            return 0
         if args.command == 'calibrate':
             info = recalibrate(args.policy, args.out, args.max_unsafe_called_safe, args.steps,
-                               args.seed, args.floor)
+                               args.seed, args.floor, args.driver)
             print(json.dumps({'out': str(args.out), 'threshold': info['threshold'],
                               **info['calibration']}))
             return 0

@@ -8,7 +8,8 @@ import torch
 
 from decision_node.agent import CheckpointError, NetworkSpec, Policy, QNetwork, \
     read_checkpoint, save_checkpoint
-from decision_node.distil import DISTIL_SEED_BASE, calibrated_threshold, collect, fit, main
+from decision_node.distil import DISTIL_SEED_BASE, collect, distil, fit, main
+from decision_node.distil_tune import calibrated_threshold, refine
 from decision_node.safety_head import META_KEY, SafetyHead, head_from_checkpoint, \
     head_grid_shape, head_tensors, safe_mask
 from decision_node.evaluation import selection_key
@@ -188,9 +189,44 @@ def test_the_cli_writes_a_policy_with_a_head_and_refuses_bad_arguments(tmp_path,
         k: v for k, v in record.items() if k not in ('out', 'threshold')}
     for k, v in again.safety[0].state_dict().items():
         assert torch.equal(v, policy.safety[0].state_dict()[k])
+    assert record['driver'] == 'shield'
+    main(['calibrate', str(out), '--out', str(calibrated), '--steps', '512', '--driver', 'head',
+          '--max-unsafe-called-safe', '0.02'])
+    assert json.loads(capsys.readouterr().out)['driver'] == 'head'
     with pytest.raises(SystemExit, match='no safety head'):
         main(['calibrate', 'mixed-limited', '--out', str(calibrated),
               '--max-unsafe-called-safe', '0.02'])
+
+
+def test_refine_trains_the_head_on_the_states_it_drives_into(tmp_path, capsys):
+    base = tmp_path / 'distilled.safetensors'
+    distil('mixed-limited', base, steps=2000, epochs=1, num_envs=32, progress=False)
+    first = Policy.load(base)
+    with pytest.raises(ValueError, match='driver'):
+        collect(load_policy('mixed-limited')[0], 'mixed', 'limited', 40, driver='head')
+    X, M = collect(first, 'mixed', 'limited', 64, seed=5, num_envs=32, driver='head')
+    assert X.shape == (64, 55) and M.shape == (64, first.spec.n_actions)
+    out = tmp_path / 'refined.safetensors'
+    info = refine(base, out, steps=1000, epochs=1, num_envs=32)
+    record = info['refined'][-1]
+    assert record['steps'] == 1000 and record['seeds'] == [2000, 3000]
+    assert len(record['history']) == 1
+    refined = Policy.load(out)
+    before, after = first.safety[0].state_dict(), refined.safety[0].state_dict()
+    assert torch.equal(before['mean'], after['mean'])          # the normalisation is kept
+    assert not torch.equal(before['net.0.weight'], after['net.0.weight'])
+    for a, b in zip(refined.network.parameters(), first.network.parameters()):
+        assert torch.equal(a, b)                              # the Q-network is unchanged
+    with pytest.raises(ValueError, match='no safety head'):
+        refine('mixed-limited', out, steps=100)
+    main(['refine', str(out), '--out', str(tmp_path / 'again.safetensors'), '--steps', '500',
+          '--epochs', '1'])
+    assert json.loads(capsys.readouterr().out)['steps'] == 500
+    assert len(Policy.load(tmp_path / 'again.safetensors').metadata[META_KEY]['refined']) == 2
+    for bad, field in ((['--lr', '0'], 'lr'), (['--own-share', '0'], 'own_share')):
+        with pytest.raises(SystemExit, match='own_share' if field == 'own_share' else None):
+            main(['refine', str(out), '--out', str(out)] + bad)
+        assert field == 'own_share' or field in capsys.readouterr().err
 
 
 class _FixedHead:

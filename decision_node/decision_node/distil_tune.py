@@ -1,0 +1,112 @@
+"""After the fit: a safety head's threshold calibrated, the head refined on its own states.
+
+``highway-distil calibrate`` (:func:`recalibrate`) sets the threshold of a head from shield
+masks it never saw: the smallest at which at most a given share of the unsafe actions are
+called safe. ``highway-distil refine`` (:func:`refine`) trains a head further on the states
+that the policy meets when it drives with the head instead of the shield (one round of
+dataset aggregation, DAgger). Both write a new checkpoint with the same Q-network.
+"""
+
+import numpy as np
+
+from .distil import _save, collect, fit
+from .safety_head import META_KEY
+
+CALIBRATION_SEED_OFFSET = 1000
+"""The threshold of distillation seed s is calibrated on distillation seed s + 1000."""
+
+
+def calibrated_threshold(head, X, M, max_unsafe_called_safe, floor=0.5):
+    """The head's threshold for a share of unsafe actions called safe, on masks ``X``, ``M``.
+
+    The smallest threshold from ``floor`` up (steps of 0.01, at most 0.99) at which at most
+    ``max_unsafe_called_safe`` of the unsafe (observation, action) pairs are predicted safe;
+    0.99 if none is. Returns (threshold, share of unsafe called safe, of safe called unsafe).
+    """
+    if not 0.0 <= max_unsafe_called_safe <= 1.0:
+        raise ValueError(f'max_unsafe_called_safe must be in [0, 1], got '
+                         f'{max_unsafe_called_safe!r}')
+    p = head.safe_probability(X)
+    unsafe = ~M
+    for threshold in np.arange(round(floor * 100), 100) / 100:
+        called_safe = float((p > threshold)[unsafe].mean()) if unsafe.any() else 0.0
+        if called_safe <= max_unsafe_called_safe:
+            break
+    called_unsafe = float((p <= threshold)[M].mean()) if M.any() else 0.0
+    return float(threshold), called_safe, called_unsafe
+
+
+def calibrate(policy, head, scenario, observation, max_unsafe_called_safe, steps=300_000,
+              seed=0, floor=0.5, num_envs=256, explore=0.1, driver='shield'):
+    """(threshold, record) for ``head`` on masks of a collection of its own.
+
+    The masks are collected as for the fit (``driver='head'``: with ``policy`` driving with
+    its head), with distillation seed ``seed + CALIBRATION_SEED_OFFSET`` (episodes the fit
+    never saw); :func:`calibrated_threshold` picks the threshold. ``record`` says how, for
+    the checkpoint's metadata.
+    """
+    cal_seed = seed + CALIBRATION_SEED_OFFSET
+    X, M = collect(policy, scenario, observation, steps, cal_seed, num_envs, explore,
+                   driver=driver)
+    threshold, called_safe, called_unsafe = calibrated_threshold(
+        head, X, M, max_unsafe_called_safe, floor)
+    return threshold, {'max_unsafe_called_safe': float(max_unsafe_called_safe),
+                       'floor': float(floor), 'steps': int(len(X)), 'seed': int(cal_seed),
+                       'driver': driver,
+                       'unsafe_called_safe': called_safe, 'safe_called_unsafe': called_unsafe}
+
+
+def recalibrate(policy_name, out, max_unsafe_called_safe, steps=300_000, seed=None, floor=0.5,
+                driver='shield'):
+    """Calibrate the threshold of a policy's safety head (:func:`calibrate`); write ``out``.
+
+    ``seed`` defaults to the head's distillation seed. Returns the ``safety_head`` metadata.
+    """
+    from .registry import load_policy
+    policy, trained_on, observation = load_policy(policy_name)
+    if policy.safety is None:
+        raise ValueError(f'{policy_name} has no safety head (highway-distil policy adds one)')
+    info = dict(policy.metadata[META_KEY])
+    seed = int(info.get('seed', 0)) if seed is None else seed
+    threshold, record = calibrate(policy, policy.safety[0], info.get('scenario', trained_on),
+                                  observation, max_unsafe_called_safe, steps, seed, floor,
+                                  explore=float(info.get('explore', 0.1)), driver=driver)
+    info.update(threshold=threshold, calibration=record)
+    _save(out, policy, policy.safety[0], info)
+    return info
+
+
+def refine(policy_name, out, steps=1_000_000, epochs=2, lr=3e-4, seed=None, own_share=0.5,
+           num_envs=256):
+    """Train a policy's safety head further on the states it drives into itself; write ``out``.
+
+    One round of dataset aggregation (DAgger): ``own_share`` of ``steps`` shield masks are
+    collected with the policy driving with its head (:func:`collect`, ``driver='head'``),
+    the rest as for the fit, with distillation seeds ``seed + 2000`` and ``seed + 3000``
+    (``seed`` defaults to the head's); the head is trained ``epochs`` more on both from
+    learning rate ``lr`` (the fit's held-out 5 % are the last of the head's own states).
+    Returns the ``safety_head`` metadata (the round in ``refined``).
+    """
+    from .registry import load_policy
+    if not 0.0 < own_share <= 1.0:
+        raise ValueError(f'own_share must be in (0, 1], got {own_share!r}')
+    policy, trained_on, observation = load_policy(policy_name)
+    if policy.safety is None:
+        raise ValueError(f'{policy_name} has no safety head (highway-distil policy adds one)')
+    info = dict(policy.metadata[META_KEY])
+    seed = int(info.get('seed', 0)) if seed is None else seed
+    scenario, explore = info.get('scenario', trained_on), float(info.get('explore', 0.1))
+    own = max(1, round(steps * own_share))
+    parts = [collect(policy, scenario, observation, own, seed + 2000, num_envs, explore,
+                     driver='head')]
+    if steps > own:             # first, so that the fit's held-out part is the head's own
+        parts.insert(0, collect(policy, scenario, observation, steps - own, seed + 3000,
+                                num_envs, explore))
+    X, M = (np.concatenate(a) for a in zip(*parts))
+    del parts
+    head, history = fit(X, M, epochs=epochs, lr=lr, seed=seed, head=policy.safety[0])
+    info.setdefault('refined', []).append({
+        'steps': int(len(X)), 'own_share': float(own_share), 'seeds': [seed + 2000, seed + 3000],
+        'epochs': int(epochs), 'lr': float(lr), 'history': history})
+    _save(out, policy, head.eval(), info)
+    return info
