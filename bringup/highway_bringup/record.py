@@ -1,6 +1,6 @@
 """Recorder: a node that writes the graph's topics to a rosbag2 MCAP bag (``highway-record``).
 
-It subscribes with ``raw=True`` (the CDR bytes, never deserialized) to the chosen topics:
+It subscribes with ``raw=True`` (the CDR bytes, written as received) to the chosen topics:
 by default every topic of docs/interfaces.md, ``/clock``, ``viz/markers`` and ``/diagnostics``
 included; ``--all`` also subscribes to every other topic that appears in the graph later (not
 ``/rosout`` and ``/parameter_events`` unless named). Each subscription asks for the QoS the
@@ -71,7 +71,8 @@ class Recorder:
                  stop_after_s=None, message_info=True, skip_repeats=False):
         self.node = node
         self.skip_repeats = skip_repeats
-        self.last_data = {}              # topic -> bytes of its last message (skip_repeats)
+        self.last_data = {}              # topic -> its last message, decoded (skip_repeats)
+        self.classes = {}                # resolved name -> message class
         self.repeats = 0
         self.message_info = message_info
         self.writer = writer
@@ -116,6 +117,7 @@ class Recorder:
         self.subscriptions[resolved] = self.node.create_subscription(
             msg_type, name, callback, qos, raw=True)
         self.types[resolved] = type_name
+        self.classes[resolved] = msg_type
 
     def offered_profiles(self, topic):
         """The QoS profiles the topic's publishers offer now (list of dicts)."""
@@ -136,12 +138,15 @@ class Recorder:
     def on_message(self, topic, data, info):
         """Write one raw message (the subscription callback)."""
         if self.skip_repeats:
-            # The lockstep simulator publishes a tick again when an answer is missing, and the
-            # nodes repeat their answers byte for byte: one copy per tick goes into the bag.
-            if self.last_data.get(topic) == data:        # raw subscriptions give bytes
+            # The lockstep simulator publishes a tick again when it asks for an answer again,
+            # and the nodes repeat their answers: one copy per tick goes into the bag. Compared
+            # decoded: the CDR alignment padding of two copies of one message may differ.
+            from rclpy.serialization import deserialize_message
+            msg = deserialize_message(data, self.classes[topic])
+            if self.last_data.get(topic) == msg:
                 self.repeats += 1
                 return
-            self.last_data[topic] = data
+            self.last_data[topic] = msg
         if topic not in self.registered:
             self.writer.add_topic(topic, self.types[topic], self.offered_profiles(topic))
             self.registered.add(topic)

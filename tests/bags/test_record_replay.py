@@ -171,3 +171,42 @@ def test_replay_errors_are_one_line(kit, tmp_path, ros_env):
                                 text=True, timeout=60)
         assert result.returncode == 2, (args, result.stderr)
         assert text in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_skip_repeats_compares_messages_not_their_padding(tmp_path):
+    """Two copies of one message whose CDR alignment padding differs (rmw leaves padding
+    unset, as seen in a repeated lockstep tick) are one message; a different one is kept."""
+    import rclpy
+    from rclpy.serialization import serialize_message
+
+    from highway_bringup.record import Recorder
+    from highway_bringup.rosbag import BagWriter
+    from highway_ros.traffic import episode_msg
+    from highway_common.world import EpisodeStatus
+
+    def episode(step):
+        return serialize_message(episode_msg(200_000_000 * step, 'oncoming',
+                                             {'step': step, 'path_end_y_m': 5.25},
+                                             EpisodeStatus.RUNNING))
+
+    first = episode(3)
+    at = first.index(b'5.25\x00') + 5                # the padding after the string '5.25'
+    assert len(first) > at and (at + 1) % 4            # some bytes of padding follow it
+    second = first[:at] + b'\x99' + first[at + 1:]
+    assert second != first
+    assert deserialize_message(second, DiagnosticStatus) == \
+        deserialize_message(first, DiagnosticStatus)
+    rclpy.init()
+    try:
+        node = rclpy.create_node('skip_repeats_test')
+        with BagWriter(tmp_path / 'bag') as writer:
+            recorder = Recorder(node, writer, topics=['sim/episode'], skip_repeats=True)
+            for data in (first, second, episode(4)):
+                recorder.on_message('/sim/episode', data, None)
+        node.destroy_node()
+    finally:
+        rclpy.shutdown()
+    assert recorder.repeats == 1
+    steps = [dict((kv.key, kv.value) for kv in deserialize_message(m.data, DiagnosticStatus)
+                  .values)['step'] for m in BagReader(tmp_path / 'bag').messages()]
+    assert steps == ['3', '4']
