@@ -131,58 +131,14 @@ def test_a_tick_answered_without_its_path_is_answered_anew_when_repeated(peer, n
     assert second == pytest.approx(normal, abs=1e-12)
 
 
-def test_the_first_tick_repeated_for_want_of_a_path_takes_a_new_command(peer, nodes):
-    """A command of tick 0 without its path (no planner yet) is not kept: the simulator
-    publishes the tick again and advances with the command that comes with the path."""
-    seed = 7
-    proc = nodes.start('sim_node.highway_sim_node', '-p', 'scenario.name:=oncoming',
-                       '-p', f'seed:={seed}', '-p', 'episodes:=1', '-p', 'min_subscribers:=1')
-    subs = [peer.subscribe(Odometry, 'ego/odometry'),
-            peer.subscribe(PointCloud2, 'traffic/objects'),
-            peer.subscribe(DiagnosticStatus, 'sim/episode')]
-    cmd_pub = peer.publisher(AccelStamped, 'control/command')
-    path_pub = peer.publisher(Path, 'planning/trajectory')
-    peer.wait_for(lambda: all(s.get_publisher_count() for s in subs)
-                  and cmd_pub.get_subscription_count() and path_pub.get_subscription_count(),
-                  what='the simulator', procs=[proc])
+def _simulator_linked_to_peer(peer, nodes, seed, *params):
+    """The simulator node (oncoming, one episode) with the peer as its only other node.
 
-    def odometry_of(stamp):
-        return [m for m in peer.messages('ego/odometry') if ns_of_stamp(m.header.stamp) == stamp]
-
-    def command(accel):
-        msg = AccelStamped()
-        msg.header.frame_id = 'base_link'
-        msg.accel.linear.x = accel
-        cmd_pub.publish(msg)                       # stamp 0: tick 0
-
-    peer.wait_for(lambda: odometry_of(0), what='tick 0', procs=[proc])
-    command(-3.0)                                  # no path follows
-    peer.wait_for(lambda: len(odometry_of(0)) > 1, what='tick 0 again', procs=[proc])
-    x, y, _, _ = ego_of_odometry(odometry_of(0)[0])
-    path = QuinticPath.straight(x, y)
-    path_pub.publish(path_msg(0, path))
-    command(1.0)
-    peer.wait_for(lambda: odometry_of(DT), what='tick 1', procs=[proc])
-    vx = ego_of_odometry(odometry_of(DT)[0])[2]
-    speeds = {}
-    for accel in (-3.0, 1.0):
-        sim = HighwaySim(SCENARIO, 1)
-        sim.reset([0], [seed])
-        sim.set_paths([0], path)
-        sim.step(accel)
-        speeds[accel] = sim.state.ego[0, EGO_VX]
-    assert abs(speeds[1.0] - speeds[-3.0]) > 0.1
-    assert vx == pytest.approx(speeds[1.0], abs=1e-9)
-
-
-def test_a_command_that_came_before_its_path_is_asked_for_again(peer, nodes):
-    """In lockstep a command that comes before its tick's path may have been made without it
-    (the controller's wait ran out): the simulator does not apply it with that path but
-    publishes the tick again and advances with the command that answers the repeat."""
-    seed = 7
+    Returns (process, odometry_of(stamp), command(stamp, accel), path publisher).
+    """
     proc = nodes.start('sim_node.highway_sim_node', '-p', 'scenario.name:=oncoming',
                        '-p', f'seed:={seed}', '-p', 'episodes:=1', '-p', 'min_subscribers:=1',
-                       '-p', 'path_grace_s:=5.0')     # the path below is never late
+                       *params)
     subs = [peer.subscribe(Odometry, 'ego/odometry'),
             peer.subscribe(PointCloud2, 'traffic/objects'),
             peer.subscribe(DiagnosticStatus, 'sim/episode')]
@@ -201,6 +157,42 @@ def test_a_command_that_came_before_its_path_is_asked_for_again(peer, nodes):
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
         msg.accel.linear.x = accel
         cmd_pub.publish(msg)
+
+    return proc, odometry_of, command, path_pub
+
+
+def test_the_first_tick_repeated_for_want_of_a_path_takes_a_new_command(peer, nodes):
+    """A command of tick 0 without its path (no planner yet) is not kept: the simulator
+    publishes the tick again and advances with the command that comes with the path."""
+    seed = 7
+    proc, odometry_of, command, path_pub = _simulator_linked_to_peer(peer, nodes, seed)
+    peer.wait_for(lambda: odometry_of(0), what='tick 0', procs=[proc])
+    command(0, -3.0)                               # no path follows
+    peer.wait_for(lambda: len(odometry_of(0)) > 1, what='tick 0 again', procs=[proc])
+    x, y, _, _ = ego_of_odometry(odometry_of(0)[0])
+    path = QuinticPath.straight(x, y)
+    path_pub.publish(path_msg(0, path))
+    command(0, 1.0)
+    peer.wait_for(lambda: odometry_of(DT), what='tick 1', procs=[proc])
+    vx = ego_of_odometry(odometry_of(DT)[0])[2]
+    speeds = {}
+    for accel in (-3.0, 1.0):
+        sim = HighwaySim(SCENARIO, 1)
+        sim.reset([0], [seed])
+        sim.set_paths([0], path)
+        sim.step(accel)
+        speeds[accel] = sim.state.ego[0, EGO_VX]
+    assert abs(speeds[1.0] - speeds[-3.0]) > 0.1
+    assert vx == pytest.approx(speeds[1.0], abs=1e-9)
+
+
+def test_a_command_that_came_before_its_path_is_asked_for_again(peer, nodes):
+    """In lockstep a command that comes before its tick's path may have been made without it
+    (the controller's wait ran out): the simulator does not apply it with that path but
+    publishes the tick again and advances with the command that answers the repeat."""
+    seed = 7
+    proc, odometry_of, command, path_pub = _simulator_linked_to_peer(
+        peer, nodes, seed, '-p', 'path_grace_s:=5.0')      # the path below is never late
 
     peer.wait_for(lambda: odometry_of(0), what='tick 0', procs=[proc])
     x, y, _, _ = ego_of_odometry(odometry_of(0)[0])
