@@ -56,11 +56,10 @@ def calibrate(policy, head, scenario, observation, max_unsafe_called_safe, steps
                        'unsafe_called_safe': called_safe, 'safe_called_unsafe': called_unsafe}
 
 
-def recalibrate(policy_name, out, max_unsafe_called_safe, steps=300_000, seed=None, floor=0.5,
-                driver='shield'):
-    """Calibrate the threshold of a policy's safety head (:func:`calibrate`); write ``out``.
+def _with_head(policy_name, seed):
+    """(policy, scenario, observation, its head's metadata, seed) of a policy with a head.
 
-    ``seed`` defaults to the head's distillation seed. Returns the ``safety_head`` metadata.
+    The scenario is the head's distillation scenario, ``seed`` (None) the head's seed.
     """
     from .registry import load_policy
     policy, trained_on, observation = load_policy(policy_name)
@@ -68,7 +67,17 @@ def recalibrate(policy_name, out, max_unsafe_called_safe, steps=300_000, seed=No
         raise ValueError(f'{policy_name} has no safety head (highway-distil policy adds one)')
     info = dict(policy.metadata[META_KEY])
     seed = int(info.get('seed', 0)) if seed is None else seed
-    threshold, record = calibrate(policy, policy.safety[0], info.get('scenario', trained_on),
+    return policy, info.get('scenario', trained_on), observation, info, seed
+
+
+def recalibrate(policy_name, out, max_unsafe_called_safe, steps=300_000, seed=None, floor=0.5,
+                driver='shield'):
+    """Calibrate the threshold of a policy's safety head (:func:`calibrate`); write ``out``.
+
+    ``seed`` defaults to the head's distillation seed. Returns the ``safety_head`` metadata.
+    """
+    policy, scenario, observation, info, seed = _with_head(policy_name, seed)
+    threshold, record = calibrate(policy, policy.safety[0], scenario,
                                   observation, max_unsafe_called_safe, steps, seed, floor,
                                   explore=float(info.get('explore', 0.1)), driver=driver)
     info.update(threshold=threshold, calibration=record)
@@ -87,15 +96,10 @@ def refine(policy_name, out, steps=1_000_000, epochs=2, lr=3e-4, seed=None, own_
     learning rate ``lr`` (the fit's held-out 5 % are the last of the head's own states).
     Returns the ``safety_head`` metadata (the round in ``refined``).
     """
-    from .registry import load_policy
     if not 0.0 < own_share <= 1.0:
         raise ValueError(f'own_share must be in (0, 1], got {own_share!r}')
-    policy, trained_on, observation = load_policy(policy_name)
-    if policy.safety is None:
-        raise ValueError(f'{policy_name} has no safety head (highway-distil policy adds one)')
-    info = dict(policy.metadata[META_KEY])
-    seed = int(info.get('seed', 0)) if seed is None else seed
-    scenario, explore = info.get('scenario', trained_on), float(info.get('explore', 0.1))
+    policy, scenario, observation, info, seed = _with_head(policy_name, seed)
+    explore = float(info.get('explore', 0.1))
     own = max(1, round(steps * own_share))
     parts = [collect(policy, scenario, observation, own, seed + 2000, num_envs, explore,
                      driver='head')]
