@@ -37,16 +37,9 @@ from highway_ros.traffic import STATUS_NAMES, cloud_msg, episode_msg
 from .idm import IDMParams
 from .mobil import MobilParams
 from .render import filmstrip, label, render_frame, save_png
-from .runs import (MAX_PATH_OFFSET_M, PARAMETERS, TickAnswers, episode_result, path_leaves_road,
-                   path_offset_m, same_path, summarize)
+from .runs import (DT_NS, MAX_ACCEL_MPS2, MAX_PATH_OFFSET_M, PARAMETERS, TickAnswers,
+                   episode_result, path_leaves_road, path_offset_m, same_path, summarize)
 from .simulator import HighwaySim
-
-DT_NS = 200_000_000
-"""Length of one tick in nanoseconds (0.2 s, the decision period)."""
-
-MAX_ACCEL_MPS2 = 30.0
-"""Commands beyond this magnitude are not physical and are rejected [m/s^2]."""
-
 
 
 class HighwaySimNode(Node):
@@ -204,6 +197,12 @@ class HighwaySimNode(Node):
         """Stamp of the tick that answers are for: the current one, None before the first."""
         return self.stamp_ns if self.started is not None else None
 
+    def ask_again(self, stamp):
+        """Forget the tick's command and publish the tick again: the nodes answer again."""
+        self.cancel_grace()
+        self.answers.forget_command(stamp)
+        self.publish_tick()
+
     def try_advance(self, give_up_on_path=False):
         """Lockstep: advance once both the path and the command of this tick are in.
 
@@ -218,17 +217,13 @@ class HighwaySimNode(Node):
                 or stamp not in self.commands or self.holding_first_tick()):
             return                     # (before the first tick nothing is answered)
         if give_up_on_path and stamp not in self.paths and not self.first_path_seen:
-            self.cancel_grace()
-            self.answers.forget_command(stamp)   # made without a path: made again
-            self.publish_tick()        # repeat: the nodes answer again, the planner joins
+            self.ask_again(stamp)      # made without a path; the planner joins the repeat
             return
         if stamp in self.paths and stamp in self.answers.commands_first:
             # The command came first: the controller may have made it without this path
             # (its wait ran out). Ask again; it answers on the path, or repeats its answer.
-            self.answers.forget_command(stamp)
             self.health.values['ticks_asked_again'] += 1
-            self.cancel_grace()
-            self.publish_tick()
+            self.ask_again(stamp)
             return
         if stamp not in self.paths and not give_up_on_path:
             if self.grace_timer is None:

@@ -40,6 +40,12 @@ PARAMETERS = (
 MAX_PATH_OFFSET_M = 0.5
 """A path must pass this close to the ego's lateral position at its x [m]."""
 
+DT_NS = 200_000_000
+"""Length of one tick in nanoseconds (0.2 s, the decision period)."""
+
+MAX_ACCEL_MPS2 = 30.0
+"""Commands beyond this magnitude are not physical and are rejected [m/s^2]."""
+
 
 def path_leaves_road(path, params):
     """Whether a path (batch of one) is not finite or leaves the road somewhere.
