@@ -52,6 +52,7 @@ class TrainConfig:
                                 'most lanes)')
     road_features: bool = _f(False, "list observations: append the ego's distances to the "
                                     'road edges')
+    far_log: bool = _f(False, 'list observations: distances beyond 150 m grow with their log')
     env_id: str = _f('', 'any Gymnasium env id (Box obs, Discrete actions) instead of the '
                          'highway scenario')
     seed: int = _f(0, 'run seed: networks, exploration and training episodes')
@@ -193,7 +194,7 @@ def _check_penalty(value, shield):
 HIGHWAY_ONLY = ('scenario', 'observation', 'oncoming_last', 'collision_penalty', 'shield',
                 'unsafe_penalty',
                 'scenario_overrides', 'train_configs', 'vehicle_capacity', 'lane_capacity',
-                'road_features')
+                'road_features', 'far_log')
 """The TrainConfig fields that a run on ``env_id`` ignores (left out of its config)."""
 
 

@@ -112,7 +112,8 @@ class DqnPolicyNode(TickInputs, Node):
         base_obs = observation_params_of(self.policy, kind or 'full')
         self.obs_params = declare_dataclass(self, ObservationParams, 'observation', base_obs,
                                             skip=('kind', 'oncoming_last', 'vehicle_capacity',
-                                                  'lane_capacity', 'road_features'))
+                                                  'lane_capacity', 'road_features',
+                                                  'far_log'))
         s = self.scenario
         self.obs_params = self.obs_params.resolved(s.n_vehicles, s.max_lanes)
         self.codec = ActionCodec(self.obs_params.lane_capacity, d_max)

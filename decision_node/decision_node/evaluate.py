@@ -178,7 +178,7 @@ def _node_settings(path, scenario, policy, observation, overrides):
                     'observation_params': replace(
                         params['observation'], oncoming_last=own.oncoming_last,
                         vehicle_capacity=own.vehicle_capacity, lane_capacity=own.lane_capacity,
-                        road_features=own.road_features)}
+                        road_features=own.road_features, far_log=own.far_log)}
 
 
 def _print_table(rows):

@@ -143,6 +143,7 @@ def observation_params_for(config, kind, spec=None):
     config = config or {}
     params = ObservationParams(kind=kind, oncoming_last=bool(config.get('oncoming_last', False)),
                                road_features=bool(config.get('road_features', False)),
+                               far_log=bool(config.get('far_log', False)),
                                vehicle_capacity=int(config.get('vehicle_capacity', -1)),
                                lane_capacity=int(config.get('lane_capacity', -1)))
     if spec is None:

@@ -80,6 +80,11 @@ class ObservationParams:
     """Lanes of the grid and of the action codec (eq. 5's L); lanes an episode lacks read as
     off-road and their targets are infeasible; -1: the scenario's most lanes."""
 
+    far_log: bool = False
+    """List observations: a car's distance along the road beyond ``x_scale_m`` grows with its
+    log, ``sign(d) (1 + ln |d|)`` for ``d = dx / x_scale_m`` with ``|d| > 1`` (linear within,
+    continuous at the edge), so that cars a kilometre away read a few units, not tens."""
+
     road_features: bool = False
     """Append the road block to the list observations: the ego's distance to each road edge
     in lane widths (a road whose lane count varies per episode)."""
@@ -165,7 +170,8 @@ def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None, parallel=F
                                         float(params.vy_scale_mps), float(lane_width_m),
                                         float((ego_lane + 0.5) * lane_width_m),
                                         params.ego_features, params.oncoming_last,
-                                        params.vehicle_capacity, params.road_features),
+                                        params.vehicle_capacity, params.road_features,
+                                        params.far_log),
                      world.n_lanes, order, out)
     return out
 
@@ -178,7 +184,7 @@ def _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, k
     ``order`` (N,) is a permutation of the slots; it leaves sorted nearest first.
     """
     (limited, view_range, x_scale, v_scale, vy_scale, lane_w, lane_y, ego_features,
-     oncoming_last, capacity, road_features) = opts
+     oncoming_last, capacity, road_features, far_log) = opts
     n = veh.shape[1]
     ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
     for j in range(n):
@@ -202,7 +208,10 @@ def _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, k
         base = VEHICLE_FEATURES * k
         if k < n and key[j] < np.inf:
             out[b, base] = 1.0
-            out[b, base + 1] = (veh[b, j, VEH_X] - ex) / x_scale
+            d = (veh[b, j, VEH_X] - ex) / x_scale
+            if far_log and abs(d) > 1.0:
+                d = np.sign(d) * (1.0 + np.log(abs(d)))
+            out[b, base + 1] = d
             out[b, base + 2] = (veh[b, j, VEH_Y] - ey) / lane_w
             out[b, base + 3] = (veh[b, j, VEH_VX] - ev) / v_scale
         else:

@@ -137,9 +137,9 @@ def test_training_on_a_distribution_names_its_capacities(tmp_path):
     from decision_node.evaluation import evaluate_policy, observation_params_of
     from decision_node.train import train
     config = TrainConfig(scenario='mixed', observation='full', road_features=True,
-                         train_configs=3, total_steps=1_200, num_envs=4, learning_starts=400,
-                         eval_every=600, eval_episodes=3, checkpoint_every=600,
-                         scenario_overrides={'max_duration_s': 10.0},
+                         far_log=True, train_configs=3, total_steps=1_200, num_envs=4,
+                         learning_starts=400, eval_every=600, eval_episodes=3,
+                         checkpoint_every=600, scenario_overrides={'max_duration_s': 10.0},
                          out_dir=str(tmp_path / 'run'), progress=False)
     train(config)
     policy = Policy.load(tmp_path / 'run' / 'best.safetensors')
@@ -148,7 +148,7 @@ def test_training_on_a_distribution_names_its_capacities(tmp_path):
     assert saved['train_configs'] == 3 and saved['scenario_overrides'] == {'max_duration_s': 10.0}
     assert policy.spec.obs_shape == (12 * 4 + 5 + 2,) and policy.spec.n_actions == 21
     own = observation_params_of(policy, 'full')
-    assert own.road_features and own.vehicle_capacity == 12
+    assert own.road_features and own.far_log and own.vehicle_capacity == 12
     # It drives the paper's scenario with its own observation (12 slots, 4 lanes).
     result, _ = evaluate_policy(policy, 'overtake', 'full', 3)
     assert result.episodes == 3

@@ -59,6 +59,23 @@ def test_oncoming_last_keeps_one_kind_of_car_per_slot():
     np.testing.assert_array_equal(rows[3], 0.0)
 
 
+def test_far_log_keeps_near_distances_and_compresses_far_ones():
+    # Cars 30 m, 150 m (the edge), 400 m ahead and 1,650 m behind the ego.
+    world = scene([(130.0, 5.25, -22.0), (250.0, 1.75, 20.0), (500.0, 1.75, 22.0),
+                   (-1550.0, 1.75, 25.0)])
+    linear = obs_of(world, 'full')[:4 * VEHICLE_FEATURES].reshape(4, -1)
+    logged = obs_of(world, 'full', far_log=True)[:4 * VEHICLE_FEATURES].reshape(4, -1)
+    np.testing.assert_allclose(linear[:, 1] * 150.0, [30.0, 150.0, 400.0, -1650.0], rtol=1e-6)
+    d = linear[:, 1]
+    np.testing.assert_allclose(logged[:, 1], [d[0], 1.0, 1.0 + np.log(d[2]),
+                                              -1.0 - np.log(-d[3])], rtol=1e-6)
+    np.testing.assert_array_equal(np.delete(logged, 1, axis=1), np.delete(linear, 1, axis=1))
+    # Continuous at the edge, monotone beyond it.
+    edge = [obs_of(scene([(100.0 + dx, 1.75, 20.0)]), 'full', far_log=True)[1]
+            for dx in (149.99, 150.01, 300.0, 600.0)]
+    assert abs(edge[1] - edge[0]) < 1e-3 and edge[1] < edge[2] < edge[3]
+
+
 def test_ego_block_sees_the_lateral_state_and_target():
     world = scene([], ego_y=3.5, ego_vy=1.0, target=(160.0, 5.25))
     ego = obs_of(world, 'full')[-EGO_FEATURES:]

@@ -39,8 +39,8 @@ def test_params_yaml_mirrors_the_dataclass_defaults():
     for (node, prefix), cls in SECTIONS.items():
         section = data[node]['ros__parameters'][prefix]
         # The kind, the list order and the capacities come with the policy, not the file.
-        skip = ({'kind', 'oncoming_last', 'vehicle_capacity', 'lane_capacity', 'road_features'}
-                if cls is ObservationParams else set())
+        skip = ({'kind', 'oncoming_last', 'vehicle_capacity', 'lane_capacity', 'road_features',
+                 'far_log'} if cls is ObservationParams else set())
         expected = {f.name: getattr(cls(), f.name) for f in dataclasses.fields(cls)
                     if f.name not in skip}
         assert section == expected, f'{node}.{prefix} differs from {cls.__name__}'
