@@ -182,11 +182,11 @@ def distil(policy_name, out, steps=3_000_000, epochs=6, threshold=0.5, seed=0, n
                 scenario=scenario, steps=int(len(X)), seed=int(seed), explore=float(explore),
                 epochs=int(epochs), unsafe_share=float(1.0 - M.mean()), history=history,
                 base=str(policy_name), **calibration)
-    _save(out, policy, net, info)
+    save_with_head(out, policy, net, info)
     return info
 
 
-def _save(out, policy, head, info):
+def save_with_head(out, policy, head, info):
     """Write ``policy``'s network and metadata with ``head`` and its ``info`` to ``out``."""
     from .agent import save_checkpoint
     metadata = dict(policy.metadata)

@@ -9,7 +9,7 @@ dataset aggregation, DAgger). Both write a new checkpoint with the same Q-networ
 
 import numpy as np
 
-from .distil import _save, collect, fit
+from .distil import collect, fit, save_with_head
 from .safety_head import META_KEY
 
 CALIBRATION_SEED_OFFSET = 1000
@@ -81,7 +81,7 @@ def recalibrate(policy_name, out, max_unsafe_called_safe, steps=300_000, seed=No
                                   observation, max_unsafe_called_safe, steps, seed, floor,
                                   explore=float(info.get('explore', 0.1)), driver=driver)
     info.update(threshold=threshold, calibration=record)
-    _save(out, policy, policy.safety[0], info)
+    save_with_head(out, policy, policy.safety[0], info)
     return info
 
 
@@ -112,5 +112,5 @@ def refine(policy_name, out, steps=1_000_000, epochs=2, lr=3e-4, seed=None, own_
     info.setdefault('refined', []).append({
         'steps': int(len(X)), 'own_share': float(own_share), 'seeds': [seed + 2000, seed + 3000],
         'epochs': int(epochs), 'lr': float(lr), 'history': history})
-    _save(out, policy, head.eval(), info)
+    save_with_head(out, policy, head.eval(), info)
     return info
