@@ -71,7 +71,9 @@ class Recorder:
                  stop_after_s=None, message_info=True, skip_repeats=False):
         self.node = node
         self.skip_repeats = skip_repeats
-        self.last_data = {}              # topic -> its last message, decoded (skip_repeats)
+        if skip_repeats:
+            from highway_bringup.repeats import RepeatFilter
+            self.repeat_filter = RepeatFilter()
         self.classes = {}                # resolved name -> message class
         self.repeats = 0
         self.message_info = message_info
@@ -137,16 +139,12 @@ class Recorder:
 
     def on_message(self, topic, data, info):
         """Write one raw message (the subscription callback)."""
-        if self.skip_repeats:
-            # The lockstep simulator publishes a tick again when it asks for an answer again,
-            # and the nodes repeat their answers: one copy per tick goes into the bag. Compared
-            # decoded: the CDR alignment padding of two copies of one message may differ.
-            from rclpy.serialization import deserialize_message
-            msg = deserialize_message(data, self.classes[topic])
-            if self.last_data.get(topic) == msg:
-                self.repeats += 1
-                return
-            self.last_data[topic] = msg
+        # The lockstep simulator publishes a tick again when it asks for an answer again,
+        # and the nodes repeat their answers: one copy per tick goes into the bag (compared
+        # as messages, not bytes: highway_bringup.repeats).
+        if self.skip_repeats and self.repeat_filter.is_repeat(topic, data, self.classes[topic]):
+            self.repeats += 1
+            return
         if topic not in self.registered:
             self.writer.add_topic(topic, self.types[topic], self.offered_profiles(topic))
             self.registered.add(topic)
