@@ -12,6 +12,7 @@ repeated tick, a copy with other padding). CDR as rmw writes it here: a 4-byte e
 header, then the fields, each aligned to its size from the end of that header.
 """
 
+from highway_bringup.rosbag import BagError
 from highway_bringup.ros_tool import message_class
 
 STAMP_TYPES = ('std_msgs/Header', 'builtin_interfaces/Time')
@@ -36,7 +37,11 @@ def stamp_span(msg_class):
         element = first[len('sequence<'):-1]
         if '/' in element:
             pkg, name = element.split('/', 1)
-            if stamp_span(message_class(f'{pkg}/msg/{name}')) == STAMP_SPAN:
+            try:
+                element_class = message_class(f'{pkg}/msg/{name}')
+            except BagError:             # not importable here: decode as before
+                return None
+            if stamp_span(element_class) == STAMP_SPAN:
                 # A uint32 element count, then the first element's stamp (4-byte aligned).
                 return (STAMP_SPAN[0], STAMP_SPAN[1] + 4)
     return None
