@@ -3,9 +3,9 @@
 For messages shaped as the graph's heaviest ones (a path of 51 poses, a marker array of
 ``--cars`` + 1 markers, odometry, a traffic cloud), the time to tell a new tick's message
 from the topic's last one, with :class:`highway_bringup.repeats.RepeatFilter` (its stamp test)
-and by decoding both and comparing (what the recorder did before the filter), and the time
-to recognise a copy whose padding differs (both ways decode). Medians of ``--repeats``
-rounds of ``--number`` calls each.
+and by decoding both and comparing (what the recorder did before the filter). A copy whose
+padding differs is decoded either way and is not measured. Medians of ``--repeats`` rounds
+of ``--number`` calls each.
 
     .venv/bin/python bench/repeat_filter.py [--cars 24] [--number 500] [--repeats 5]
 """

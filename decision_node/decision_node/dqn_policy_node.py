@@ -27,7 +27,7 @@ import torch
 from highway_common.path import QuinticPath
 from highway_common.world import NO_GOAL, VEH_COLUMNS, EpisodeStatus
 from highway_gym.actions import ActionCodec
-from highway_gym.observations import ObservationParams, observe
+from highway_gym.observations import POLICY_FIELDS, ObservationParams, observe
 from highway_gym.shield import Shield, ShieldParams
 from highway_ros.conversions import MessageBounds, MessageError, ego_of_odometry, target_msg
 from highway_ros.health import Health
@@ -111,9 +111,7 @@ class DqnPolicyNode(TickInputs, Node):
         # The kind and the list order are the policy's (what its network learned).
         base_obs = observation_params_of(self.policy, kind or 'full')
         self.obs_params = declare_dataclass(self, ObservationParams, 'observation', base_obs,
-                                            skip=('kind', 'oncoming_last', 'vehicle_capacity',
-                                                  'lane_capacity', 'road_features',
-                                                  'far_log'))
+                                            skip=POLICY_FIELDS)
         s = self.scenario
         self.obs_params = self.obs_params.resolved(s.n_vehicles, s.max_lanes)
         self.codec = ActionCodec(self.obs_params.lane_capacity, d_max)

@@ -30,6 +30,7 @@ import numpy as np
 import yaml
 
 from highway_common.scenarios import SCENARIOS, scenario_from_dict
+from highway_gym.observations import POLICY_FIELDS
 from highway_gym.params_file import load_params_file
 from highway_gym.shield import ShieldParams
 
@@ -176,9 +177,8 @@ def _node_settings(path, scenario, policy, observation, overrides):
                     'reward_params': trained['reward_params'],
                     'controller_params': params['controller'],
                     'observation_params': replace(
-                        params['observation'], oncoming_last=own.oncoming_last,
-                        vehicle_capacity=own.vehicle_capacity, lane_capacity=own.lane_capacity,
-                        road_features=own.road_features, far_log=own.far_log)}
+                        params['observation'], **{f: getattr(own, f) for f in POLICY_FIELDS
+                                                  if f != 'kind'})}
 
 
 def _print_table(rows):

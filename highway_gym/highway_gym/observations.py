@@ -42,6 +42,12 @@ ROAD_FEATURES = 2
 lane widths (``ObservationParams.road_features``)."""
 
 
+POLICY_FIELDS = ('kind', 'oncoming_last', 'vehicle_capacity', 'lane_capacity', 'road_features',
+                 'far_log')
+"""The :class:`ObservationParams` fields a policy brings (what its network learned): every
+consumer takes them from the policy's checkpoint, not from a params file."""
+
+
 @dataclass(frozen=True)
 class ObservationParams:
     """How the world is encoded for the policy."""

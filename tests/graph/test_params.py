@@ -17,7 +17,7 @@ from highway_bringup import params_file
 from highway_common.params import build, field_docs, group, read_params_file
 from highway_common.scenarios import ScenarioParams, get_scenario
 from highway_common.world import EpisodeStatus
-from highway_gym.observations import ObservationParams
+from highway_gym.observations import POLICY_FIELDS, ObservationParams
 from highway_gym.shield import ShieldParams
 from highway_ros.conversions import odometry_msg, path_of_msg, target_msg
 from highway_ros.stamps import ns_of_stamp
@@ -39,8 +39,7 @@ def test_params_yaml_mirrors_the_dataclass_defaults():
     for (node, prefix), cls in SECTIONS.items():
         section = data[node]['ros__parameters'][prefix]
         # The kind, the list order and the capacities come with the policy, not the file.
-        skip = ({'kind', 'oncoming_last', 'vehicle_capacity', 'lane_capacity', 'road_features',
-                 'far_log'} if cls is ObservationParams else set())
+        skip = set(POLICY_FIELDS) if cls is ObservationParams else set()
         expected = {f.name: getattr(cls(), f.name) for f in dataclasses.fields(cls)
                     if f.name not in skip}
         assert section == expected, f'{node}.{prefix} differs from {cls.__name__}'
