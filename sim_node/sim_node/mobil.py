@@ -52,7 +52,8 @@ class MobilParams:
     """Changing threshold a_th: the least net acceleration gain a change needs [m/s^2]."""
 
     safe_decel_mps2: float = 4.0
-    """Safe deceleration b_safe: the hardest the new follower may have to brake [m/s^2]."""
+    """Safe deceleration b_safe: the hardest the new follower, or the changer behind its new
+    leader, may have to brake [m/s^2]."""
 
     keep_right_bias_mps2: float = 0.2
     """Keep-right bias a_bias: a change to the right needs an incentive above a_th - a_bias,
@@ -233,12 +234,17 @@ def _target_lane_terms(i, nb, me, veh, free, idm, mobil):
     """(a_c', a_n' - a_n) of car ``i`` changing to the lane of neighbours ``nb`` [m/s^2].
 
     ``nb`` is that lane's row of :func:`_neighbours`. a_c' is -inf when the change is
-    unsafe: an oncoming car ahead in the lane, a bumper gap below ``min_gap_m`` or a new
-    follower that would brake harder than ``safe_decel_mps2``. The cheap gap checks come
-    first: most refusals cost no IDM evaluation.
+    unsafe: an oncoming car ahead in the lane, a bumper gap below ``min_gap_m``, a new
+    follower that would brake harder than ``safe_decel_mps2``, or the changer itself
+    braking harder than that behind its new leader (a fast car does not cut in behind a
+    slow one at a short gap). The cheap gap checks come first: most refusals cost no IDM
+    evaluation.
     """
     lead, lead_gap, fol, fol_gap = int(nb[0]), nb[1], int(nb[2]), nb[3]
     if nb[4] > 0.0 or lead_gap < mobil[6] or fol_gap < mobil[6]:
+        return -np.inf, 0.0
+    a_c_new = _accel_behind(i, lead, me, veh, free, idm)
+    if a_c_new < -mobil[2]:
         return -np.inf, 0.0
     follower_gain = 0.0
     if fol != NO_CAR:
@@ -246,7 +252,7 @@ def _target_lane_terms(i, nb, me, veh, free, idm, mobil):
         if a_n_new < -mobil[2]:
             return -np.inf, 0.0
         follower_gain = a_n_new - _accel_behind(fol, lead, me, veh, free, idm)
-    return _accel_behind(i, lead, me, veh, free, idm), follower_gain
+    return a_c_new, follower_gain
 
 
 @kernel

@@ -105,6 +105,22 @@ def test_no_change_when_the_new_follower_would_brake_harder_than_b_safe():
     assert decide(veh, present, **FOLLOWER_TURN) == 1
 
 
+@pytest.mark.parametrize('gap_m, changes', [(50.0, 0), (55.0, 0), (80.0, 1), (100.0, 1)])
+def test_no_change_that_makes_the_changer_brake_harder_than_b_safe(gap_m, changes):
+    # Car 1, 26 m/s (wants 30) in lane 1, is stuck 7 m behind a 10 m/s car: it brakes at
+    # b_max whatever it does. Lane 0 has a 17 m/s car ahead of it, gap_m bumper to bumper, no
+    # follower. Changing in behind that car gains it braking, so the incentive is positive
+    # at every gap; MOBIL refuses the change while its own braking there exceeds b_safe.
+    a_stay = idm_accel(26.0, 30.0, 7.0, 10.0, IDM)
+    a_change = idm_accel(26.0, 30.0, gap_m, 17.0, IDM)
+    assert a_change > a_stay + MobilParams().threshold_mps2
+    assert (a_change >= -MobilParams().safe_decel_mps2) == bool(changes)
+    cars = ((gap_m + LENGTH_M, 0, 17.0, 17.0), (0.0, 1, 26.0, 30.0), (12.0, 1, 10.0, 10.0))
+    veh, present = scene(*cars)
+    assert decide(veh, present, **FOLLOWER_TURN) == changes        # car 1's turn only
+    assert target_lane(veh, 1) == 1 - changes
+
+
 def test_politeness_weighs_the_new_followers_braking():
     # Lane 0: car 1 at 25 m/s (wants 30) 55 m behind a 25 m/s car; lane 1: car 2, 25 m/s,
     # 30 m behind car 1 (bumper to bumper). Changing frees car 1 a little and makes car 2 brake.
