@@ -14,8 +14,8 @@ import numpy as np
 from highway_common.world import EpisodeStatus
 from highway_gym.actions import ActionCodec
 from highway_gym.envs import HighwayVecEnv
-from highway_gym.observations import (EGO_FEATURES, ROAD_FEATURES, VEHICLE_FEATURES,
-                                      ObservationParams)
+from highway_gym.observations import (EGO_FEATURES, POLICY_FIELDS, ROAD_FEATURES,
+                                      VEHICLE_FEATURES, ObservationParams)
 from highway_gym.options import env_options
 
 TRAIN_SEED_BASE = 0
@@ -140,12 +140,10 @@ def observation_params_of(policy, kind):
 
 def observation_params_for(config, kind, spec=None):
     """:func:`observation_params_of` from a training config dict and a ``NetworkSpec``."""
-    config = config or {}
-    params = ObservationParams(kind=kind, oncoming_last=bool(config.get('oncoming_last', False)),
-                               road_features=bool(config.get('road_features', False)),
-                               far_log=bool(config.get('far_log', False)),
-                               vehicle_capacity=int(config.get('vehicle_capacity', -1)),
-                               lane_capacity=int(config.get('lane_capacity', -1)))
+    config, defaults = config or {}, ObservationParams()
+    params = ObservationParams(kind=kind, **{
+        f: type(getattr(defaults, f))(config[f]) for f in POLICY_FIELDS
+        if f != 'kind' and config.get(f) is not None})
     if spec is None:
         return params
     d_max = ActionCodec().d_max
