@@ -243,16 +243,17 @@ def _target_lane_terms(i, nb, me, veh, free, idm, mobil):
     lead, lead_gap, fol, fol_gap = int(nb[0]), nb[1], int(nb[2]), nb[3]
     if nb[4] > 0.0 or lead_gap < mobil[6] or fol_gap < mobil[6]:
         return -np.inf, 0.0
-    a_c_new = _accel_behind(i, lead, me, veh, free, idm)
-    if a_c_new < -mobil[2]:
-        return -np.inf, 0.0
-    follower_gain = 0.0
+    a_n_new = 0.0
     if fol != NO_CAR:
         a_n_new = _accel_behind(fol, i, me, veh, free, idm)
         if a_n_new < -mobil[2]:
             return -np.inf, 0.0
-        follower_gain = a_n_new - _accel_behind(fol, lead, me, veh, free, idm)
-    return a_c_new, follower_gain
+    a_c_new = _accel_behind(i, lead, me, veh, free, idm)
+    if a_c_new < -mobil[2]:
+        return -np.inf, 0.0
+    if fol == NO_CAR:
+        return a_c_new, 0.0
+    return a_c_new, a_n_new - _accel_behind(fol, lead, me, veh, free, idm)
 
 
 @kernel
