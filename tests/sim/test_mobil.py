@@ -107,10 +107,10 @@ def test_no_change_when_the_new_follower_would_brake_harder_than_b_safe():
 
 @pytest.mark.parametrize('gap_m, changes', [(50.0, 0), (55.0, 0), (80.0, 1), (100.0, 1)])
 def test_no_change_that_makes_the_changer_brake_harder_than_b_safe(gap_m, changes):
-    # Car 1, 26 m/s (wants 30) in lane 1, is stuck 7 m behind a 10 m/s car: it brakes at
-    # b_max whatever it does. Lane 0 has a 17 m/s car ahead of it, gap_m bumper to bumper, no
-    # follower. Changing in behind that car gains it braking, so the incentive is positive
-    # at every gap; MOBIL refuses the change while its own braking there exceeds b_safe.
+    # Car 1, 26 m/s (wants 30) in lane 1, is 7 m behind a 10 m/s car: staying, it brakes at
+    # b_max. Lane 0 has a 17 m/s car ahead of it, gap_m bumper to bumper, and no follower.
+    # Changing in behind that car brakes it less, so the incentive is positive at every gap;
+    # MOBIL refuses the change while the braking there would exceed b_safe.
     a_stay = idm_accel(26.0, 30.0, 7.0, 10.0, IDM)
     a_change = idm_accel(26.0, 30.0, gap_m, 17.0, IDM)
     assert a_change > a_stay + MobilParams().threshold_mps2
