@@ -33,6 +33,7 @@ setup(
             'highway-sweep = decision_node.sweep:main',
             'highway-generalize = decision_node.generalize:main',
             'highway-distil = decision_node.distil:main',
+            'highway-ensemble = decision_node.ensemble:main',
         ],
     },
 )

@@ -281,10 +281,16 @@ class Policy:
     def load(cls, path):
         """Load a policy from a checkpoint file (see :func:`load_checkpoint`).
 
-        A checkpoint with a safety head (``safety_head`` metadata) gives a policy with it.
+        A checkpoint with a safety head (``safety_head`` metadata) gives a policy with it;
+        an ensemble (``ensemble`` metadata, :mod:`decision_node.ensemble`) one that acts on
+        the mean of its members' Q-values.
         """
         tensors, metadata = read_checkpoint(path)
         network = network_from(tensors, metadata, path)
+        q_function = None
+        if 'ensemble' in metadata:
+            from .ensemble import ensemble_q_function
+            q_function = ensemble_q_function(network, metadata, tensors, path)
         safety = None
         if 'safety_head' in metadata:
             from .safety_head import head_from_checkpoint
@@ -293,7 +299,7 @@ class Policy:
                                               path)
             except ValueError as exc:
                 raise CheckpointError(str(exc)) from None
-        return cls(network, metadata, safety=safety)
+        return cls(network, metadata, q_function=q_function, safety=safety)
 
 
 def save_checkpoint(path, network, metadata=None, extra_tensors=None):

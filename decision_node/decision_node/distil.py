@@ -188,7 +188,10 @@ def distil(policy_name, out, steps=3_000_000, epochs=6, threshold=0.5, seed=0, n
 
 def save_with_head(out, policy, head, info):
     """Write ``policy``'s network and metadata with ``head`` and its ``info`` to ``out``."""
-    from .agent import save_checkpoint
+    from .agent import CheckpointError, save_checkpoint
+    if 'ensemble' in policy.metadata:
+        raise CheckpointError('a safety head cannot be added to an ensemble (its members '
+                              'would be lost); distil one of its members instead')
     metadata = dict(policy.metadata)
     metadata.pop('network', None)
     metadata[META_KEY] = info

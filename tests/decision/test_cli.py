@@ -20,7 +20,7 @@ def run(tool, *args, timeout=300):
 
 
 @pytest.mark.parametrize('tool', ['highway-demo', 'highway-train', 'highway-evaluate',
-                                  'highway-reproduce'])
+                                  'highway-reproduce', 'highway-ensemble'])
 def test_help(tool):
     result = run(tool, '--help')
     assert result.returncode == 0 and 'usage' in result.stdout
