@@ -135,9 +135,15 @@ def receive(ws, deadline, proc):
         sub_id, log_time = struct.unpack_from('<IQ', frame, 1)
         topic = by_sub[sub_id]
         got.setdefault(topic, []).append((log_time, decoders[topic](frame[13:])))
-        if all(len(got.get(t, [])) >= n for t, n in WANTED.items()):
+        if all(len(got.get(t, [])) >= n for t, n in WANTED.items()) and _has_path(got):
             break
     return channels, got
+
+
+def _has_path(got):
+    """Whether the last scene has the planned path: the view keeps it once one came, but the
+    planner's first path can reach it after the counts above are met."""
+    return any(e.id == 'path' for e in got['/scene'][-1][1].entities)
 
 
 @pytest.mark.timeout(240)
