@@ -23,16 +23,25 @@ COMBINE = 'mean'
 
 
 def _observation_fields(metadata):
+    """What a member's environment is built from: its observation fields and env options."""
     from highway_gym.observations import POLICY_FIELDS
+    from highway_gym.options import env_options
     config = metadata.get('config') or {}
-    return {f: config.get(f) for f in POLICY_FIELDS + ('observation',) if f != 'kind'}
+    fields = {f: config.get(f) for f in POLICY_FIELDS + ('observation',) if f != 'kind'}
+    options = env_options(config)
+    fields.update(end_condition=options['planner_params'].end_condition,
+                  traffic_model=options['idm_params'].model,
+                  r3_form=options['reward_params'].r3_form)
+    return fields
 
 
 def check_members(members):
     """Raise :class:`CheckpointError` unless ``members`` ((path, metadata), ...) can be averaged.
 
-    At least two; the same input shape and action count; the same observation fields in
-    their training configs; none an ensemble or with a safety head already.
+    At least two; the same input shape and action count; the same observation fields and
+    env options (path end, traffic model, r3 form) in their training configs, since the
+    ensemble's environment is built from the first one's; none an ensemble or with a safety
+    head already.
     """
     if len(members) < 2:
         raise CheckpointError(f'an ensemble needs at least 2 members, got {len(members)}')

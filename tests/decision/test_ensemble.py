@@ -61,6 +61,7 @@ def test_an_ensemble_of_copies_drives_as_the_single_network(tmp_path):
     ({'spec': NetworkSpec((13,), 16)}, '16 actions'),
     ({'config': {**CONFIG, 'vehicle_capacity': 8}}, "'vehicle_capacity'"),
     ({'config': {**CONFIG, 'observation': 'limited'}}, "'observation'"),
+    ({'config': {**CONFIG, 'traffic_model': 'eq10'}}, "'traffic_model'"),
 ])
 def test_members_that_read_another_observation_are_refused(tmp_path, bad, needle):
     good, other = member(tmp_path, 'a', 0), member(tmp_path, 'b', 1, **bad)
