@@ -6,7 +6,8 @@ whose network (tensors ``q.*``) is the first member; members 2 .. K are stored a
 from it (:meth:`decision_node.agent.Policy.load`) takes the mean of the members' Q-values per
 action, so every consumer (evaluator, node, demo, shield) drives it as one policy. Members
 must read the same observation (input shape, action count and observation fields of their
-training configs), so the mean compares like with like; their widths and depths may differ.
+training configs) and be driven in the same environment (path end condition, traffic model,
+r3 form), so the mean compares like with like; their widths and depths may differ.
 
 ``highway-ensemble OUT IN [IN ...]`` writes one from checkpoints (see :func:`main`).
 """
@@ -80,7 +81,7 @@ def write_ensemble(out, paths, note=None):
     entry = {'members': len(networks), 'combine': COMBINE,
              'networks': [n.spec.to_json() for n in networks[1:]],
              'sources': [{'file': p.name, 'sha256': hashlib.sha256(p.read_bytes()).hexdigest()}
-                         for p in (q for q, _ in read)]}
+                         for p, _ in read]}
     if note:
         entry['note'] = note
     metadata = {k: v for k, v in read[0][1][1].items() if k != 'network'}
