@@ -9,7 +9,9 @@ must read the same observation (input shape, action count and observation fields
 training configs) and be driven in the same environment (path end condition, traffic model,
 r3 form), so the mean compares like with like; their widths and depths may differ.
 
-``highway-ensemble OUT IN [IN ...]`` writes one from checkpoints (see :func:`main`).
+``highway-ensemble OUT IN [IN ...]`` writes one from checkpoints (see :func:`main`); with
+``--test`` it tests it as the generalists are tested, with ``--ship NAME`` ships it
+(:mod:`decision_node.ensemble_ship`).
 """
 
 import argparse
@@ -137,6 +139,7 @@ def ensemble_q_function(network, metadata, tensors, path):
 
 def main(argv=None):
     """``highway-ensemble``: write a Q-ensemble checkpoint from trained checkpoints."""
+    from . import ensemble_ship
     parser = argparse.ArgumentParser(
         prog='highway-ensemble', description=__doc__.split('\n\n')[0],
         epilog="The ensemble acts greedily on the mean of its members' Q-values; load it as "
@@ -146,11 +149,14 @@ def main(argv=None):
     parser.add_argument('members', nargs='+', help='member checkpoints (at least 2), the '
                         'first one giving the training config')
     parser.add_argument('--note', help='free text stored with the ensemble entry')
+    ensemble_ship.add_arguments(parser)
     args = parser.parse_args(argv)
+    if args.episodes < 1 or args.paper_episodes < 1:
+        parser.error('--episodes and --paper-episodes must be at least 1')
     try:
         entry = write_ensemble(args.out, args.members, args.note)
-    except CheckpointError as exc:
+        print(f'highway-ensemble: {entry["members"]} members -> {args.out}')
+        return ensemble_ship.run(args)
+    except (CheckpointError, ValueError) as exc:
         print(f'highway-ensemble: {exc}', file=sys.stderr)
         return 2
-    print(f'highway-ensemble: {entry["members"]} members -> {args.out}')
-    return 0

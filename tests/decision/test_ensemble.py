@@ -114,3 +114,47 @@ def test_a_damaged_ensemble_gives_a_clear_error(tmp_path):
     save_file(bad, tmp_path / 'nan.safetensors', metadata=meta)
     with pytest.raises(CheckpointError, match='not finite'):
         Policy.load(tmp_path / 'nan.safetensors')
+
+
+def test_an_ensemble_is_tested_and_shipped_with_its_figures(tmp_path, monkeypatch):
+    # Two copies of a shipped paper policy: tested on its scenario's held-out seeds and on
+    # the paper's two, shipped with a sidecar of those figures; a second call reuses them.
+    from decision_node import ensemble_ship
+    from decision_node.registry import load_policy, resolve_policy
+    src = resolve_policy('overtake-full')
+    out, shipped = tmp_path / 'ens.safetensors', tmp_path / 'policies'
+    shipped.mkdir()
+    argv = [str(out), str(src), str(src), '--ship', 'overtake-full-ensemble',
+            '--episodes', '3', '--paper-episodes', '2', '--policy-dir', str(shipped)]
+    assert main(argv) == 0
+    result = json.loads(ensemble_ship.result_file(out).read_text())
+    single, _, _ = load_policy(src)
+    alone = evaluate_policy(single, 'overtake', 'full', 3, ensemble_ship.TEST_SEED_BASE)[0]
+    assert result['test'] == alone.as_dict() and not result['shield']
+    assert result['oncoming']['episodes'] == 2
+    sidecar = json.loads((shipped / 'overtake-full-ensemble.json').read_text())
+    assert sidecar['test']['completion_pct'] == alone.completion_pct
+    assert sidecar['ensemble']['members'] == 2 and sidecar['scenario'] == 'overtake'
+    policy, scenario, _ = load_policy(shipped / 'overtake-full-ensemble.safetensors')
+    assert scenario == 'overtake' and policy.metadata['config'] == sidecar['config']
+    monkeypatch.setattr(ensemble_ship, 'evaluate_policy', None)   # not called again
+    assert main(argv[:3] + ['--test', '--episodes', '3', '--paper-episodes', '2']) == 0
+
+
+def test_a_shielded_ensemble_below_the_papers_best_is_not_shipped(tmp_path, capsys):
+    from decision_node import ensemble_ship
+    config = dict(CONFIG, shield=True)
+    paths = [member(tmp_path, 'a', 0, config=config), member(tmp_path, 'b', 1, config=config)]
+    out = tmp_path / 'ens.safetensors'
+    write_ensemble(out, paths)
+    figures = {'completion_pct': 100.0, 'collision_pct': 0.0, 'episodes': 10}
+    result = {'shield': True, 'test': figures, 'overtake': figures,
+              'oncoming': dict(figures, completion_pct=99.9)}
+    with pytest.raises(ValueError, match="99.9 % on oncoming, below the paper's best"):
+        ensemble_ship.ship_ensemble(out, 'x', result, paths, tmp_path)
+    assert not (tmp_path / 'x.json').exists() and not (tmp_path / 'x.safetensors').exists()
+    for bad, needle in ((['--test', '--episodes', '0'], 'must be at least 1'),
+                        (['--ship', '../elsewhere'], 'a policy name is letters')):
+        with pytest.raises(SystemExit) as exit_:
+            main([str(out), *map(str, paths), *bad])
+        assert exit_.value.code == 2 and needle in capsys.readouterr().err
