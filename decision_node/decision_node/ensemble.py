@@ -26,11 +26,21 @@ COMBINE = 'mean'
 
 
 def _observation_fields(metadata):
-    """What a member's environment is built from: its observation fields and env options."""
+    """What a member's environment is built from: its observation fields and env options.
+
+    The fields as a consumer builds them
+    (:func:`~decision_node.evaluation.observation_params_for`),
+    so a field that a member's config lacks (written before the field existed) reads as the
+    default it was trained with.
+    """
     from highway_gym.observations import POLICY_FIELDS
     from highway_gym.options import env_options
+    from .evaluation import observation_params_for
     config = metadata.get('config') or {}
-    fields = {f: config.get(f) for f in POLICY_FIELDS + ('observation',) if f != 'kind'}
+    kind = config.get('observation')
+    params = observation_params_for(config, kind or 'full', metadata.get('network'))
+    fields = {f: getattr(params, f) for f in POLICY_FIELDS if f != 'kind'}
+    fields['observation'] = kind
     options = env_options(config)
     fields.update(end_condition=options['planner_params'].end_condition,
                   traffic_model=options['idm_params'].model,

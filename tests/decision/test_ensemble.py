@@ -59,7 +59,8 @@ def test_an_ensemble_of_copies_drives_as_the_single_network(tmp_path):
 @pytest.mark.parametrize('bad, needle', [
     ({'spec': NetworkSpec((17,), 11)}, 'network input (17,)'),
     ({'spec': NetworkSpec((13,), 16)}, '16 actions'),
-    ({'config': {**CONFIG, 'vehicle_capacity': 8}}, "'vehicle_capacity'"),
+    ({'config': {**CONFIG, 'far_log': True}}, "'far_log'"),
+    ({'config': {**CONFIG, 'oncoming_last': True}}, "'oncoming_last'"),
     ({'config': {**CONFIG, 'observation': 'limited'}}, "'observation'"),
     ({'config': {**CONFIG, 'traffic_model': 'eq10'}}, "'traffic_model'"),
 ])
@@ -69,6 +70,16 @@ def test_members_that_read_another_observation_are_refused(tmp_path, bad, needle
         write_ensemble(tmp_path / 'ens.safetensors', [good, other])
     assert needle in str(err.value)
     assert not (tmp_path / 'ens.safetensors').exists()
+
+
+def test_fields_a_config_lacks_read_as_the_defaults_it_was_trained_with(tmp_path):
+    # A checkpoint written before a field existed (no far_log, no oncoming_last) beside one
+    # that states the defaults: the same observation; the stated capacity (-1: the
+    # scenario's count) is the network's input either way.
+    old = member(tmp_path, 'old', 0, config={'scenario': 'overtake', 'observation': 'full'})
+    new = member(tmp_path, 'new', 1, config={**CONFIG, 'far_log': False,
+                                             'oncoming_last': False, 'vehicle_capacity': 2})
+    assert write_ensemble(tmp_path / 'ens.safetensors', [old, new])['members'] == 2
 
 
 def test_one_member_an_ensemble_member_or_a_foreign_file_is_refused(tmp_path, capsys):
