@@ -77,6 +77,29 @@ def test_lockstep_graph_reproduces_the_in_process_episodes(tmp_path, domain_id, 
                                      'longitudinal_controller'}
 
 
+def test_the_graph_drives_a_q_ensemble_as_the_evaluator_does(tmp_path, domain_id):
+    # Two shipped full-view generalists as one Q-ensemble: the dqn_policy node loads the
+    # file and acts on the mean Q, action for action as in-process, on lane-changing traffic.
+    from decision_node.ensemble import write_ensemble
+    from decision_node.registry import resolve_policy
+    ensemble = tmp_path / 'ensemble.safetensors'
+    write_ensemble(ensemble, [resolve_policy('mixed-full-shielded'), resolve_policy('mixed-full')])
+    seed = 2_000_000_001
+    result, out = run_graph(tmp_path, domain_id, '--scenario', 'highway', '--episodes', '1',
+                            '--seed', str(seed), '--policy', str(ensemble), '--json')
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / 'summary.json').read_text())
+    decisions = [json.loads(line) for line in (out / 'decisions.jsonl').read_text().splitlines()]
+    expected = in_process(str(ensemble), 'highway', [seed], shield=True)[0]
+    assert [d['action'] for d in decisions] == expected['actions']
+    # ... which are not the first member's alone (the node would not pass on one member).
+    assert expected['actions'] != in_process('mixed-full-shielded', 'highway', [seed],
+                                             shield=True)[0]['actions']
+    assert summary['results'][0]['status'] == expected['status'].lower()
+    np.testing.assert_allclose(summary['results'][0]['final_ego'], expected['ego'], rtol=0,
+                               atol=1e-9)
+
+
 def test_runner_exits_non_zero_and_names_the_node_that_died(tmp_path, domain_id):
     result, _ = run_graph(tmp_path, domain_id, '--episodes', '1', '--policy',
                           str(tmp_path / 'missing.safetensors'), '--timeout', '120')
