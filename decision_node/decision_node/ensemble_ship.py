@@ -45,17 +45,19 @@ def content_digest(path):
     return digest.hexdigest()
 
 
-def test_ensemble(out, episodes, paper_episodes):
+def evaluate_ensemble(out, episodes, paper_episodes):
     """Test the checkpoint ``out``; returns {'content', 'test', 'overtake', 'oncoming', ..}."""
     from highway_gym.shield import ShieldParams
     digest = content_digest(out)
     path = result_file(out)
-    if path.exists():
-        known = json.loads(path.read_text())
-        if known.get('content') == digest and known['test']['episodes'] == episodes and all(
-                known[s]['episodes'] == paper_episodes for s in PAPER_SCENARIOS):
-            return known
+    known = _known(path)
+    if known and known.get('content') == digest and known['test']['episodes'] == episodes and all(
+            known[s]['episodes'] == paper_episodes for s in PAPER_SCENARIOS):
+        return known
     policy, scenario, observation = load_policy(out)
+    if policy.metadata['config'].get('env_id') or observation not in PAPER_TABLE_III:
+        raise ValueError(f'{out}: --test covers policies of the highway scenarios; evaluate '
+                         'a Gymnasium-task policy with highway-evaluate')
     shield = ShieldParams() if policy.metadata['config'].get('shield') else None
     result = {'content': digest, 'scenario': scenario, 'shield': shield is not None}
     runs = [('test', scenario, episodes)] + [(s, s, paper_episodes) for s in PAPER_SCENARIOS]
@@ -65,6 +67,16 @@ def test_ensemble(out, episodes, paper_episodes):
                                       shield_params=shield)[0].as_dict()
     path.write_text(json.dumps(result, indent=2, sort_keys=True) + '\n')
     return result
+
+
+def _known(path):
+    """The figures kept in ``path``, or None when there are none or they are unreadable."""
+    try:
+        known = json.loads(path.read_text())
+        return known if all(isinstance(known.get(k), dict) and 'episodes' in known[k]
+                            for k in ('test',) + PAPER_SCENARIOS) else None
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def misses_paper(result, observation):
@@ -130,7 +142,7 @@ def run(args):
     """Test and ship as the options ask; returns the exit status."""
     if not (args.test or args.ship):
         return 0
-    result = test_ensemble(args.out, args.episodes, args.paper_episodes)
+    result = evaluate_ensemble(args.out, args.episodes, args.paper_episodes)
     line = ', '.join(f'{k} {result[k]["completion_pct"]:.2f} % done '
                      f'{result[k]["collision_pct"]:.2f} % collisions'
                      for k in ('test',) + PAPER_SCENARIOS)

@@ -169,3 +169,16 @@ def test_a_shielded_ensemble_below_the_papers_best_is_not_shipped(tmp_path, caps
         with pytest.raises(SystemExit) as exit_:
             main([str(out), *map(str, paths), *bad])
         assert exit_.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_unreadable_kept_figures_are_tested_again_and_a_task_policy_is_refused(tmp_path):
+    from decision_node import ensemble_ship
+    kept = tmp_path / 'ens.test.json'
+    for text in ('{not json', '[]', '{"test": {"episodes": 3}}', '{"test": 1}'):
+        kept.write_text(text)
+        assert ensemble_ship._known(kept) is None, text
+    config = {'env_id': 'CartPole-v1', 'observation': 'full'}
+    paths = [member(tmp_path, k, s, NetworkSpec((4,), 2), config) for k, s in (('a', 0), ('b', 1))]
+    write_ensemble(tmp_path / 'ens.safetensors', paths)
+    with pytest.raises(ValueError, match='Gymnasium-task policy'):
+        ensemble_ship.evaluate_ensemble(tmp_path / 'ens.safetensors', 3, 2)
