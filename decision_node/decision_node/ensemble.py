@@ -28,10 +28,9 @@ COMBINE = 'mean'
 def _observation_fields(metadata):
     """What a member's environment is built from: its observation fields and env options.
 
-    The fields as a consumer builds them
-    (:func:`~decision_node.evaluation.observation_params_for`),
-    so a field that a member's config lacks (written before the field existed) reads as the
-    default it was trained with.
+    The fields are those a consumer builds
+    (:func:`~decision_node.evaluation.observation_params_for`), so a field that a member's
+    config lacks (written before the field existed) reads as the default it was trained with.
     """
     from highway_gym.observations import POLICY_FIELDS
     from highway_gym.options import env_options
