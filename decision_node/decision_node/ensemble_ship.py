@@ -21,7 +21,7 @@ import shutil
 
 from .evaluation import TEST_SEED_BASE, evaluate_policy
 from .registry import POLICY_DIR, load_policy
-from .reproduce import PAPER_TABLE_III, PAPER_TABLE_IV
+from .reproduce import PAPER_TABLE_III, below_paper_best
 
 PAPER_SCENARIOS = ('overtake', 'oncoming')
 
@@ -79,14 +79,6 @@ def _known(path):
         return None
 
 
-def misses_paper(result, observation):
-    """The paper scenarios on which ``result`` completes less than the paper's best."""
-    best = {'overtake': PAPER_TABLE_III[observation][0],
-            'oncoming': PAPER_TABLE_IV[observation][0]}
-    return [s for s in PAPER_SCENARIOS
-            if result[s]['completion_pct'] < float(best[s].split()[0])]
-
-
 def ship_ensemble(out, name, result, members, target=None):
     """Copy the ensemble ``out`` to ``<target>/<name>.safetensors`` with its sidecar.
 
@@ -95,7 +87,7 @@ def ship_ensemble(out, name, result, members, target=None):
     """
     target = pathlib.Path(target or POLICY_DIR)
     policy, scenario, observation = load_policy(out)
-    missed = misses_paper(result, observation)
+    missed = below_paper_best(result, observation)
     if result['shield'] and missed:
         raise ValueError(f'{out}: completes {result[missed[0]]["completion_pct"]:.1f} % on '
                          f"{missed[0]}, below the paper's best; not shipped")

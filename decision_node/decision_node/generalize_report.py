@@ -10,7 +10,7 @@ import yaml
 from .agent import Policy
 from .evaluation import TEST_SEED_BASE, selection_key
 from .generalize import tested_weights
-from .reproduce import PAPER_TABLE_III, PAPER_TABLE_IV
+from .reproduce import PAPER_TABLE_III, PAPER_TABLE_IV, below_paper_best
 
 OBSERVATIONS = ('full', 'limited', 'grid')
 INF = '∞'
@@ -247,9 +247,7 @@ def ship(rows, args, target=None):
 
 def _meets_paper(row, obs):
     """Whether a run completes at least the paper's best on its overtake and oncoming."""
-    best = {'overtake': PAPER_TABLE_III[obs][0], 'oncoming': PAPER_TABLE_IV[obs][0]}
-    return all(s in row and row[s]['completion_pct'] >= float(b.split()[0])
-               for s, b in best.items())
+    return not below_paper_best(row, obs)
 
 
 INTRO = """# Generalisation: trained on N configurations, tested on held-out ones

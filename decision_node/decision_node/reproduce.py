@@ -65,6 +65,18 @@ PAPER_TABLE_IV = {  # oncoming: completion %, collision %, avg velocity m/s; bes
 }
 
 
+def below_paper_best(figures, observation):
+    """The paper scenarios below the paper's best completion for ``observation``.
+
+    ``figures`` maps a scenario to a dict with ``completion_pct``; overtake or oncoming
+    missing from it counts as below.
+    """
+    best = {'overtake': PAPER_TABLE_III[observation][0],
+            'oncoming': PAPER_TABLE_IV[observation][0]}
+    return [s for s, b in best.items()
+            if s not in figures or figures[s]['completion_pct'] < float(b.split()[0])]
+
+
 RUN_STEPS = {('oncoming', 'full'): 1_500_000, ('oncoming', 'limited'): 1_500_000}
 """Env steps per run where not 400,000: the oncoming list agents were still improving at
 1,000,000 (the grid runs, three times slower per step, stay at 400,000)."""
