@@ -322,15 +322,17 @@ def save_checkpoint(path, network, metadata=None, extra_tensors=None):
     tmp.replace(path)
 
 
-def read_checkpoint(path):
+def read_checkpoint(path, data=None):
     """Return ``(tensors, metadata)`` of a checkpoint, checked but not yet built.
 
+    ``data``: the file's bytes where the caller has read them (then ``path`` only names it).
     Raises :class:`CheckpointError` for a missing, unreadable, corrupt or foreign file.
     """
     path = pathlib.Path(path)
-    if not path.is_file():
-        raise CheckpointError(f'{path}: no such checkpoint file')
-    data = path.read_bytes()
+    if data is None:
+        if not path.is_file():
+            raise CheckpointError(f'{path}: no such checkpoint file')
+        data = path.read_bytes()
     if len(data) < 8:
         raise CheckpointError(f'{path}: not a safetensors file ({len(data)} bytes)')
     header_len = int.from_bytes(data[:8], 'little')

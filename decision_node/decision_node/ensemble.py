@@ -82,7 +82,11 @@ def write_ensemble(out, paths, note=None):
     ``ensemble`` entry lists each member's source file name and SHA-256.
     """
     from .agent import save_checkpoint
-    read = [(pathlib.Path(p), read_checkpoint(p)) for p in paths]
+    read, digests = [], []
+    for p in map(pathlib.Path, paths):
+        data = p.read_bytes() if p.is_file() else None   # read once: the digest is of
+        read.append((p, read_checkpoint(p, data)))        # the weights loaded (None: raises)
+        digests.append(hashlib.sha256(data).hexdigest())
     check_members([(p, meta) for p, (_, meta) in read])
     networks = [network_from(t, meta, p) for p, (t, meta) in read]
     extra = {}
@@ -91,8 +95,7 @@ def write_ensemble(out, paths, note=None):
             extra[f'{PREFIX}{k}.q.{name}'] = value
     entry = {'members': len(networks), 'combine': COMBINE,
              'networks': [n.spec.to_json() for n in networks[1:]],
-             'sources': [{'file': p.name, 'sha256': hashlib.sha256(p.read_bytes()).hexdigest()}
-                         for p, _ in read]}
+             'sources': [{'file': p.name, 'sha256': d} for (p, _), d in zip(read, digests)]}
     if note:
         entry['note'] = note
     metadata = {k: v for k, v in read[0][1][1].items() if k != 'network'}
