@@ -5,7 +5,9 @@ Each policy (a checkpoint path, or the name of a shipped policy such as
 disjoint from the training and evaluation seeds. It prints completion %, collision %,
 average reward and average velocity for each policy and their mean across policies (for
 example across the training seeds of one configuration). Scenario parameters can be changed
-from a YAML file, to try policies on variants of the scenarios.
+from a YAML file, to try policies on variants of the scenarios. Episode k is the one of test
+seed 2,000,000,000 + k, whatever the batch; ``--first-episode K`` starts at episode K, so
+that a policy chosen on episodes 0 .. N - 1 can be confirmed on episodes no one has run.
 
 The safety shield is on with --shield and off with --no-shield; with neither, it follows the
 --params-file's shield.enabled, and is off without a params file. The table and the JSON say
@@ -46,6 +48,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error('--episodes must be >= 1')
+    if args.first_episode < 0:
+        parser.error(f'--first-episode must be >= 0, got {args.first_episode}')
     overrides = _scenario_overrides(parser, args.scenario_config)
     rows = []
     for name in args.policies:
@@ -79,6 +83,8 @@ def _parser():
                         help="scenario (default: the policy's training scenario, with the "
                              'scenario fields it was trained with)')
     parser.add_argument('--episodes', type=int, default=100, help='test episodes per policy')
+    parser.add_argument('--first-episode', type=int, default=0, metavar='K',
+                        help='start at test episode K (test seed 2,000,000,000 + K; default 0)')
     parser.add_argument('--scenario-config', type=pathlib.Path,
                         help='YAML mapping of ScenarioParams fields to override')
     parser.add_argument('--params-file', type=pathlib.Path,
@@ -141,19 +147,22 @@ def _test(name, policy, scenario, observation, args, overrides):
         overrides = None                     # already in env_kwargs['scenario_params']
         if args.shield is None:
             on, source = shield.enabled, 'params file'
-    result, _ = evaluate_policy(policy, scenario, observation, args.episodes, TEST_SEED_BASE,
-                                overrides, replace(shield, enabled=True) if on else None,
+    result, _ = evaluate_policy(policy, scenario, observation, args.episodes,
+                                TEST_SEED_BASE + args.first_episode, overrides,
+                                replace(shield, enabled=True) if on else None,
                                 **env_kwargs)
     return {'policy': str(name), 'scenario': scenario, 'observation': observation,
             'shield': on, 'shield_source': source,
-            'safety_head': policy.safety is not None and not on, **result.as_dict()}
+            'safety_head': policy.safety is not None and not on,
+            'first_episode': args.first_episode, **result.as_dict()}
 
 
 def _test_env(name, policy, args):
     """Drive a policy trained on a Gymnasium env id on that env's test seeds (its row)."""
     env_id = policy.metadata['config']['env_id']
-    result = evaluate_env(policy, env_id, args.episodes, TEST_SEED_BASE)
-    return {'policy': str(name), 'env_id': env_id, **result}
+    result = evaluate_env(policy, env_id, args.episodes, TEST_SEED_BASE + args.first_episode)
+    return {'policy': str(name), 'env_id': env_id, 'first_episode': args.first_episode,
+            **result}
 
 
 def _node_settings(path, scenario, policy, observation, overrides):

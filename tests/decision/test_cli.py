@@ -55,6 +55,27 @@ def test_evaluate_a_checkpoint_and_write_json(tmp_path):
     assert json.loads(result.stdout) == rows
 
 
+def test_evaluate_from_a_later_test_episode(tmp_path):
+    # --first-episode K: test episodes K, K+1, ...: two halves make up the whole, and a
+    # later slice is other episodes than the first.
+    torch.manual_seed(1)
+    path = tmp_path / 'p.safetensors'
+    save_checkpoint(path, QNetwork(NetworkSpec((13,), 11)),
+                    {'config': {'scenario': 'overtake', 'observation': 'limited'}})
+    rows = {}
+    for first, n in ((0, 6), (0, 3), (3, 3)):
+        result = run('highway-evaluate', path, '--episodes', n, '--first-episode', first,
+                     '--json')
+        assert result.returncode == 0, result.stderr
+        rows[first, n] = json.loads(result.stdout)[0]
+        assert rows[first, n]['first_episode'] == first
+    whole = rows[0, 6]['mean_return'] * 6
+    assert whole == pytest.approx((rows[0, 3]['mean_return'] + rows[3, 3]['mean_return']) * 3)
+    assert rows[0, 3]['mean_return'] != rows[3, 3]['mean_return']
+    result = run('highway-evaluate', path, '--first-episode', -1)
+    assert result.returncode == 2 and '--first-episode must be >= 0' in result.stderr
+
+
 def test_evaluate_rejects_bad_files_in_one_line(tmp_path):
     bad = tmp_path / 'bad.safetensors'
     bad.write_bytes(b'\x00' * 100)
