@@ -37,8 +37,8 @@ from highway_gym.params_file import load_params_file
 from highway_gym.shield import ShieldParams
 
 from .agent import CheckpointError
-from .evaluation import (TEST_SEED_BASE, env_options, evaluate_env, evaluate_policy,
-                         observation_params_of, policy_config)
+from .evaluation import (TEST_SEED_BASE, TRAIN_CONFIG_BASE, env_options, evaluate_env,
+                         evaluate_policy, observation_params_of, policy_config)
 from .registry import load_policy
 
 
@@ -48,8 +48,10 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error('--episodes must be >= 1')
-    if args.first_episode < 0:
-        parser.error(f'--first-episode must be >= 0, got {args.first_episode}')
+    if not 0 <= args.first_episode <= TRAIN_CONFIG_BASE - TEST_SEED_BASE - args.episodes:
+        parser.error(f'--first-episode must be >= 0 and leave the episodes within the '
+                     f'{TRAIN_CONFIG_BASE - TEST_SEED_BASE:,} test seeds (the training '
+                     f'configurations follow them), got {args.first_episode}')
     overrides = _scenario_overrides(parser, args.scenario_config)
     rows = []
     for name in args.policies:

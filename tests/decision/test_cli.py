@@ -72,8 +72,9 @@ def test_evaluate_from_a_later_test_episode(tmp_path):
     whole = rows[0, 6]['mean_return'] * 6
     assert whole == pytest.approx((rows[0, 3]['mean_return'] + rows[3, 3]['mean_return']) * 3)
     assert rows[0, 3]['mean_return'] != rows[3, 3]['mean_return']
-    result = run('highway-evaluate', path, '--first-episode', -1)
-    assert result.returncode == 2 and '--first-episode must be >= 0' in result.stderr
+    for bad in (-1, 999_999_990):      # the test seeds end where the training configs begin
+        result = run('highway-evaluate', path, '--first-episode', bad, '--episodes', 20)
+        assert result.returncode == 2 and '--first-episode must be >= 0' in result.stderr
 
 
 def test_evaluate_rejects_bad_files_in_one_line(tmp_path):
