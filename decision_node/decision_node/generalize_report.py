@@ -226,7 +226,7 @@ def ship(rows, args, target=None):
             if not rs:
                 continue
             if shield:
-                rs = [r for r in rs if _meets_paper(r, obs)] or rs
+                rs = [r for r in rs if not below_paper_best(r, obs)] or rs
             best = max(rs, key=lambda r: selection_key(r['test']))
             name = f'mixed-{obs}' + ('-shielded' if shield else '')
             folder = args.runs / best['run']
@@ -243,11 +243,6 @@ def ship(rows, args, target=None):
                        'paper_scenarios': {s: best[s] for s in ('overtake', 'oncoming')}}
             (target / f'{name}.json').write_text(json.dumps(sidecar, indent=2) + '\n')
             print(f'highway-generalize: shipped {name} from {folder}')
-
-
-def _meets_paper(row, obs):
-    """Whether a run completes at least the paper's best on its overtake and oncoming."""
-    return not below_paper_best(row, obs)
 
 
 INTRO = """# Generalisation: trained on N configurations, tested on held-out ones
