@@ -19,7 +19,7 @@ the world model and the rollouts, from its observation alone. With a shield mask
 decides and the head is not used. The head's tensors sit in the checkpoint as
 ``safety.<name>`` and its shape and threshold in the metadata (``safety_head``); a checkpoint
 without them loads as before (:mod:`decision_node.safety_head`). ``highway-distil
-calibrate`` and ``refine`` tune a fitted head (:mod:`decision_node.distil_tune`).
+calibrate``, ``threshold`` and ``refine`` tune a fitted head (:mod:`decision_node.distil_tune`).
 
 Distillation episodes use seeds of their own: environment i of distillation seed s starts
 from ``DISTIL_SEED_BASE + s * 10_000 + i`` (no evaluation or test seed).
@@ -225,6 +225,12 @@ def parser():
     cal.add_argument('--driver', choices=('shield', 'head'), default='shield',
                      help='who drives while the masks are collected: the shield, or the '
                           'policy with its head (the states it meets without the shield)')
+    thr = sub.add_parser('threshold', help="set the threshold of a policy's safety head from "
+                         'how it drives: the lowest candidate that keeps its collisions under '
+                         'a cap on evaluation episodes',
+                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    thr.add_argument('policy', metavar='POLICY', help='shipped policy or checkpoint with a head')
+    thr.add_argument('--out', type=pathlib.Path, required=True, help='checkpoint to write')
     ref = _head_command(sub, 'refine', "train a policy's safety head further on the states it "
                         'drives into (one DAgger round)', 1_000_000)
     ref.add_argument('--epochs', type=int, default=2)
@@ -256,9 +262,26 @@ def parser():
         q.add_argument('--head', choices=HEADS, default='auto',
                        help='safety head: an MLP on the flattened observation, or (grid '
                             'policies) convolutions first; auto: cnn for a grid policy')
+    for q, prefix in ((thr, ''), (many, 'threshold-')):
+        add_threshold_arguments(q, prefix)
     from .distil_ship import add_arguments
     add_arguments(many)
     return p
+
+
+def add_threshold_arguments(q, prefix):
+    """The options of the driven threshold (``highway-distil threshold``), names prefixed."""
+    q.add_argument(f'--{prefix}candidates', type=float, nargs='+', metavar='T',
+                   default=None if prefix else [0.5, 0.6, 0.7, 0.75, 0.8, 0.9],
+                   help='thresholds tried, lowest first' + (
+                       ' (default: keep the fitted threshold)' if prefix else ''))
+    q.add_argument(f'--{prefix}max-collision-pct', type=float, default=1.0, metavar='PCT',
+                   help='the lowest candidate whose collisions are at most this %% of the '
+                        'episodes is taken (the highest if none)')
+    q.add_argument(f'--{prefix}episodes', type=int, default=4000,
+                   help='evaluation episodes per candidate (no shield, the head drives)')
+    q.add_argument(f'--{prefix}first-episode', type=int, default=0,
+                   help='first evaluation episode (seed 1,000,000,000 + this)')
 
 
 def main(argv=None):
@@ -280,7 +303,13 @@ def main(argv=None):
         if args.command == 'generalists':
             from .distil_ship import cmd_generalists
             return cmd_generalists(args)
-        from .distil_tune import recalibrate, refine
+        from .distil_tune import recalibrate, refine, select_threshold
+        if args.command == 'threshold':
+            info = select_threshold(args.policy, args.out, args.candidates,
+                                    args.max_collision_pct, args.episodes, args.first_episode)
+            print(json.dumps({'out': str(args.out), 'threshold': info['threshold'],
+                              'measured': info['driven_threshold']['measured']}))
+            return 0
         if args.command == 'refine':
             info = refine(args.policy, args.out, args.steps, args.epochs, args.lr, args.seed,
                           args.own_share)

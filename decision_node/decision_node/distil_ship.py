@@ -1,7 +1,10 @@
 """``highway-distil generalists``: distil the shipped plain generalists, test them, ship the best.
 
-For each observation, the shipped ``mixed-<obs>`` (trained without the shield) gets a safety
-head (:mod:`decision_node.distil`) for each seed, in ``<runs>/distil-<obs>-s<seed>/``; each
+For each observation, the shipped ``mixed-<obs>`` (trained without the shield; ``--base
+OBS=CHECKPOINT`` names another network) gets a safety head (:mod:`decision_node.distil`) for
+each seed, in ``<runs>/distil-<obs>-s<seed>/``; with ``--threshold-candidates`` its threshold
+is then chosen from how it drives on evaluation episodes
+(:func:`~decision_node.distil_tune.select_threshold`, into ``selected.safetensors``). Each
 is tested without the shield, driving with its head, on the held-out ``mixed`` episodes and
 on the paper's two scenarios (test seeds; results in ``test.json`` beside the checkpoint, a
 run or a test already done is skipped). ``--ship`` copies the best seed (``selection_key``
@@ -9,11 +12,13 @@ of the held-out figures, as ``highway-generalize report --ship`` chooses) to
 ``mixed-<obs>-distilled`` with a sidecar of those figures.
 """
 
+import argparse
 import json
 import pathlib
 import shutil
 
 from .distil import META_KEY, distil
+from .distil_tune import select_threshold
 from .evaluation import TEST_SEED_BASE, evaluate_policy, selection_key
 from .registry import POLICY_DIR, load_policy
 
@@ -29,14 +34,23 @@ def distil_and_test(folder, base, observation, seed, args):
         distil(base, out, args.steps, args.epochs, args.threshold, seed,
                progress=args.progress, head=args.head,
                max_unsafe_called_safe=args.max_unsafe_called_safe)
+    if args.threshold_candidates:
+        out = folder / 'selected.safetensors'
+        if not out.exists():
+            print(f'highway-distil: choosing the threshold of {folder.name}', flush=True)
+            select_threshold(folder / 'distilled.safetensors', out, args.threshold_candidates,
+                             args.threshold_max_collision_pct, args.threshold_episodes,
+                             args.threshold_first_episode)
     result_file = folder / 'test.json'
     if result_file.exists():
         result = json.loads(result_file.read_text())
-        if result['test']['episodes'] == args.episodes:
+        if (result['test']['episodes'] == args.episodes
+                and result.get('weights', 'distilled.safetensors') == out.name):
             return result
     policy, _, _ = load_policy(out)
     print(f'highway-distil: testing {out}', flush=True)
-    result = {'test': evaluate_policy(policy, 'mixed', observation, args.episodes,
+    result = {'weights': out.name,
+              'test': evaluate_policy(policy, 'mixed', observation, args.episodes,
                                       TEST_SEED_BASE)[0].as_dict()}
     for scenario in ('overtake', 'oncoming'):
         result[scenario] = evaluate_policy(policy, scenario, observation, args.paper_episodes,
@@ -49,7 +63,7 @@ def ship(observation, folder, result, target=None):
     """Copy ``folder``'s distilled policy to ``mixed-<obs>-distilled`` with its sidecar."""
     target = target or POLICY_DIR
     name = f'mixed-{observation}-distilled'
-    weights = folder / 'distilled.safetensors'
+    weights = folder / result.get('weights', 'distilled.safetensors')
     policy, _, _ = load_policy(weights)
     info = dict(policy.metadata[META_KEY])
     info.pop('history', None)
@@ -68,8 +82,9 @@ def ship(observation, folder, result, target=None):
 
 def cmd_generalists(args):
     """Distil, test and (with --ship) ship; prints one line per run."""
+    bases = dict(args.base)
     for observation in args.observations:
-        base = f'mixed-{observation}'
+        base = bases.get(observation, f'mixed-{observation}')
         rows = []
         for seed in args.seeds:
             folder = args.runs / f'distil-{observation}-s{seed}'
@@ -92,6 +107,10 @@ def add_arguments(p):
                    help='folder of the distilled runs')
     p.add_argument('--observations', nargs='+', default=list(OBSERVATIONS),
                    choices=OBSERVATIONS)
+    p.add_argument('--base', type=_base_argument, action='append', default=[],
+                   metavar='OBS=CHECKPOINT',
+                   help='the network to distil for an observation (default: the shipped '
+                        'mixed-<obs>); may be given once per observation')
     p.add_argument('--seeds', nargs='+', type=int, default=[0, 1, 2])
     p.add_argument('--episodes', type=int, default=10_000,
                    help='held-out mixed test episodes per run')
@@ -101,3 +120,12 @@ def add_arguments(p):
                    help='ship the best seed of each observation as mixed-<obs>-distilled')
     p.add_argument('--policy-dir', type=pathlib.Path, default=POLICY_DIR,
                    help='where --ship writes (the shipped policies)')
+
+
+def _base_argument(text):
+    """``OBS=CHECKPOINT`` of ``--base``, as (observation, checkpoint)."""
+    observation, sep, checkpoint = text.partition('=')
+    if not sep or observation not in OBSERVATIONS or not checkpoint:
+        raise argparse.ArgumentTypeError(f'expected OBS=CHECKPOINT with OBS one of '
+                                         f'{", ".join(OBSERVATIONS)}, got {text!r}')
+    return observation, checkpoint

@@ -2,18 +2,25 @@
 
 ``highway-distil calibrate`` (:func:`recalibrate`) sets the threshold of a head from shield
 masks it never saw: the smallest at which at most a given share of the unsafe actions are
-called safe. ``highway-distil refine`` (:func:`refine`) trains a head further on the states
-that the policy meets when it drives with the head instead of the shield (one round of
-dataset aggregation, DAgger). Both write a new checkpoint with the same Q-network.
+called safe. ``highway-distil threshold`` (:func:`select_threshold`) sets it from how the
+policy drives: the lowest of some candidates at which it collides in at most a given share
+of evaluation episodes, driving with its head and no shield. ``highway-distil refine``
+(:func:`refine`) trains a head further on the states that the policy meets when it drives
+with the head instead of the shield (one round of dataset aggregation, DAgger). Each writes a
+new checkpoint with the same Q-network.
 """
 
 import numpy as np
 
-from .distil import collect, fit, save_with_head
+from .distil import DISTIL_SEED_BASE, collect, fit, save_with_head
+from .evaluation import EVAL_SEED_BASE, evaluate_policy
 from .safety_head import META_KEY
 
 CALIBRATION_SEED_OFFSET = 1000
 """The threshold of distillation seed s is calibrated on distillation seed s + 1000."""
+
+EVAL_EPISODES_SPAN = DISTIL_SEED_BASE - EVAL_SEED_BASE
+"""Evaluation episodes k < this; from there on the seeds are the distillation episodes'."""
 
 
 def calibrated_threshold(head, X, M, max_unsafe_called_safe, floor=0.5):
@@ -54,6 +61,59 @@ def calibrate(policy, head, scenario, observation, max_unsafe_called_safe, steps
                        'floor': float(floor), 'steps': int(len(X)), 'seed': int(cal_seed),
                        'driver': driver,
                        'unsafe_called_safe': called_safe, 'safe_called_unsafe': called_unsafe}
+
+
+def driven_threshold(policy, scenario, observation, candidates, max_collision_pct,
+                     episodes=4000, first_episode=0):
+    """(threshold, record): the lowest of ``candidates`` at which ``policy`` is safe enough.
+
+    ``policy`` drives with its safety head at each candidate threshold in turn, lowest first
+    and without the shield, on the evaluation episodes ``first_episode`` ...
+    ``first_episode + episodes - 1`` of ``scenario`` (seeds ``EVAL_SEED_BASE + k``: no test
+    seed); the first candidate whose collisions (leaving the road included) are at most
+    ``max_collision_pct`` % is taken, the highest when none is. ``record`` holds every
+    measured candidate, for the checkpoint's metadata.
+    """
+    candidates = sorted({float(t) for t in candidates})
+    if not candidates or not all(0.0 <= t < 1.0 for t in candidates):
+        raise ValueError(f'candidates must be thresholds in [0, 1), got {candidates!r}')
+    if not 0.0 <= max_collision_pct <= 100.0:
+        raise ValueError(f'max_collision_pct must be in [0, 100], got {max_collision_pct!r}')
+    if episodes < 1 or first_episode < 0 or first_episode + episodes > EVAL_EPISODES_SPAN:
+        raise ValueError(f'episodes {first_episode} ... {first_episode + episodes - 1} are not '
+                         f'evaluation episodes (0 ... {EVAL_EPISODES_SPAN - 1})')
+    head, own = policy.safety
+    measured, chosen = [], candidates[-1]
+    try:
+        for threshold in candidates:
+            policy.safety = (head, threshold)
+            result = evaluate_policy(policy, scenario, observation, episodes,
+                                     EVAL_SEED_BASE + first_episode)[0]
+            measured.append({'threshold': threshold, 'completion_pct': result.completion_pct,
+                             'collision_pct': result.collision_pct})
+            if result.collision_pct <= max_collision_pct:
+                chosen = threshold
+                break
+    finally:
+        policy.safety = (head, own)
+    return chosen, {'max_collision_pct': float(max_collision_pct), 'scenario': scenario,
+                    'episodes': int(episodes), 'first_episode': int(first_episode),
+                    'measured': measured}
+
+
+def select_threshold(policy_name, out, candidates, max_collision_pct, episodes=4000,
+                     first_episode=0):
+    """Set a policy's head threshold by :func:`driven_threshold`; write ``out``.
+
+    The episodes are of the head's distillation scenario. Returns the ``safety_head``
+    metadata (the selection in ``driven_threshold``).
+    """
+    policy, scenario, observation, info, _ = _with_head(policy_name, None)
+    threshold, record = driven_threshold(policy, scenario, observation, candidates,
+                                         max_collision_pct, episodes, first_episode)
+    info.update(threshold=threshold, driven_threshold=record)
+    save_with_head(out, policy, policy.safety[0], info)
+    return info
 
 
 def _with_head(policy_name, seed):

@@ -1,6 +1,7 @@
 """Shield distillation: the safety head's file format, how a policy acts with it, its fit."""
 
 import json
+import pathlib
 
 import numpy as np
 import pytest
@@ -9,11 +10,11 @@ import torch
 from decision_node.agent import CheckpointError, NetworkSpec, Policy, QNetwork, \
     read_checkpoint, save_checkpoint
 from decision_node.distil import DISTIL_SEED_BASE, collect, distil, fit, main
-from decision_node.distil_tune import calibrated_threshold, refine
+from decision_node.distil_tune import calibrated_threshold, driven_threshold, refine
 from decision_node.safety_head import META_KEY, SafetyHead, head_from_checkpoint, \
     head_grid_shape, head_tensors, safe_mask
-from decision_node.evaluation import selection_key
-from decision_node.registry import load_policy
+from decision_node.evaluation import EVAL_SEED_BASE, evaluate_policy, selection_key
+from decision_node.registry import load_policy, resolve_policy
 from highway_gym.envs import HighwayVecEnv
 from highway_gym.shield import ShieldParams
 
@@ -276,3 +277,62 @@ def test_generalists_distils_tests_and_ships_the_best_seed_and_resumes(tmp_path,
     assert main(argv) == 0
     assert 'testing' not in capsys.readouterr().out
     assert stamp == {p: p.stat().st_mtime_ns for p in runs.rglob('*.*')}
+
+
+def test_the_driven_threshold_is_the_lowest_candidate_under_the_collision_cap(tmp_path, capsys):
+    out = tmp_path / 'selected.safetensors'
+    # A cap of 0 %: each candidate is measured in turn until one has no collision.
+    assert main(['threshold', 'mixed-limited-distilled', '--out', str(out), '--candidates',
+                 '0.9', '0.3', '0.6', '--max-collision-pct', '0', '--episodes', '30',
+                 '--first-episode', '7']) == 0
+    printed = json.loads(capsys.readouterr().out)
+    policy = Policy.load(out)
+    record = policy.metadata[META_KEY]['driven_threshold']
+    measured = record['measured']
+    assert [m['threshold'] for m in measured] == [0.3, 0.6, 0.9][:len(measured)]
+    under = [m['threshold'] for m in measured if m['collision_pct'] <= 0.0]
+    assert under in ([], [measured[-1]['threshold']])     # stopped at the first under the cap
+    chosen = under[0] if under else 0.9
+    assert policy.safety[1] == printed['threshold'] == chosen
+    assert record['first_episode'] == 7 and record['episodes'] == 30
+    # The written checkpoint drives as recorded on the same evaluation episodes.
+    again = evaluate_policy(policy, 'mixed', 'limited', 30, EVAL_SEED_BASE + 7)[0]
+    if under:
+        assert again.collision_pct == measured[-1]['collision_pct']
+        assert again.completion_pct == measured[-1]['completion_pct']
+    # A cap of 100 % takes the lowest candidate after one measurement.
+    shipped = load_policy('mixed-limited-distilled')[0]
+    threshold, record = driven_threshold(shipped, 'mixed', 'limited', [0.6, 0.4], 100.0, 10)
+    assert threshold == 0.4 and len(record['measured']) == 1
+    assert shipped.safety[1] == 0.5                          # the policy's own is restored
+    for kwargs, match in (({'candidates': [1.0]}, 'candidates'),
+                          ({'max_collision_pct': -1.0}, 'max_collision_pct'),
+                          ({'first_episode': 499_999_999}, 'evaluation episodes')):
+        args = dict(candidates=[0.5], max_collision_pct=1.0, episodes=10) | kwargs
+        with pytest.raises(ValueError, match=match):
+            driven_threshold(shipped, 'mixed', 'limited', **args)
+    with pytest.raises(SystemExit, match='no safety head'):
+        main(['threshold', 'mixed-limited', '--out', str(out)])
+
+
+def test_generalists_takes_another_base_and_a_driven_threshold(tmp_path):
+    runs, target = tmp_path / 'runs', tmp_path / 'policies'
+    target.mkdir()
+    base = tmp_path / 'base.safetensors'
+    base.write_bytes(pathlib.Path(resolve_policy('mixed-limited')).read_bytes())
+    assert main(['generalists', '--runs', str(runs), '--observations', 'limited', '--seeds',
+                 '0', '--base', f'limited={base}', '--steps', '2000', '--epochs', '1',
+                 '--episodes', '20', '--paper-episodes', '5', '--no-progress',
+                 '--threshold-candidates', '0.6', '0.4', '--threshold-max-collision-pct',
+                 '100', '--threshold-episodes', '10', '--ship', '--policy-dir',
+                 str(target)]) == 0
+    folder = runs / 'distil-limited-s0'
+    assert json.loads((folder / 'test.json').read_text())['weights'] == 'selected.safetensors'
+    sidecar = json.loads((target / 'mixed-limited-distilled.json').read_text())
+    assert sidecar['weights'] == 'selected.safetensors'
+    assert sidecar['safety_head']['base'] == str(base)
+    assert sidecar['safety_head']['threshold'] == 0.4
+    assert sidecar['safety_head']['driven_threshold']['episodes'] == 10
+    assert Policy.load(target / 'mixed-limited-distilled.safetensors').safety[1] == 0.4
+    with pytest.raises(SystemExit):
+        main(['generalists', '--base', 'lidar=x.safetensors'])
