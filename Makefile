@@ -91,7 +91,14 @@ generalize: setup
 		--hidden-units 128 --buffer-size 1000000 --grid-steps 2000000 --eval-every 200000
 	$(VENV)/bin/highway-generalize select --modes shield
 	$(VENV)/bin/highway-generalize report --ship --variant-episodes 500
-	$(VENV)/bin/highway-distil generalists --ship
+	$(VENV)/bin/highway-distil generalists --ship --observations full limited
+	$(VENV)/bin/highway-train --preset mixed --observation grid --hidden-units 128 \
+		--buffer-size 1000000 --total-steps 2000000 --eval-every 200000 --seed 1 --no-progress \
+		--out-dir runs/distil-strong/grid-base-s1
+	$(VENV)/bin/highway-distil generalists --ship --observations grid --runs runs/distil-strong \
+		--base grid=runs/distil-strong/grid-base-s1/best.safetensors \
+		--threshold-candidates 0.7 0.75 0.8 --threshold-max-collision-pct 0.9 \
+		--threshold-episodes 4000 --threshold-first-episode 2000
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log out

@@ -308,10 +308,12 @@ with `--observations full limited --total-steps 12000000 --eval-every 400000` an
 `--observations grid --grid-steps 2000000 --eval-every 200000`: the shield-trained runs;
 `highway-generalize select --modes shield`: their best or final weights; then
 `highway-generalize report --ship --variant-episodes 500`; then `highway-distil
-generalists --ship`: the shield distilled into the shipped `mixed-<obs>`). The
+generalists --ship`: the shield distilled into the shipped `mixed-<obs>` of the list views,
+and into a plain 128 x 3 grid run of 2,000,000 env steps for the grid, with its threshold
+chosen on evaluation episodes). The
 shipped generalists are the best seeds of the unlimited runs: `mixed-{full,limited,grid}` of
 the plain and the shield-taught runs together, `mixed-{full,limited,grid}-shielded` of the
 shield-trained ones (among the seeds that reach the paper's best on its two scenarios, where
-one does); their sidecars hold these held-out figures. `mixed-<obs>-distilled` is
-`mixed-<obs>` with a safety head that predicts the shield's mask (docs/generalization_notes.md).
+one does); their sidecars hold these held-out figures. `mixed-<obs>-distilled` is a plain
+generalist with a safety head that predicts the shield's mask (docs/generalization_notes.md).
 """
