@@ -28,7 +28,8 @@ OBSERVATIONS = ('full', 'limited', 'grid')
 def distil_and_test(folder, base, observation, seed, args):
     """Distil ``base`` into ``folder/distilled.safetensors`` and test it; the test's dict."""
     out = folder / 'distilled.safetensors'
-    if not out.exists():
+    fresh = not out.exists()                # new weights here are tested again
+    if fresh:
         folder.mkdir(parents=True, exist_ok=True)
         print(f'highway-distil: {base} seed {seed} -> {out}', flush=True)
         distil(base, out, args.steps, args.epochs, args.threshold, seed,
@@ -36,13 +37,14 @@ def distil_and_test(folder, base, observation, seed, args):
                max_unsafe_called_safe=args.max_unsafe_called_safe)
     if args.threshold_candidates:
         out = folder / 'selected.safetensors'
-        if not out.exists():
+        if fresh or not _selected_as_asked(out, args):
             print(f'highway-distil: choosing the threshold of {folder.name}', flush=True)
             select_threshold(folder / 'distilled.safetensors', out, args.threshold_candidates,
                              args.threshold_max_collision_pct, args.threshold_episodes,
                              args.threshold_first_episode)
+            fresh = True
     result_file = folder / 'test.json'
-    if result_file.exists():
+    if result_file.exists() and not fresh:
         result = json.loads(result_file.read_text())
         if (result['test']['episodes'] == args.episodes
                 and result.get('weights', 'distilled.safetensors') == out.name):
@@ -57,6 +59,18 @@ def distil_and_test(folder, base, observation, seed, args):
                                            TEST_SEED_BASE)[0].as_dict()
     result_file.write_text(json.dumps(result, indent=2, sort_keys=True) + '\n')
     return result
+
+
+def _selected_as_asked(path, args):
+    """Whether ``path`` holds a threshold chosen with the options given now."""
+    if not path.exists():
+        return False
+    record = load_policy(path)[0].metadata[META_KEY].get('driven_threshold', {})
+    asked = (sorted({float(t) for t in args.threshold_candidates}),
+             float(args.threshold_max_collision_pct), args.threshold_episodes,
+             args.threshold_first_episode)
+    return asked == (record.get('candidates'), record.get('max_collision_pct'),
+                     record.get('episodes'), record.get('first_episode'))
 
 
 def ship(observation, folder, result, target=None):

@@ -96,9 +96,9 @@ def driven_threshold(policy, scenario, observation, candidates, max_collision_pc
                 break
     finally:
         policy.safety = (head, own)
-    return chosen, {'max_collision_pct': float(max_collision_pct), 'scenario': scenario,
-                    'episodes': int(episodes), 'first_episode': int(first_episode),
-                    'measured': measured}
+    return chosen, {'candidates': candidates, 'max_collision_pct': float(max_collision_pct),
+                    'scenario': scenario, 'episodes': int(episodes),
+                    'first_episode': int(first_episode), 'measured': measured}
 
 
 def select_threshold(policy_name, out, candidates, max_collision_pct, episodes=4000,

@@ -13,7 +13,8 @@ from decision_node.distil import DISTIL_SEED_BASE, collect, distil, fit, main
 from decision_node.distil_tune import calibrated_threshold, driven_threshold, refine
 from decision_node.safety_head import META_KEY, SafetyHead, head_from_checkpoint, \
     head_grid_shape, head_tensors, safe_mask
-from decision_node.evaluation import EVAL_SEED_BASE, evaluate_policy, selection_key
+from decision_node.evaluation import EVAL_SEED_BASE, TEST_SEED_BASE, evaluate_policy, \
+    selection_key
 from decision_node.registry import load_policy, resolve_policy
 from highway_gym.envs import HighwayVecEnv
 from highway_gym.shield import ShieldParams
@@ -334,5 +335,19 @@ def test_generalists_takes_another_base_and_a_driven_threshold(tmp_path):
     assert sidecar['safety_head']['threshold'] == 0.4
     assert sidecar['safety_head']['driven_threshold']['episodes'] == 10
     assert Policy.load(target / 'mixed-limited-distilled.safetensors').safety[1] == 0.4
+    # Other candidates choose again and test again; the same ones change nothing.
+    argv = ['generalists', '--runs', str(runs), '--observations', 'limited', '--seeds', '0',
+            '--base', f'limited={base}', '--episodes', '20', '--paper-episodes', '5',
+            '--no-progress', '--threshold-candidates', '0.3', '0.6',
+            '--threshold-max-collision-pct', '100', '--threshold-episodes', '10']
+    assert main(argv) == 0
+    assert Policy.load(folder / 'selected.safetensors').safety[1] == 0.3
+    tested = json.loads((folder / 'test.json').read_text())
+    again = evaluate_policy(Policy.load(folder / 'selected.safetensors'), 'mixed', 'limited',
+                            20, TEST_SEED_BASE)[0]
+    assert tested['test']['completion_pct'] == again.completion_pct
+    stamp = {p: p.stat().st_mtime_ns for p in runs.rglob('*.*')}
+    assert main(argv) == 0
+    assert stamp == {p: p.stat().st_mtime_ns for p in runs.rglob('*.*')}
     with pytest.raises(SystemExit):
         main(['generalists', '--base', 'lidar=x.safetensors'])
