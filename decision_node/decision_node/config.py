@@ -53,6 +53,7 @@ class TrainConfig:
     road_features: bool = _f(False, "list observations: append the ego's distances to the "
                                     'road edges')
     far_log: bool = _f(False, 'list observations: distances beyond 150 m grow with their log')
+    list_layout: str = _f('nearest', "list slots: the K 'nearest' cars, or 'lanes' (per lane)")
     env_id: str = _f('', 'any Gymnasium env id (Box obs, Discrete actions) instead of the '
                          'highway scenario')
     seed: int = _f(0, 'run seed: networks, exploration and training episodes')
@@ -192,9 +193,8 @@ def _check_penalty(value, shield):
 
 
 HIGHWAY_ONLY = ('scenario', 'observation', 'oncoming_last', 'collision_penalty', 'shield',
-                'unsafe_penalty',
-                'scenario_overrides', 'train_configs', 'vehicle_capacity', 'lane_capacity',
-                'road_features', 'far_log')
+                'unsafe_penalty', 'scenario_overrides', 'train_configs', 'vehicle_capacity',
+                'lane_capacity', 'road_features', 'far_log', 'list_layout')
 """The TrainConfig fields that a run on ``env_id`` ignores (left out of its config)."""
 
 

@@ -4,6 +4,10 @@
   ``(present, (x_i - x_ego) / x_scale, (y_i - y_ego) / w, (v_i - v_ego) / v_scale)``, nearest
   first, absent slots zero. The list has ``vehicle_capacity`` slots (K): with more cars
   than K the policy sees the K nearest, with fewer the rest are absent.
+  With ``list_layout='lanes'`` the slots are the road's lanes instead: ``lane_capacity``
+  groups of K / ``lane_capacity`` slots, group l the cars whose y is in lane l, nearest first
+  (a lane with more cars shows its nearest), so that a slot keeps its lane whatever the
+  other lanes hold.
 * ``limited``: the same list, but a car farther than ``view_range_m`` (150 m, Table I) along
   the road is not seen.
 * ``grid``: two layers of ``lane_capacity x n_cells`` cells, the ego in the middle column:
@@ -31,6 +35,9 @@ from highway_common.world import EGO_VX, EGO_VY, EGO_X, EGO_Y, VEH_LENGTH, VEH_V
 OBSERVATIONS = ('full', 'limited', 'grid')
 """Names of the observation kinds."""
 
+LIST_LAYOUTS = ('nearest', 'lanes')
+"""Values of ``ObservationParams.list_layout``."""
+
 VEHICLE_FEATURES = 4
 """Features per vehicle in the list observations: present, dx, dy, dv."""
 
@@ -43,7 +50,7 @@ lane widths (``ObservationParams.road_features``)."""
 
 
 POLICY_FIELDS = ('kind', 'oncoming_last', 'vehicle_capacity', 'lane_capacity', 'road_features',
-                 'far_log')
+                 'far_log', 'list_layout')
 """The :class:`ObservationParams` fields a policy brings (what its network learned): every
 consumer takes them from the policy's checkpoint, not from a params file."""
 
@@ -95,6 +102,11 @@ class ObservationParams:
     """Append the road block to the list observations: the ego's distance to each road edge
     in lane widths (a road whose lane count varies per episode)."""
 
+    list_layout: str = 'nearest'
+    """List observations: 'nearest' fills the K slots with the K nearest seen cars; 'lanes'
+    gives each of the ``lane_capacity`` lanes K / lane_capacity slots, filled with the
+    nearest seen cars whose y is in that lane (K must be a multiple of the lanes)."""
+
     def __post_init__(self):
         if self.kind not in OBSERVATIONS:
             raise ValueError(f'ObservationParams.kind must be one of {OBSERVATIONS}, '
@@ -108,16 +120,26 @@ class ObservationParams:
             if isinstance(value, bool) or int(value) != value or (value < 1 and value != -1):
                 raise ValueError(f'ObservationParams.{name} must be an integer >= 1 (or -1: '
                                  f"the scenario's), got {value!r}")
+        if self.list_layout not in LIST_LAYOUTS:
+            raise ValueError(f'ObservationParams.list_layout must be one of {LIST_LAYOUTS}, '
+                             f'got {self.list_layout!r}')
+        if self.list_layout == 'lanes' and self.kind != 'grid' \
+                and min(self.vehicle_capacity, self.lane_capacity) > 0 \
+                and self.vehicle_capacity % self.lane_capacity:
+            raise ValueError(f'ObservationParams.vehicle_capacity={self.vehicle_capacity} must '
+                             f'be a multiple of lane_capacity={self.lane_capacity} with '
+                             "list_layout 'lanes' (the same slots for every lane)")
 
     def resolved(self, n_vehicles, n_lanes):
         """These parameters with the -1 capacities replaced by ``n_vehicles`` and ``n_lanes``.
 
         A road without cars (``n_vehicles`` 0) gets one vehicle slot, always empty.
         """
-        return replace(self, vehicle_capacity=(self.vehicle_capacity if self.vehicle_capacity > 0
-                                                else max(int(n_vehicles), 1)),
-                       lane_capacity=(self.lane_capacity if self.lane_capacity > 0
-                                      else int(n_lanes)))
+        lanes = self.lane_capacity if self.lane_capacity > 0 else int(n_lanes)
+        cars = self.vehicle_capacity if self.vehicle_capacity > 0 else max(int(n_vehicles), 1)
+        if self.list_layout == 'lanes' and self.vehicle_capacity < 0:
+            cars = -(-cars // lanes) * lanes          # the scenario's cars, in whole lanes
+        return replace(self, vehicle_capacity=cars, lane_capacity=lanes)
 
     @property
     def grid_cells(self):
@@ -177,7 +199,8 @@ def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None, parallel=F
                                         float((ego_lane + 0.5) * lane_width_m),
                                         params.ego_features, params.oncoming_last,
                                         params.vehicle_capacity, params.road_features,
-                                        params.far_log),
+                                        params.far_log, params.list_layout == 'lanes',
+                                        params.lane_capacity),
                      world.n_lanes, order, out)
     return out
 
@@ -190,7 +213,7 @@ def _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, k
     ``order`` (N,) is a permutation of the slots; it leaves sorted nearest first.
     """
     (limited, view_range, x_scale, v_scale, vy_scale, lane_w, lane_y, ego_features,
-     oncoming_last, capacity, road_features, far_log) = opts
+     oncoming_last, capacity, road_features, far_log, by_lane, lane_capacity) = opts
     n = veh.shape[1]
     ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
     for j in range(n):
@@ -209,20 +232,26 @@ def _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, k
             order[k] = order[k - 1]
             k -= 1
         order[k] = j
-    for k in range(capacity):
-        j = order[min(k, n - 1)] if n > 0 else 0
-        base = VEHICLE_FEATURES * k
-        if k < n and key[j] < np.inf:
-            out[b, base] = 1.0
-            d = (veh[b, j, VEH_X] - ex) / x_scale
-            if far_log and abs(d) > 1.0:
-                d = np.sign(d) * (1.0 + np.log(abs(d)))
-            out[b, base + 1] = d
-            out[b, base + 2] = (veh[b, j, VEH_Y] - ey) / lane_w
-            out[b, base + 3] = (veh[b, j, VEH_VX] - ev) / v_scale
-        else:
-            for f in range(VEHICLE_FEATURES):
-                out[b, base + f] = 0.0
+    for f in range(VEHICLE_FEATURES * capacity):
+        out[b, f] = 0.0
+    if by_lane:
+        per_lane = capacity // lane_capacity
+        for lane in range(lane_capacity):          # each lane's nearest, in its own slots
+            k = lane * per_lane
+            for q in range(n):
+                j = order[q]
+                if key[j] == np.inf or k == (lane + 1) * per_lane:
+                    break
+                if int(np.floor(veh[b, j, VEH_Y] / lane_w)) == lane:
+                    _vehicle_slot(b, j, k, ex, ey, ev, veh, x_scale, v_scale, lane_w,
+                                  far_log, out)
+                    k += 1
+    else:
+        for k in range(min(capacity, n)):
+            j = order[k]
+            if key[j] < np.inf:
+                _vehicle_slot(b, j, k, ex, ey, ev, veh, x_scale, v_scale, lane_w, far_log,
+                              out)
     base = VEHICLE_FEATURES * capacity
     if ego_features:
         out[b, base] = (ey - lane_y) / lane_w
@@ -234,6 +263,19 @@ def _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, k
     if road_features:
         out[b, base] = ey / lane_w
         out[b, base + 1] = (n_lanes[b] * lane_w - ey) / lane_w
+
+
+@kernel
+def _vehicle_slot(b, j, k, ex, ey, ev, veh, x_scale, v_scale, lane_w, far_log, out):
+    """Car ``j`` of environment ``b`` into list slot ``k``: present, dx, dy, dv."""
+    base = VEHICLE_FEATURES * k
+    out[b, base] = 1.0
+    d = (veh[b, j, VEH_X] - ex) / x_scale
+    if far_log and abs(d) > 1.0:
+        d = np.sign(d) * (1.0 + np.log(abs(d)))
+    out[b, base + 1] = d
+    out[b, base + 2] = (veh[b, j, VEH_Y] - ey) / lane_w
+    out[b, base + 3] = (veh[b, j, VEH_VX] - ev) / v_scale
 
 
 @kernel

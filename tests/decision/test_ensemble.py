@@ -60,6 +60,7 @@ def test_an_ensemble_of_copies_drives_as_the_single_network(tmp_path):
     ({'spec': NetworkSpec((17,), 11)}, 'network input (17,)'),
     ({'spec': NetworkSpec((13,), 16)}, '16 actions'),
     ({'config': {**CONFIG, 'far_log': True}}, "'far_log'"),
+    ({'config': {**CONFIG, 'list_layout': 'lanes'}}, "'list_layout'"),
     ({'config': {**CONFIG, 'oncoming_last': True}}, "'oncoming_last'"),
     ({'config': {**CONFIG, 'observation': 'limited'}}, "'observation'"),
     ({'config': {**CONFIG, 'traffic_model': 'eq10'}}, "'traffic_model'"),

@@ -8,6 +8,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from decision_node import generalize, generalize_report
 from decision_node.evaluation import TEST_SEED_BASE, train_config_seeds
@@ -152,6 +153,31 @@ def test_training_on_a_distribution_names_its_capacities(tmp_path):
     # It drives the paper's scenario with its own observation (12 slots, 4 lanes).
     result, _ = evaluate_policy(policy, 'overtake', 'full', 3)
     assert result.episodes == 3
+
+
+def test_a_lanes_layout_policy_drives_other_scenarios_with_its_own_slots(tmp_path):
+    from decision_node.agent import Policy
+    from decision_node.config import TrainConfig
+    from decision_node.evaluation import evaluate_policy, observation_params_of
+    from decision_node.train import train
+    from highway_gym.shield import ShieldParams
+    config = TrainConfig(scenario='mixed', observation='full', road_features=True,
+                         list_layout='lanes', vehicle_capacity=8, shield=True,
+                         total_steps=800, num_envs=4, learning_starts=400, eval_every=400,
+                         eval_episodes=2, checkpoint_every=400,
+                         scenario_overrides={'max_duration_s': 10.0},
+                         out_dir=str(tmp_path / 'run'), progress=False)
+    train(config)
+    policy = Policy.load(tmp_path / 'run' / 'best.safetensors')
+    assert policy.spec.obs_shape == (8 * 4 + 5 + 2,) and policy.spec.n_actions == 21
+    own = observation_params_of(policy, 'full')
+    assert (own.list_layout, own.vehicle_capacity, own.lane_capacity) == ('lanes', 8, 4)
+    for scenario in ('overtake', 'highway'):           # 2 lanes and 3-4, 4 and 6-12 cars
+        result, _ = evaluate_policy(policy, scenario, 'full', 2, shield_params=ShieldParams())
+        assert result.episodes == 2 and result.collision_pct == 0.0
+    with pytest.raises(ValueError, match='vehicle_capacity=6 must be a multiple'):
+        train(TrainConfig(**{**config.as_dict(), 'vehicle_capacity': 6,
+                             'out_dir': str(tmp_path / 'bad')}))
 
 
 def test_ctrl_c_stops_the_whole_run_list_after_saving_the_current_run(tmp_path):

@@ -59,6 +59,46 @@ def test_oncoming_last_keeps_one_kind_of_car_per_slot():
     np.testing.assert_array_equal(rows[3], 0.0)
 
 
+def test_lanes_layout_gives_each_lane_its_own_slots_nearest_first():
+    # Lane 0: cars 30 m behind, 60 m and 10 m ahead (the lane's two nearest fit); lane 1: an
+    # oncoming car 400 m ahead; lane 2: a car changing lanes whose y is still in lane 2;
+    # lane 3 (another lane of the capacity): none.
+    cars = [(70.0, 1.75, 25.0), (160.0, 1.75, 20.0), (110.0, 1.75, 28.0), (500.0, 5.25, -20.0),
+            (140.0, 7.2, 30.0)]
+    world = scene(cars)
+    obs = obs_of(world, 'full', list_layout='lanes', vehicle_capacity=8, lane_capacity=4,
+                 road_features=True)
+    assert obs.shape == (8 * VEHICLE_FEATURES + EGO_FEATURES + 2,)
+    rows = obs[:8 * VEHICLE_FEATURES].reshape(4, 2, VEHICLE_FEATURES)   # lane, rank, feature
+    np.testing.assert_allclose(rows[0, :, 1] * 150.0, [10.0, -30.0], rtol=1e-6)
+    np.testing.assert_allclose(rows[1, 0], [1.0, 400.0 / 150.0, 1.0, -50.0 / V_MAX], rtol=1e-6)
+    np.testing.assert_allclose(rows[2, 0], [1.0, 40.0 / 150.0, (7.2 - 1.75) / LANE_W, 0.0],
+                               rtol=1e-6)
+    np.testing.assert_array_equal(rows[1, 1], 0.0)
+    np.testing.assert_array_equal(rows[2, 1], 0.0)
+    np.testing.assert_array_equal(rows[3], 0.0)
+    # The same features as the nearest-first list, for the cars both show.
+    nearest = obs_of(world, 'full', vehicle_capacity=8, lane_capacity=4, road_features=True)
+    flat = {tuple(r) for r in nearest[:8 * VEHICLE_FEATURES].reshape(8, -1) if r[0]}
+    assert {tuple(r) for r in rows.reshape(8, -1) if r[0]} <= flat
+    np.testing.assert_array_equal(obs[8 * VEHICLE_FEATURES:], nearest[8 * VEHICLE_FEATURES:])
+    # The limited view drops the far oncoming car from its lane's slots.
+    limited = obs_of(world, 'limited', list_layout='lanes', vehicle_capacity=8,
+                     lane_capacity=4)[:8 * VEHICLE_FEATURES].reshape(4, 2, -1)
+    np.testing.assert_array_equal(limited[1], 0.0)
+    np.testing.assert_array_equal(limited[[0, 2]], rows[[0, 2]])
+
+
+def test_lanes_layout_with_the_scenario_capacity_and_bad_values():
+    params = ObservationParams(list_layout='lanes').resolved(n_vehicles=7, n_lanes=3)
+    assert (params.vehicle_capacity, params.lane_capacity) == (9, 3)    # whole lanes
+    with pytest.raises(ValueError, match='vehicle_capacity=10 must be a multiple of '
+                                         'lane_capacity=4'):
+        ObservationParams(list_layout='lanes', vehicle_capacity=10, lane_capacity=4)
+    with pytest.raises(ValueError, match='list_layout must be one of'):
+        ObservationParams(list_layout='by_lane')
+
+
 def test_far_log_keeps_near_distances_and_compresses_far_ones():
     # Cars 30 m, 150 m (the edge), 400 m ahead and 1,650 m behind the ego.
     world = scene([(130.0, 5.25, -22.0), (250.0, 1.75, 20.0), (500.0, 1.75, 22.0),
