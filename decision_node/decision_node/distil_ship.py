@@ -18,7 +18,7 @@ import pathlib
 import shutil
 
 from .distil import META_KEY, distil
-from .distil_tune import select_threshold
+from .distil_tune import select_threshold, threshold_candidates
 from .evaluation import TEST_SEED_BASE, evaluate_policy, selection_key
 from .registry import POLICY_DIR, load_policy
 
@@ -66,7 +66,7 @@ def _selected_as_asked(path, args):
     if not path.exists():
         return False
     record = load_policy(path)[0].metadata[META_KEY].get('driven_threshold', {})
-    asked = (sorted({float(t) for t in args.threshold_candidates}),
+    asked = (threshold_candidates(args.threshold_candidates),
              float(args.threshold_max_collision_pct), args.threshold_episodes,
              args.threshold_first_episode)
     return asked == (record.get('candidates'), record.get('max_collision_pct'),

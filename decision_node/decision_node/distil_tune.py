@@ -63,6 +63,11 @@ def calibrate(policy, head, scenario, observation, max_unsafe_called_safe, steps
                        'unsafe_called_safe': called_safe, 'safe_called_unsafe': called_unsafe}
 
 
+def threshold_candidates(values):
+    """Candidate thresholds as :func:`driven_threshold` tries and records them: sorted, once."""
+    return sorted({float(t) for t in values})
+
+
 def driven_threshold(policy, scenario, observation, candidates, max_collision_pct,
                      episodes=4000, first_episode=0):
     """(threshold, record): the lowest of ``candidates`` at which ``policy`` is safe enough.
@@ -74,7 +79,7 @@ def driven_threshold(policy, scenario, observation, candidates, max_collision_pc
     ``max_collision_pct`` % is taken, the highest when none is. ``record`` holds every
     measured candidate, for the checkpoint's metadata.
     """
-    candidates = sorted({float(t) for t in candidates})
+    candidates = threshold_candidates(candidates)
     if not candidates or not all(0.0 <= t < 1.0 for t in candidates):
         raise ValueError(f'candidates must be thresholds in [0, 1), got {candidates!r}')
     if not 0.0 <= max_collision_pct <= 100.0:
