@@ -138,6 +138,7 @@ def main(argv=None):
     """``highway-replay``: play a bag; exit 0 at its end, 2 on a bad bag or argument."""
     import rclpy
     import rclpy.utilities
+    from rclpy.executors import ExternalShutdownException
 
     argv = sys.argv if argv is None else [sys.argv[0]] + list(argv)
     args = build_parser().parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
@@ -150,22 +151,29 @@ def main(argv=None):
     except BagError as exc:
         print(f'highway-replay: {exc}', file=sys.stderr)
         return 2
-    player = None
     with ToolNode('highway-replay', 'bag_player', argv) as tool:
         player = Player(tool.node, reader, topics=topics, rate=args.rate, clock=args.clock,
                         qos_depth=args.qos_depth)
         if args.wait_for_subscribers and not player.wait_for_subscribers(args.wait_timeout):
             raise BagError(f'no subscriber after {args.wait_timeout:g} s on: '
                            f'{", ".join(player.missing_subscribers())}')
-        while True:
-            player.play()
-            if not args.loop or not rclpy.ok():
-                break
-        if args.wait_for_all_acked:
-            player.wait_for_acks(args.wait_for_all_acked)
-    if player is not None and not tool.status:
-        print(f'highway-replay: published {player.published} messages', file=sys.stderr)
+        try:
+            while True:
+                player.play()
+                if not args.loop or not rclpy.ok():
+                    break
+            if args.wait_for_all_acked:
+                player.wait_for_acks(args.wait_for_all_acked)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            _report(player)                  # stopped early: what it had published
+            raise
+        _report(player)                      # before the DDS teardown, which may be slow
     return tool.status
+
+
+def _report(player):
+    print(f'highway-replay: published {player.published} messages', file=sys.stderr,
+          flush=True)
 
 
 if __name__ == '__main__':

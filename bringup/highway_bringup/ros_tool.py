@@ -7,11 +7,15 @@ the functions so that importing this module stays free of ROS.
 import importlib
 import os
 import sys
+import threading
 
 from highway_bringup.rosbag import BagError
 
 DEFAULT_QOS_DEPTH = 100
 """Keep-last depth of the tools' subscriptions and publishers: room for a burst, no drop."""
+
+TEARDOWN_GRACE_S = 15.0
+"""Longest a tool waits for DDS to destroy its node and context once its work is done [s]."""
 
 
 def message_class(type_name):
@@ -51,14 +55,18 @@ class ToolNode:
     shutdown end the block quietly; a :class:`BagError` ends it with one line ``prog: message``
     on stderr and ``tool.status`` 2 (else 0). Leaving, the callables of ``tool.on_exit`` run
     in order (the recorder finishes its bag there), then the node is destroyed and the context
-    shut down. ``init_options`` go to ``rclpy.init``.
+    shut down. Should that DDS teardown hang (a participant that never finishes deleting),
+    the process exits with its status after ``teardown_grace_s`` and one line saying so: the
+    work is done by then. ``init_options`` go to ``rclpy.init``.
     """
 
-    def __init__(self, prog, node_name, ros_args=None, on_exit=(), **init_options):
+    def __init__(self, prog, node_name, ros_args=None, on_exit=(),
+                 teardown_grace_s=TEARDOWN_GRACE_S, **init_options):
         self.prog = prog
         self.node_name = node_name
         self.ros_args = ros_args
         self.on_exit = list(on_exit)
+        self.teardown_grace_s = float(teardown_grace_s)
         self.init_options = init_options
         self.node = None
         self.status = 0
@@ -95,6 +103,17 @@ class ToolNode:
             for close in self.on_exit:
                 close()
         finally:
-            if self.node is not None:
-                self.node.destroy_node()
-            rclpy.try_shutdown()
+            watchdog = threading.Timer(self.teardown_grace_s, self._give_up_teardown)
+            watchdog.daemon = True
+            watchdog.start()
+            try:
+                if self.node is not None:
+                    self.node.destroy_node()
+                rclpy.try_shutdown()
+            finally:
+                watchdog.cancel()
+
+    def _give_up_teardown(self):
+        print(f'{self.prog}: the DDS teardown took more than {self.teardown_grace_s:g} s; '
+              'exiting without it', file=sys.stderr, flush=True)
+        os._exit(self.status)

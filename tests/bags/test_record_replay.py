@@ -173,6 +173,31 @@ def test_replay_errors_are_one_line(kit, tmp_path, ros_env):
         assert text in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
 
+HUNG_TEARDOWN = """
+import sys, time
+from highway_bringup.ros_tool import ToolNode
+from highway_bringup.rosbag import BagError
+with ToolNode('tool', 'hung_tool', teardown_grace_s=1.0) as tool:
+    tool.node.destroy_node = lambda: time.sleep(300)   # a deletion that never returns
+    print('work done', flush=True)
+    if sys.argv[1] == 'error':
+        raise BagError('a bad bag')
+sys.exit(tool.status)
+"""
+
+
+@pytest.mark.parametrize('how, status', [('ok', 0), ('error', 2)])
+def test_a_hung_dds_teardown_ends_the_tool_with_its_status(ros_env, how, status):
+    # Once its work is done a tool whose DDS teardown hangs exits after its grace, with the
+    # status it had and one line saying so (after the error line, where there is one).
+    result = subprocess.run([sys.executable, '-c', HUNG_TEARDOWN, how], env=ros_env,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == status and result.stdout == 'work done\n'
+    lines = result.stderr.strip().splitlines()
+    assert lines[-1] == 'tool: the DDS teardown took more than 1 s; exiting without it'
+    assert lines[:-1] == ([] if how == 'ok' else ['tool: a bad bag'])
+
+
 def test_skip_repeats_compares_messages_not_their_padding(tmp_path):
     """Two copies of one message whose CDR alignment padding differs (rmw leaves padding
     unset, as seen in a repeated lockstep tick) are one message; a different one is kept."""
