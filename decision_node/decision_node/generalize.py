@@ -32,6 +32,8 @@ import re
 import shutil
 import sys
 
+from highway_gym.observations import LIST_LAYOUTS
+
 from .config import PRESETS, TrainConfig
 from .evaluation import (EVAL_SEED_BASE, TEST_SEED_BASE, evaluate_policy, selection_key,
                          train_config_seeds)
@@ -73,6 +75,9 @@ def run_config(args, observation, n_configs, seed, mode):
     steps = args.grid_steps if observation == 'grid' else args.total_steps
     sizes = {k: v for k, v in (('hidden_units', args.hidden_units),
                                ('buffer_size', args.buffer_size)) if v}
+    if observation != 'grid':                 # the list views' slots
+        sizes.update({k: v for k, v in (('vehicle_capacity', args.vehicle_capacity),
+                                        ('list_layout', args.list_layout)) if v})
     return TrainConfig(**{**PRESETS[args.preset], **sizes, 'observation': observation,
                           'train_configs': n_configs if mode == 'plain' else 0, 'seed': seed,
                           'shield': mode == 'shield', 'total_steps': steps,
@@ -299,6 +304,12 @@ def parser():
                      help="units per hidden layer (0: the preset's; TrainConfig.hidden_units)")
     run.add_argument('--buffer-size', type=int, default=0,
                      help="replay buffer capacity (0: the preset's; TrainConfig.buffer_size)")
+    run.add_argument('--vehicle-capacity', type=int, default=0,
+                     help="list views: vehicle slots K (0: the preset's; "
+                          'TrainConfig.vehicle_capacity)')
+    run.add_argument('--list-layout', choices=LIST_LAYOUTS, default=None,
+                     help="list views: 'nearest' or 'lanes' (default: the preset's; "
+                          'TrainConfig.list_layout)')
     run.add_argument('--eval-every', type=int, default=50_000,
                      help='env steps between evaluations that select best.safetensors '
                           '(default: 50,000)')
