@@ -131,6 +131,8 @@ class DqnPolicyNode(TickInputs, Node):
                              f'{tuple(self.policy.spec.obs_shape)}, the scenario gives '
                              f'{tuple(expected)}')
         order = ', oncoming cars listed last' if self.obs_params.oncoming_last else ''
+        if self.obs_params.kind != 'grid' and self.obs_params.list_layout == 'lanes':
+            order += ', slots per lane'
         self.get_logger().info(f'policy {policy_name} ({self.obs_params.kind} observation'
                                f'{order})')
 
