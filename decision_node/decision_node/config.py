@@ -50,10 +50,10 @@ class TrainConfig:
                                    "-1: the scenario's most cars)")
     lane_capacity: int = _f(-1, "lanes of the grid and of the actions (-1: the scenario's "
                                 'most lanes)')
-    road_features: bool = _f(False, "list observations: append the ego's distances to the "
-                                    'road edges')
+    road_features: bool = _f(False, "list observations: append the ego's road-edge distances")
     far_log: bool = _f(False, 'list observations: distances beyond 150 m grow with their log')
     list_layout: str = _f('nearest', "list slots: the K 'nearest' cars, or 'lanes' (per lane)")
+    time_features: bool = _f(False, 'list observations: append the time and distance left')
     env_id: str = _f('', 'any Gymnasium env id (Box obs, Discrete actions) instead of the '
                          'highway scenario')
     seed: int = _f(0, 'run seed: networks, exploration and training episodes')
@@ -194,7 +194,7 @@ def _check_penalty(value, shield):
 
 HIGHWAY_ONLY = ('scenario', 'observation', 'oncoming_last', 'collision_penalty', 'shield',
                 'unsafe_penalty', 'scenario_overrides', 'train_configs', 'vehicle_capacity',
-                'lane_capacity', 'road_features', 'far_log', 'list_layout')
+                'lane_capacity', 'road_features', 'far_log', 'list_layout', 'time_features')
 """The TrainConfig fields that a run on ``env_id`` ignores (left out of its config)."""
 
 

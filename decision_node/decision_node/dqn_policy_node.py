@@ -143,7 +143,7 @@ class DqnPolicyNode(TickInputs, Node):
                          np.zeros(s.n_vehicles, bool), (1.0, 1.75), s.vehicle_length_m,
                          s.vehicle_width_m, n_lanes=s.max_lanes)
         self.policy.act(observe(world, self.obs_params, s.max_lanes, s.lane_width_m,
-                                s.ego_lane))
+                                s.ego_lane, time_limit=(s.max_steps, s.dt_s)))
         if self.shield is not None:
             self.shield.mask(world, QuinticPath.straight(0.0, 1.75))
 
@@ -264,7 +264,8 @@ class DqnPolicyNode(TickInputs, Node):
     def act(self, world, valid):
         """(greedy action, action taken within ``valid``) for a world; None: inputs absurd."""
         s = self.scenario
-        obs = observe(world, self.obs_params, s.max_lanes, s.lane_width_m, s.ego_lane)
+        obs = observe(world, self.obs_params, s.max_lanes, s.lane_width_m, s.ego_lane,
+                      time_limit=(s.max_steps, s.dt_s))
         if not np.all(np.abs(obs) < MAX_OBSERVATION):
             # Finite but absurd inputs (positions of 1e300 m) would make the Q-values NaN.
             self.health.reject(f'observation out of range (|value| >= {MAX_OBSERVATION:g}); '

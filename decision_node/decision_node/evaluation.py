@@ -14,7 +14,7 @@ import numpy as np
 from highway_common.world import EpisodeStatus
 from highway_gym.actions import ActionCodec
 from highway_gym.envs import HighwayVecEnv
-from highway_gym.observations import (EGO_FEATURES, POLICY_FIELDS, ROAD_FEATURES,
+from highway_gym.observations import (EGO_FEATURES, POLICY_FIELDS, ROAD_FEATURES, TIME_FEATURES,
                                       VEHICLE_FEATURES, ObservationParams)
 from highway_gym.options import env_options
 
@@ -151,7 +151,8 @@ def observation_params_for(config, kind, spec=None):
     if kind == 'grid' and len(spec.obs_shape) == 3:
         return ObservationParams(**{**asdict(params), 'lane_capacity': int(spec.obs_shape[1])})
     extra = ((EGO_FEATURES if params.ego_features else 0)
-             + (ROAD_FEATURES if params.road_features else 0))
+             + (ROAD_FEATURES if params.road_features else 0)
+             + (TIME_FEATURES if params.time_features else 0))
     slots = (int(spec.obs_shape[0]) - extra) // VEHICLE_FEATURES
     if len(spec.obs_shape) != 1 or slots < 1:
         return params

@@ -113,6 +113,7 @@ class HighwayCore:
         if indices is not None:
             world, order = world.take(indices), None
         return observe(world, self.obs_params, s.max_lanes, s.lane_width_m, s.ego_lane,
+                       time_limit=(s.max_steps, s.dt_s),
                        parallel=world.batch_size >= PARALLEL_MIN_ENVS, order=order)
 
     def reset(self, indices=None, seeds=None):

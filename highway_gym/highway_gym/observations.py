@@ -48,9 +48,14 @@ ROAD_FEATURES = 2
 """Features of the road block: the ego's distance to the right and to the left road edge, in
 lane widths (``ObservationParams.road_features``)."""
 
+TIME_FEATURES = 3
+"""Features of the time block: the share of the episode's time left, whether the episode has a
+distance goal, and the distance left to it in units of the distance at v_scale over the whole
+time limit (``ObservationParams.time_features``)."""
+
 
 POLICY_FIELDS = ('kind', 'oncoming_last', 'vehicle_capacity', 'lane_capacity', 'road_features',
-                 'far_log', 'list_layout')
+                 'far_log', 'list_layout', 'time_features')
 """The :class:`ObservationParams` fields a policy brings (what its network learned): every
 consumer takes them from the policy's checkpoint, not from a params file."""
 
@@ -101,6 +106,11 @@ class ObservationParams:
     road_features: bool = False
     """Append the road block to the list observations: the ego's distance to each road edge
     in lane widths (a road whose lane count varies per episode)."""
+
+    time_features: bool = False
+    """Append the time block to the list observations (after the road block): the share of the
+    time limit left, and the distance left to the episode's goal, if it has one, so that a
+    policy can see a time-out coming (the time limit is part of the task)."""
 
     list_layout: str = 'nearest'
     """List observations: 'nearest' fills the K slots with the K nearest seen cars; 'lanes'
@@ -154,11 +164,12 @@ class ObservationParams:
             return (2, p.lane_capacity, self.grid_cells)
         return (p.vehicle_capacity * VEHICLE_FEATURES
                 + (EGO_FEATURES if self.ego_features else 0)
-                + (ROAD_FEATURES if self.road_features else 0),)
+                + (ROAD_FEATURES if self.road_features else 0)
+                + (TIME_FEATURES if self.time_features else 0),)
 
 
 def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None, parallel=False,
-            order=None):
+            order=None, time_limit=None):
     """Return the observations of a batch of worlds, float32 of shape (B, *params.shape(...)).
 
     ``world`` is a ``highway_common.world.WorldState`` (each episode's lane count is its
@@ -170,7 +181,8 @@ def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None, parallel=F
     ``order`` (B, N) int64, each row a permutation of the vehicle slots, is a cache that a
     caller observing the same batch step after step may keep: the list views sort the cars
     from it (the last step's order makes sorting cheap) and leave this step's there; the
-    observation is the same whatever the rows hold.
+    observation is the same whatever the rows hold. ``time_limit`` (max_steps, dt_s), the
+    episodes' time limit in decision steps and the step [s], is needed by the time block.
     """
     params = params.resolved(world.n_vehicles, n_lanes)
     shape = (world.batch_size, *params.shape(world.n_vehicles, n_lanes))
@@ -191,6 +203,10 @@ def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None, parallel=F
         elif order.shape != (world.batch_size, n) or order.dtype != np.int64:
             raise ValueError(f'order must be int64 of shape {(world.batch_size, n)}, got '
                              f'{order.dtype} {order.shape}')
+        if params.time_features and time_limit is None:
+            raise ValueError('ObservationParams.time_features needs the time_limit '
+                             '(max_steps, dt_s) of the episodes')
+        max_steps, dt = time_limit if time_limit is not None else (1, 1.0)
         vehicle_list = _vehicle_list_parallel if parallel else _vehicle_list
         vehicle_list(world.ego, world.vehicles, world.present, world.target_x_m,
                      world.target_y_m, (params.kind == 'limited', float(params.view_range_m),
@@ -200,20 +216,23 @@ def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None, parallel=F
                                         params.ego_features, params.oncoming_last,
                                         params.vehicle_capacity, params.road_features,
                                         params.far_log, params.list_layout == 'lanes',
-                                        params.lane_capacity),
-                     world.n_lanes, order, out)
+                                        params.lane_capacity, params.time_features,
+                                        int(max_steps),
+                                        float(params.v_scale_mps * dt * max_steps)),
+                     world.n_lanes, world.step, world.goal_x_m, order, out)
     return out
 
 
 @kernel
-def _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, key, order,
-                      out):
+def _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, steps, goal_x,
+                      key, order, out):
     """The list observation of environment ``b`` (``key``: scratch of N).
 
     ``order`` (N,) is a permutation of the slots; it leaves sorted nearest first.
     """
     (limited, view_range, x_scale, v_scale, vy_scale, lane_w, lane_y, ego_features,
-     oncoming_last, capacity, road_features, far_log, by_lane, lane_capacity) = opts
+     oncoming_last, capacity, road_features, far_log, by_lane, lane_capacity, time_features,
+     max_steps, goal_scale) = opts
     n = veh.shape[1]
     ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
     for j in range(n):
@@ -252,7 +271,16 @@ def _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, k
             if key[j] < np.inf:
                 _vehicle_slot(b, j, k, ex, ey, ev, veh, x_scale, v_scale, lane_w, far_log,
                               out)
-    base = VEHICLE_FEATURES * capacity
+    _ego_road_time(b, VEHICLE_FEATURES * capacity, ego, target_x, target_y, n_lanes, steps,
+                   goal_x, opts, out)
+
+
+@kernel
+def _ego_road_time(b, base, ego, target_x, target_y, n_lanes, steps, goal_x, opts, out):
+    """The ego, road and time blocks of environment ``b``'s list, from index ``base`` on."""
+    (_, _, x_scale, v_scale, vy_scale, lane_w, lane_y, ego_features, _, _, road_features, _,
+     _, _, time_features, max_steps, goal_scale) = opts
+    ex, ey, ev = ego[b, EGO_X], ego[b, EGO_Y], ego[b, EGO_VX]
     if ego_features:
         out[b, base] = (ey - lane_y) / lane_w
         out[b, base + 1] = ego[b, EGO_VY] / vy_scale
@@ -263,6 +291,12 @@ def _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, k
     if road_features:
         out[b, base] = ey / lane_w
         out[b, base + 1] = (n_lanes[b] * lane_w - ey) / lane_w
+        base += ROAD_FEATURES
+    if time_features:
+        out[b, base] = max(max_steps - steps[b], 0) / max_steps
+        has_goal = goal_x[b] < np.inf
+        out[b, base + 1] = 1.0 if has_goal else 0.0
+        out[b, base + 2] = max(goal_x[b] - ex, 0.0) / goal_scale if has_goal else 0.0
 
 
 @kernel
@@ -279,19 +313,21 @@ def _vehicle_slot(b, j, k, ex, ey, ev, veh, x_scale, v_scale, lane_w, far_log, o
 
 
 @kernel
-def _vehicle_list(ego, veh, present, target_x, target_y, opts, n_lanes, order, out):
+def _vehicle_list(ego, veh, present, target_x, target_y, opts, n_lanes, steps, goal_x, order,
+                  out):
     key = np.empty(max(veh.shape[1], 1))
     for b in range(ego.shape[0]):
-        _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, key,
-                          order[b], out)
+        _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, steps,
+                          goal_x, key, order[b], out)
 
 
 @parallel_kernel
-def _vehicle_list_parallel(ego, veh, present, target_x, target_y, opts, n_lanes, order, out):
+def _vehicle_list_parallel(ego, veh, present, target_x, target_y, opts, n_lanes, steps, goal_x,
+                           order, out):
     for b in prange(ego.shape[0]):
         key = np.empty(max(veh.shape[1], 1))
-        _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, key,
-                          order[b], out)
+        _vehicle_list_env(b, ego, veh, present, target_x, target_y, opts, n_lanes, steps,
+                          goal_x, key, order[b], out)
 
 
 @kernel

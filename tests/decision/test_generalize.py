@@ -162,23 +162,25 @@ def test_training_on_a_distribution_names_its_capacities(tmp_path):
     assert result.episodes == 3
 
 
-def test_a_lanes_layout_policy_drives_other_scenarios_with_its_own_slots(tmp_path):
+def test_a_per_lane_timed_policy_drives_other_scenarios_with_its_own_slots(tmp_path):
     from decision_node.agent import Policy
     from decision_node.config import TrainConfig
     from decision_node.evaluation import evaluate_policy, observation_params_of
     from decision_node.train import train
     from highway_gym.shield import ShieldParams
     config = TrainConfig(scenario='mixed', observation='full', road_features=True,
-                         list_layout='lanes', vehicle_capacity=8, shield=True,
+                         list_layout='lanes', vehicle_capacity=8, time_features=True,
+                         shield=True,
                          total_steps=800, num_envs=4, learning_starts=400, eval_every=400,
                          eval_episodes=2, checkpoint_every=400,
                          scenario_overrides={'max_duration_s': 10.0},
                          out_dir=str(tmp_path / 'run'), progress=False)
     train(config)
     policy = Policy.load(tmp_path / 'run' / 'best.safetensors')
-    assert policy.spec.obs_shape == (8 * 4 + 5 + 2,) and policy.spec.n_actions == 21
+    assert policy.spec.obs_shape == (8 * 4 + 5 + 2 + 3,) and policy.spec.n_actions == 21
     own = observation_params_of(policy, 'full')
     assert (own.list_layout, own.vehicle_capacity, own.lane_capacity) == ('lanes', 8, 4)
+    assert own.time_features
     for scenario in ('overtake', 'highway'):           # 2 lanes and 3-4, 4 and 6-12 cars
         result, _ = evaluate_policy(policy, scenario, 'full', 2, shield_params=ShieldParams())
         assert result.episodes == 2 and result.collision_pct == 0.0

@@ -99,6 +99,39 @@ def test_lanes_layout_with_the_scenario_capacity_and_bad_values():
         ObservationParams(list_layout='by_lane')
 
 
+def test_time_block_shows_the_time_and_the_distance_left():
+    world = scene([(250.0, 1.75, 20.0)])
+    world.step[0] = 90
+    plain = obs_of(world, 'full', road_features=True)
+    with pytest.raises(ValueError, match='time_features needs the time_limit'):
+        obs_of(world, 'full', time_features=True)
+    params = ObservationParams(kind='full', road_features=True, time_features=True)
+    no_goal = observe(world, params, 2, LANE_W, 0, time_limit=(350, 0.2))[0]
+    np.testing.assert_array_equal(no_goal[:-3], plain)          # appended after the road block
+    np.testing.assert_allclose(no_goal[-3:], [260 / 350, 0.0, 0.0], rtol=1e-6)
+    world.goal_x_m[0] = 1900.0                                    # 1,800 m ahead of the ego
+    goal = observe(world, params, 2, LANE_W, 0, time_limit=(350, 0.2))[0]
+    np.testing.assert_allclose(goal[-3:], [260 / 350, 1.0, 1800.0 / (V_MAX * 0.2 * 350)],
+                               rtol=1e-6)
+    world.step[0], world.ego[0, EGO_X] = 400, 2000.0            # past the limit and the goal
+    late = observe(world, params, 2, LANE_W, 0, time_limit=(350, 0.2))[0]
+    np.testing.assert_array_equal(late[-3:], [0.0, 1.0, 0.0])
+
+
+def test_the_environment_counts_the_time_block_down():
+    from highway_gym.envs import HighwayVecEnv
+    env = HighwayVecEnv(2, 'highway', 'full', observation_params=ObservationParams(
+        road_features=True, time_features=True))
+    obs, _ = env.reset(seed=[0, 1])
+    steps = env.core.scenario.max_steps
+    np.testing.assert_allclose(obs[:, -3], 1.0)
+    np.testing.assert_array_equal(obs[:, -2], 1.0)               # highway: a distance goal
+    keep = np.full(2, env.core.codec.keep_action)
+    for _ in range(3):
+        obs, *_ = env.step(keep)
+    np.testing.assert_allclose(obs[:, -3], 1.0 - 3 / steps, rtol=1e-6)
+
+
 def test_far_log_keeps_near_distances_and_compresses_far_ones():
     # Cars 30 m, 150 m (the edge), 400 m ahead and 1,650 m behind the ego.
     world = scene([(130.0, 5.25, -22.0), (250.0, 1.75, 20.0), (500.0, 1.75, 22.0),
