@@ -14,8 +14,7 @@ import numpy as np
 from highway_common.world import EpisodeStatus
 from highway_gym.actions import ActionCodec
 from highway_gym.envs import HighwayVecEnv
-from highway_gym.observations import (EGO_FEATURES, POLICY_FIELDS, ROAD_FEATURES, TIME_FEATURES,
-                                      VEHICLE_FEATURES, ObservationParams)
+from highway_gym.observations import POLICY_FIELDS, VEHICLE_FEATURES, ObservationParams
 from highway_gym.options import env_options
 
 TRAIN_SEED_BASE = 0
@@ -150,10 +149,7 @@ def observation_params_for(config, kind, spec=None):
     lanes = max((int(spec.n_actions) - 1) // d_max, 1)
     if kind == 'grid' and len(spec.obs_shape) == 3:
         return ObservationParams(**{**asdict(params), 'lane_capacity': int(spec.obs_shape[1])})
-    extra = ((EGO_FEATURES if params.ego_features else 0)
-             + (ROAD_FEATURES if params.road_features else 0)
-             + (TIME_FEATURES if params.time_features else 0))
-    slots = (int(spec.obs_shape[0]) - extra) // VEHICLE_FEATURES
+    slots = (int(spec.obs_shape[0]) - params.list_blocks_size) // VEHICLE_FEATURES
     if len(spec.obs_shape) != 1 or slots < 1:
         return params
     return ObservationParams(**{**asdict(params), 'vehicle_capacity': slots,

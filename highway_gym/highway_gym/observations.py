@@ -162,10 +162,14 @@ class ObservationParams:
         p = self.resolved(n_vehicles, n_lanes)
         if self.kind == 'grid':
             return (2, p.lane_capacity, self.grid_cells)
-        return (p.vehicle_capacity * VEHICLE_FEATURES
-                + (EGO_FEATURES if self.ego_features else 0)
+        return (p.vehicle_capacity * VEHICLE_FEATURES + self.list_blocks_size,)
+
+    @property
+    def list_blocks_size(self):
+        """Features of a list observation after its vehicle slots (ego, road, time blocks)."""
+        return ((EGO_FEATURES if self.ego_features else 0)
                 + (ROAD_FEATURES if self.road_features else 0)
-                + (TIME_FEATURES if self.time_features else 0),)
+                + (TIME_FEATURES if self.time_features else 0))
 
 
 def observe(world, params, n_lanes, lane_width_m, ego_lane, out=None, parallel=False,
