@@ -2,8 +2,8 @@
 
 import pytest
 
-from highway_bringup import hosts
-from highway_bringup.run import graph_environment, parse_args
+from highway_bringup import LOCKSTEP_WAITS, hosts
+from highway_bringup.run import graph_environment, node_overrides, parse_args, run_files
 
 
 def test_nodes_by_short_or_node_name_in_starting_order():
@@ -51,3 +51,13 @@ def test_a_subset_needs_a_shared_domain(monkeypatch, capsys):
     for flag, value in (('--wait-timeout', '0'), ('--discovery-range', 'lan')):
         with pytest.raises(SystemExit):
             parse_args([flag, value])
+
+
+@pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
+def test_lockstep_runs_give_each_node_its_longer_wait_for_a_path(tmp_path, mode):
+    args = parse_args(['--out', str(tmp_path), '--clock-mode', mode, '--policy',
+                       'oncoming-full'])
+    overrides = node_overrides(args, run_files(tmp_path), record=False)
+    for node, waits in LOCKSTEP_WAITS.items():
+        for name, seconds in waits.items():
+            assert overrides[node].get(name) == (seconds if mode == 'lockstep' else None)

@@ -64,6 +64,7 @@ def test_defaults_four_nodes_in_lockstep_without_recorder(launch_file):
     assert not any(type(a).__name__ == 'ExecuteProcess' for a in actions)
     sim = nodes['highway_sim']['parameters'][2]
     assert sim['episodes'] == 3 and sim['clock_mode'] == 'lockstep' and 'start_file' not in sim
+    assert sim['path_grace_s'] == 0.5
     assert nodes['dqn_policy']['parameters'][2]['path_wait_s'] == 1.0
     assert nodes['longitudinal_controller']['parameters'][2] == {'trajectory_wait_s': 0.5}
     assert not any(n.get('respawn') for n in nodes.values())
@@ -82,6 +83,7 @@ def test_record_respawn_and_realtime(launch_file):
     sim = nodes['highway_sim']['parameters'][2]
     assert sim['start_file'] == cmd[cmd.index('--ready-file') + 1] == '/tmp/b.ready'
     assert sim['start_ack_file'] == cmd[cmd.index('--ack-file') + 1] == '/tmp/b.ack'
+    assert 'path_grace_s' not in sim                       # the params file's grace
     assert all(nodes[n]['respawn'] for n in ('dqn_policy', 'trajectory_planner',
                                              'longitudinal_controller'))
     assert not nodes['highway_sim'].get('respawn')     # its exit ends the launch

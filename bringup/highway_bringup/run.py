@@ -172,6 +172,7 @@ def node_overrides(args, files, record):
     if args.clock_mode == 'lockstep':
         policy.update(LOCKSTEP_WAITS['dqn_policy'])
         controller.update(LOCKSTEP_WAITS['longitudinal_controller'])
+        sim.update(LOCKSTEP_WAITS['highway_sim'])
     from decision_node.trained_with import trained_node_parameters  # its path end, traffic
     trained = trained_node_parameters(args.policy)
     planner = {**common, 'solver': args.solver, **trained['trajectory_planner']}

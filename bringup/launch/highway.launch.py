@@ -92,6 +92,7 @@ def graph(context):
     # In lockstep the nodes wait longer for a path (as highway-run does): the machine's load
     # then decides no action and no command.
     lockstep = LOCKSTEP_WAITS if arg['clock_mode'] == 'lockstep' else {}
+    sim_values.update(lockstep.get('highway_sim', {}))
     policy = {'policy': arg['policy'], **lockstep.get('dqn_policy', {})}
     controller = lockstep.get('longitudinal_controller', {})
     common = {'output': 'screen', 'respawn': respawn, 'respawn_delay': 0.5,

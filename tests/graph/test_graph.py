@@ -42,6 +42,13 @@ def in_process(policy_name, scenario, seeds, shield=False):
     return episodes
 
 
+def diagnosis(summary, decisions):
+    """What a failed comparison prints: the ticks without a path, the shield's overrides."""
+    missed = [r['missed_path_steps'] for r in summary['results']]
+    overrides = [(d['episode'], d['step']) for d in decisions if d['action'] != d['greedy']]
+    return f'missed path steps {missed}; shield overrides (episode, step) {overrides[:20]}'
+
+
 def run_graph(tmp_path, domain_id, *args):
     out = tmp_path / 'run'
     result = subprocess.run([sys.executable, '-m', 'highway_bringup.run', '--out', str(out),
@@ -66,7 +73,8 @@ def test_lockstep_graph_reproduces_the_in_process_episodes(tmp_path, domain_id, 
         assert any(d['action'] != d['greedy'] for d in decisions)   # the shield acted
     for k, (graph, local) in enumerate(zip(summary['results'], expected)):
         actions = [d['action'] for d in decisions if d['episode'] == k]
-        assert actions == local['actions'], f'episode {k}: actions differ'
+        assert actions == local['actions'], f'episode {k}: actions differ; ' + diagnosis(
+            summary, decisions)
         assert graph['steps'] == len(local['actions'])
         np.testing.assert_allclose(graph['final_ego'], local['ego'], rtol=0, atol=1e-9)
         np.testing.assert_allclose(graph['final_vehicles'], local['vehicles'], rtol=0,
@@ -91,7 +99,7 @@ def test_the_graph_drives_a_q_ensemble_as_the_evaluator_does(tmp_path, domain_id
     summary = json.loads((out / 'summary.json').read_text())
     decisions = [json.loads(line) for line in (out / 'decisions.jsonl').read_text().splitlines()]
     expected = in_process(str(ensemble), 'highway', [seed], shield=True)[0]
-    assert [d['action'] for d in decisions] == expected['actions']
+    assert [d['action'] for d in decisions] == expected['actions'], diagnosis(summary, decisions)
     # ... which are not the first member's alone (the node would not pass on one member).
     assert expected['actions'] != in_process('mixed-full-shielded', 'highway', [seed],
                                              shield=True)[0]['actions']
