@@ -23,7 +23,8 @@ looks ahead:
    to the centre of its target lane for the whole horizon. A lane change that starts later
    is seen at the next decision; MOBIL starts none that would make the car's new follower,
    the ego included, brake harder than its safe deceleration or that leaves less than its
-   minimum gap (docs/traffic.md, "What the shield assumes").
+   minimum gap, and none into a lane that the ego's current path enters, its swing out
+   included (docs/traffic.md, "What the shield assumes").
 4. **Conflict check.** At every step the ego's and each car's rectangles, enlarged by the
    longitudinal and lateral margins, are tested for overlap, swept over the step (the
    interval of relative x and the ego's lateral range within the step), so a head-on pass at

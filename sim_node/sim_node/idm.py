@@ -5,8 +5,9 @@ the ego included, so an ego that cuts in makes the car behind brake (which the r
 term sees). A car's band runs from its y to the centre of the lane it heads for
 (``VEH_TARGET_Y``; a car keeping its lane is a point), so a car changing lanes follows the
 nearest car of its own and of its target lane, and the cars of both follow it; the ego's band
-runs from its y to the end of its path in lane-changing traffic (the simulator passes its y
-in the paper scenarios, where no other car changes lanes). Oncoming cars drive at constant
+runs from its y over the rest of its path in lane-changing traffic (to its end, and as far as
+it swings out on the way: ``sim_node.simulator.ego_band``; the simulator passes its y in the
+paper scenarios, where no other car changes lanes). Oncoming cars drive at constant
 speed: they are the hazard the decision layer has to time.
 
 The default model is the Intelligent Driver Model. ``IDMParams.model = 'eq10'`` drives the

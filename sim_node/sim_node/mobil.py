@@ -131,9 +131,11 @@ def _neighbours(i, p, own_y, right_y, left_y, use_right, use_left, ex, ey, ety, 
     bumper-to-bumper gaps [m] (+inf without a car), ``blocked`` 1.0 when an oncoming car in
     the lane has not yet passed car ``i``. A car belongs to a lane when its y or the lane
     centre it heads for overlaps car ``i`` placed there (half widths plus ``margin``), so two
-    cars cannot start into the same gap from both sides. The ego, at y ``ey`` on a path that
-    ends at y ``ety``, belongs to every lane that the band between the two overlaps: a car
-    does not start into the lane the ego is changing to. On equal gaps the ego, then the
+    cars cannot start into the same gap from both sides. The ego, whose path covers the y
+    from ``ey`` to ``ety`` (the simulator passes its y and the end of its path, widened to
+    where the path swings out: ``sim_node.simulator.ego_band``), belongs to every lane that
+    the band between the two overlaps: a car does not start into the lane the ego is
+    changing to, or swinging into. On equal gaps the ego, then the
     lower slot, wins.
 
     ``order``, ``m``, ``longest`` are :func:`sim_node.idm.sort_by_x`'s, ``p`` is car ``i``'s
@@ -311,10 +313,11 @@ def mobil_decide(step, ex, ey, ety, ev, el, ew, ego_v_des, veh, present, usable_
                  idm, mobil):
     """MOBIL lane-change decisions of the cars of one environment; returns how many started.
 
-    ``step`` is the environment's decision step count; the ego is at x ``ex``, y ``ey`` [m]
-    on a path that ends at y ``ety`` [m] (the lane it heads for), speed ``ev`` [m/s], length
-    ``el``, width ``ew`` [m] and counts as a car with desired speed ``ego_v_des`` [m/s] in
-    every lane from ``ey`` to ``ety``. ``veh`` (N, 8) and ``present`` (N,) are the
+    ``step`` is the environment's decision step count; the ego is at x ``ex`` [m] on a path
+    that covers the y from ``ey`` to ``ety`` [m] (its y and the lane it heads for, in the
+    simulator also as far as the path swings out), speed ``ev`` [m/s], length ``el``, width
+    ``ew`` [m] and counts as a car with desired speed ``ego_v_des`` [m/s] in every lane
+    from ``ey`` to ``ety``. ``veh`` (N, 8) and ``present`` (N,) are the
     environment's cars, lanes 0 .. ``usable_lanes`` - 1 of width ``lane_w`` [m] carry the
     same-direction traffic,
     ``idm`` is ``IDMParams.kernel_args()`` and ``mobil`` ``MobilParams.kernel_args()``.

@@ -25,7 +25,7 @@ step, and neither can an ego that leaves or enters the car's lane, or a car that
 import numpy as np
 
 from highway_common.jit import kernel
-from highway_common.path import QuinticPath, eval_quintic
+from highway_common.path import QuinticPath, eval_quintic, path_y_range
 from highway_common.scenarios import ScenarioParams
 from highway_common.world import (EGO_AX, EGO_AY, EGO_LENGTH, EGO_VX, EGO_VY, EGO_WIDTH, EGO_X,
                                   EGO_Y, VEH_LENGTH, VEH_TARGET_Y, VEH_VDES, VEH_VX, VEH_VY,
@@ -47,10 +47,10 @@ def scenario_kernel_args(params):
 
 @kernel
 def _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, sorted_m, longest, acc_cmd,
-             dt, idm, lane_changes, mobil, path_end_y):
+             dt, idm, lane_changes, mobil, band_lo, band_hi):
     """Advance environment ``b`` by ``dt`` seconds; return whether the ego collided.
 
-    ``path_end_y``: :func:`ego_band_end` of the step (used with ``lane_changes``).
+    ``band_lo``, ``band_hi``: :func:`ego_band` of the step (+inf, -inf: the ego's y alone).
 
     ``order`` (N,) is the environment's x order of its cars (:func:`sim_node.idm.sort_by_x`),
     and ``free`` (N,) their IDM free terms: both computed here, unless ``sorted_m`` >= 0 says
@@ -63,9 +63,9 @@ def _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, sorted_m, lo
     # 1. Accelerations of the other cars from the state at the start of the substep: each
     #    same-direction car follows the nearest same-direction car (the ego included) ahead of
     #    it whose lateral band overlaps its own (sim_node.idm); oncoming cars keep their speed.
-    #    In lane-changing traffic the ego's band runs from its y to its path's end.
+    #    In lane-changing traffic the ego's band runs from its y over the rest of its path.
     acc = _traffic_accels(b, ego, veh, present, order, free, sorted_m, longest, idm,
-                          path_end_y if lane_changes else ego[b, EGO_Y])
+                          min(ego[b, EGO_Y], band_lo), max(ego[b, EGO_Y], band_hi))
     # 2. The ego: longitudinal from the command (it stops, it does not reverse), lateral from
     #    its path, which it follows exactly.
     ev_new = max(ev + acc_cmd * dt, 0.0)
@@ -109,29 +109,39 @@ def _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, sorted_m, lo
 
 
 LANE_SNAP_M = 1e-3
-"""A path end within this of a lane centre [m] ends on it exactly (see :func:`ego_band_end`)."""
+"""A path end within this of a lane centre [m] ends on it exactly (see :func:`ego_band`)."""
 
 
 @kernel
-def ego_band_end(px0, plen, py0, c, lane_w):
-    """The y [m] at which the ego's path ends, for the ego's lateral band.
+def ego_band(ex, ey, px0, plen, py0, c, lane_w):
+    """(lo, hi): the y range [m] the ego's path covers from its x ``ex`` on, beyond ``ey``.
 
-    A path ends on a lane centre (the action's target, or the lane kept); the evaluated end
-    carries the rounding of the path's coefficients (1e-13 m for a path rebuilt from a
-    message, 1e-6 m for an OSQP solve), which could decide a band test that ties exactly (the
-    other cars move laterally in steps of 0.2 m from lane centres). Within LANE_SNAP_M of a
-    lane centre the end is that centre, bit for bit.
+    The ego's band, as the other cars see it (IDM leaders, MOBIL), runs from its y over
+    ``[lo, hi]``: the path's end and, where a path swings out before it comes back (a lane
+    change reversed half-way), the farthest y it reaches (:func:`path_y_range`). The end is
+    a lane centre up to the rounding of the coefficients (1e-13 m for a path rebuilt from a
+    message, 1e-6 m for an OSQP solve), which could decide a band test that ties exactly:
+    within LANE_SNAP_M of a centre it is that centre, bit for bit, and a swing counts only
+    beyond LANE_SNAP_M (a path straight to its end gives (end, end)).
     """
     y = eval_quintic(px0 + plen, px0, plen, py0, c)[0]
     centre = (np.floor(y / lane_w) + 0.5) * lane_w
-    return centre if abs(y - centre) < LANE_SNAP_M else y
+    end = centre if abs(y - centre) < LANE_SNAP_M else y
+    lo = hi = end
+    reach_lo, reach_hi = path_y_range(ex, px0, plen, py0, c)
+    if reach_lo < min(ey, end) - LANE_SNAP_M:
+        lo = reach_lo
+    if reach_hi > max(ey, end) + LANE_SNAP_M:
+        hi = reach_hi
+    return lo, hi
 
 
 @kernel
-def _traffic_accels(b, ego, veh, present, order, free, sorted_m, longest, idm, ety):
+def _traffic_accels(b, ego, veh, present, order, free, sorted_m, longest, idm, e_lo, e_hi):
     """The other cars' accelerations (N,) from the state of environment ``b``.
 
-    ``ety``: the end of the ego's lateral band (its y, or its path's end y).
+    ``e_lo``, ``e_hi``: the ego's lateral band (its y, or with lane changes its y and
+    :func:`ego_band`).
     ``order`` and ``free`` are brought up to date unless ``sorted_m`` >= 0 (see
     :func:`_substep`).
     """
@@ -141,7 +151,7 @@ def _traffic_accels(b, ego, veh, present, order, free, sorted_m, longest, idm, e
                                present[b], order[b])
         free_terms(veh[b, :, VEH_VX], veh[b, :, VEH_VDES], order[b], m, idm, free)
     acc = np.empty(veh.shape[1])
-    idm_accels_sorted(ego[b, EGO_X], ego[b, EGO_Y], ety, ego[b, EGO_VX], ego[b, EGO_LENGTH],
+    idm_accels_sorted(ego[b, EGO_X], e_lo, e_hi, ego[b, EGO_VX], ego[b, EGO_LENGTH],
                       ego[b, EGO_WIDTH], veh[b, :, VEH_X], veh[b, :, VEH_VX], veh[b], order[b],
                       m, longest, free, idm, acc)
     return acc
@@ -226,23 +236,25 @@ def step_env(b, acc_cmd, ego, veh, present, px0, plen, py0, pc, step_count, n_la
     lanes = traffic_lanes[b]
     free = np.empty(veh.shape[1])
     m, longest = -1, 0.0                   # not sorted yet
-    ety = 0.0
+    band_lo, band_hi = np.inf, -np.inf
     if lanes > 0:
         # Lane-change decisions once per decision step, from the state at its start.
-        # The ego counts in the lanes from its y to the end of its path (the lane it heads
-        # for), as a changing car counts in both of its lanes.
-        ety = ego_band_end(px0[b], plen[b], py0[b], pc[b], scen[0])
+        # The ego counts in the lanes from its y over the rest of its path (the lane it heads
+        # for, and any lane it swings into on the way), as a changing car counts in both.
+        ey = ego[b, EGO_Y]
+        band_lo, band_hi = ego_band(ego[b, EGO_X], ey, px0[b], plen[b], py0[b], pc[b], scen[0])
         m, longest = sort_by_x(veh[b, :, VEH_X], veh[b, :, VEH_VX], veh[b, :, VEH_LENGTH],
                                present[b], order[b])
         free_terms(veh[b, :, VEH_VX], veh[b, :, VEH_VDES], order[b], m, idm, free)
-        mobil_decide_sorted(step_count[b], ego[b, EGO_X], ego[b, EGO_Y], ety, ego[b, EGO_VX],
-                            ego[b, EGO_LENGTH], ego[b, EGO_WIDTH], scen[7], veh[b], present[b],
+        mobil_decide_sorted(step_count[b], ego[b, EGO_X], min(ey, band_lo), max(ey, band_hi),
+                            ego[b, EGO_VX], ego[b, EGO_LENGTH], ego[b, EGO_WIDTH], scen[7],
+                            veh[b], present[b],
                             order[b], m, longest, free, lanes, scen[0], idm, mobil)
     collided = False
     for k in range(substeps):
         # MOBIL's sort and free terms hold for the first substep (lane decisions move no car).
         if _substep(b, ego, veh, present, px0, plen, py0, pc, order, free, m if k == 0 else -1,
-                    longest, acc_cmd, dt, idm, lanes > 0, mobil, ety):
+                    longest, acc_cmd, dt, idm, lanes > 0, mobil, band_lo, band_hi):
             collided = True
     step_count[b] += 1
     return _status(b, ego, veh, present, step_count, collided, n_lanes, goal_x, scen)

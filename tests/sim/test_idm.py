@@ -138,11 +138,13 @@ def test_a_car_changing_lanes_follows_and_is_followed_in_both_lanes():
 
 
 def test_the_egos_band_ends_exactly_on_the_lane_centre_its_path_ends_near():
-    from sim_node.simulator import LANE_SNAP_M, ego_band_end
+    from sim_node.simulator import LANE_SNAP_M, ego_band
     c = np.zeros(6)
     for y_end, want in ((5.25 + 2e-13, 5.25), (5.25 - 0.4 * LANE_SNAP_M, 5.25),
                         (1.75 - 1e-7, 1.75), (5.0, 5.0), (5.25 + 2 * LANE_SNAP_M, None)):
         c[:] = 0.0
         c[5] = y_end - 1.75                   # q(1) = c5: the path ends at y_end
-        got = ego_band_end(10.0, 50.0, 1.75, c, 3.5)
-        assert got == (want if want is not None else 1.75 + c[5]), (y_end, got)
+        got = ego_band(10.0, 1.75, 10.0, 50.0, 1.75, c, 3.5)
+        want = want if want is not None else 1.75 + c[5]
+        assert got == (want, want), (y_end, got)
+

@@ -3,10 +3,12 @@
 import numpy as np
 import pytest
 
+from highway_common.path import eval_quintic
 from highway_common.world import (VEH_COLUMNS, VEH_LENGTH, VEH_TARGET_Y, VEH_VDES, VEH_VX,
                                   VEH_VY, VEH_WIDTH, VEH_X, VEH_Y)
 from sim_node.idm import IDMParams, idm_accel, sort_by_x
 from sim_node.mobil import EGO, NO_CAR, MobilParams, _neighbours, lateral_step, mobil_decide
+from sim_node.simulator import ego_band
 
 IDM = IDMParams().kernel_args()
 LANE_W_M = 3.5
@@ -92,6 +94,51 @@ def test_no_change_into_the_lane_the_ego_is_changing_to():
     veh, present = scene(leader, chooser)
     assert decide(veh, present, usable_lanes=3, ego=(-300.0, lane_y(0), 30.0),
                   ego_target_y=lane_y(1), **FOLLOWER_TURN) == 1
+
+
+def swing_path(y0, length_m=50.0):
+    """Coefficients of a lane change reversed half-way: from y0, still heading left (slope
+    0.06), back to y0 - 0.95 m, which it reaches flat; it swings out 0.455 m first."""
+    c = np.zeros(6)
+    c[1] = 0.06 * length_m
+    c[3], c[4], c[5] = np.linalg.solve([[1, 1, 1], [3, 4, 5], [6, 12, 20]],
+                                       [-0.95 - c[1], -c[1], 0.0])
+    return c
+
+
+def test_the_egos_band_covers_where_its_path_swings_out_before_it_returns():
+    x0, length, y0 = 100.0, 50.0, 6.2
+    c = swing_path(y0, length)
+    ys = np.array([eval_quintic(x0 + s * length, x0, length, y0, c)[0]
+                   for s in np.linspace(0.0, 1.0, 2001)])
+    peak = ys.max()
+    assert peak > y0 + 0.3 and abs(ys[-1] - 5.25) < 1e-9
+    lo, hi = ego_band(x0, y0, x0, length, y0, c, LANE_W_M)
+    assert lo == 5.25
+    assert peak - 1e-9 <= hi <= peak + 1e-6       # the extremum itself, refined
+    # Past the peak the rest of the path goes straight to its end.
+    x_late = x0 + 0.8 * length
+    y_late = eval_quintic(x_late, x0, length, y0, c)[0]
+    assert ego_band(x_late, y_late, x0, length, y0, c, LANE_W_M) == (5.25, 5.25)
+
+
+def test_no_change_into_the_lane_the_egos_path_swings_into():
+    # 3 lanes; the ego, 0.95 m left of lane 0's centre and still moving left, is on a path
+    # back to lane 0 that swings out to 1.4 m left of it first. Car 1 (lane 2, beside it,
+    # behind a slow car) would move into lane 1: the path's end alone leaves lane 1 free, the
+    # band over the path (as the simulator gives it) does not.
+    leader, chooser = (45.0, 2, 20.0, 20.0), (0.0, 2, 30.0, 30.0)
+    x0, length, y0 = -7.0, 50.0, lane_y(0) + 0.95
+    c = swing_path(y0, length)
+    veh, present = scene(leader, chooser)
+    assert decide(veh, present, usable_lanes=3, ego=(x0, y0, 30.0), ego_target_y=lane_y(0),
+                  **FOLLOWER_TURN) == 1
+    lo, hi = ego_band(x0, y0, x0, length, y0, c, LANE_W_M)
+    assert lo == lane_y(0) and hi > y0 + 0.4
+    veh, present = scene(leader, chooser)
+    assert decide(veh, present, usable_lanes=3, ego=(x0, min(y0, lo), 30.0),
+                  ego_target_y=max(y0, hi), **FOLLOWER_TURN) == 0
+    assert veh[1, VEH_TARGET_Y] == lane_y(2)
 
 
 def test_no_change_when_the_new_follower_would_brake_harder_than_b_safe():
