@@ -1,5 +1,6 @@
 """Fixtures of the node tests: a DDS domain per test, node processes, a scripted peer."""
 
+import importlib.util
 import itertools
 import os
 import pathlib
@@ -16,6 +17,21 @@ DDS_FOLDERS = ('graph', 'bags')
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 _DOMAINS = itertools.count()
+
+
+def _load_bench(name):
+    """The module of the benchmark script ``bench/<name>.py`` (bench/ is not a package)."""
+    path = pathlib.Path(__file__).resolve().parents[1] / 'bench' / f'{name}.py'
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope='session')
+def load_bench():
+    """``load_bench(name)``: the module of ``bench/<name>.py``, for the tests of a benchmark."""
+    return _load_bench
 
 
 def pytest_collection_modifyitems(items):

@@ -6,23 +6,16 @@ mean the env steps ours uses.
 """
 
 import dataclasses
-import importlib.util
-import pathlib
 
 import gymnasium as gym
 import pytest
 
 from decision_node.train import epsilon_at
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-
 
 @pytest.fixture(scope='module')
-def bench():
-    spec = importlib.util.spec_from_file_location('sb3_dqn', ROOT / 'bench' / 'sb3_dqn.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def bench(load_bench):
+    return load_bench('sb3_dqn')
 
 
 @pytest.fixture(autouse=True)
