@@ -162,6 +162,10 @@ def main(argv=None):
         if getattr(args, name) < 1:
             parser.error(f'--{name} must be >= 1')
     overrides = _scenario_overrides(parser, args.scenario_config)
+    try:
+        make_env(1, args.scenario, overrides)
+    except ValueError as exc:
+        parser.error(f'{args.scenario_config}: {exc}')
     if args.trace is not None:
         if args.episodes != 1:
             parser.error('--trace needs --episodes 1')

@@ -224,8 +224,8 @@ def _check_scalar(name, value, kind):
     if kind is str:
         return
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
-        raise ValueError(f'ScenarioParams.{name} must be a number or a range (low, high), '
-                         f'got {value!r}')
+        what = 'a number or a range (low, high)' if name in RANGE_FIELDS else 'a single number'
+        raise ValueError(f'ScenarioParams.{name} must be {what}, got {value!r}')
     if kind is int and int(value) != value:
         raise ValueError(f'ScenarioParams.{name} must be an integer, got {value!r}')
     if kind is float and not math.isfinite(value):

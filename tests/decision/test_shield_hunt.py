@@ -55,9 +55,12 @@ def test_without_the_shield_the_same_drivers_collide(hunt):
     assert not np.isin(status, hunt.BAD).any()
 
 
-def test_bad_arguments_name_the_option(hunt, capsys):
+def test_bad_arguments_name_the_option(hunt, capsys, tmp_path):
+    trucks = tmp_path / 'trucks.yaml'
+    trucks.write_text('vehicle_length_m: [4.0, 16.0]\n')          # not a per-episode field
     for args, field in ((['--episodes', '0'], '--episodes'), (['--batch', '0'], '--batch'),
-                        (['--trace', '5', '--episodes', '2'], '--trace')):
+                        (['--trace', '5', '--episodes', '2'], '--trace'),
+                        (['--scenario-config', str(trucks)], 'vehicle_length_m must be a single')):
         with pytest.raises(SystemExit):
             hunt.main(args)
         assert field in capsys.readouterr().err

@@ -91,6 +91,7 @@ def test_the_paper_scenarios_draw_nothing_for_their_configuration():
     ({'n_lanes': (1, 9)}, 'ScenarioParams.n_lanes'),
     ({'n_lanes': (2, 3, 4)}, r'ScenarioParams.n_lanes: a range is \(low, high\)'),
     ({'n_slow': (1.5, 3)}, 'ScenarioParams.n_slow must be an integer'),
+    ({'vehicle_length_m': (4.0, 16.0)}, 'ScenarioParams.vehicle_length_m must be a single'),
     ({'lane_changes': True, 'n_oncoming': 1, 'oncoming_lane': 0, 'ego_lane': 1},
      'ScenarioParams.oncoming_lane must be the leftmost'),
     ({'slow_v_max_mps': (10.0, 30.0), 'slow_v_min_mps': 20.0}, 'ScenarioParams.slow_v_max_mps'),
