@@ -16,15 +16,13 @@ from highway_gym.actions import ActionCodec
 from highway_gym.envs import HighwayVecEnv
 from highway_gym.observations import POLICY_FIELDS, VEHICLE_FEATURES, ObservationParams
 from highway_gym.options import env_options
+from sim_node.runs import TEST_SEED_BASE  # noqa: F401 (test episode k: seed base + k)
 
 TRAIN_SEED_BASE = 0
 """Training environment i of a run with seed s starts from seed s * 10_000 + i."""
 
 EVAL_SEED_BASE = 1_000_000_000
 """Evaluation episode k during training uses seed EVAL_SEED_BASE + k."""
-
-TEST_SEED_BASE = 2_000_000_000
-"""Test episode k (highway-evaluate) uses seed TEST_SEED_BASE + k."""
 
 TRAIN_CONFIG_BASE = 3_000_000_000
 """A run trained on N configurations (``TrainConfig.train_configs``) uses the configuration
