@@ -185,23 +185,14 @@ RANGE_SAMPLES = 16
 
 
 @kernel
-def _q(s, c):
-    """q(s) and its first two derivatives in s."""
-    q = s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5])))) + c[0]
-    dq = c[1] + s * (2.0 * c[2] + s * (3.0 * c[3] + s * (4.0 * c[4] + s * 5.0 * c[5])))
-    d2q = 2.0 * c[2] + s * (6.0 * c[3] + s * (12.0 * c[4] + s * 20.0 * c[5]))
-    return q, dq, d2q
-
-
-@kernel
-def _refine(s_lo, s_hi, s, c):
-    """The value of q at its extremum within [s_lo, s_hi], by Newton steps on q' = 0 from s."""
+def _refine(x_lo, x_hi, x, x0_m, length_m, y0_m, c):
+    """The y [m] at the extremum within [x_lo, x_hi], by Newton steps on dy/dx = 0 from x."""
     for _ in range(4):
-        _, dq, d2q = _q(s, c)
-        if d2q == 0.0:
+        _, dy, d2y = eval_quintic(x, x0_m, length_m, y0_m, c)
+        if d2y == 0.0:
             break
-        s = min(max(s - dq / d2q, s_lo), s_hi)
-    return _q(s, c)[0]
+        x = min(max(x - dy / d2y, x_lo), x_hi)
+    return eval_quintic(x, x0_m, length_m, y0_m, c)[0]
 
 
 @kernel
@@ -213,16 +204,18 @@ def path_y_range(x_from_m, x0_m, length_m, y0_m, c):
     its end (a lane change reversed half-way) reports the y it reaches. Before x0 the path is
     at its start, beyond its end at its end (as :func:`eval_quintic`).
     """
-    s0 = min(max((x_from_m - x0_m) / length_m, 0.0), 1.0)
+    x_end = x0_m + length_m
+    x_start = min(max(x_from_m, x0_m), x_end)
     n = RANGE_SAMPLES
-    lo = hi = _q(s0, c)[0]
+    h = (x_end - x_start) / n
+    lo = hi = eval_quintic(x_start, x0_m, length_m, y0_m, c)[0]
     prev, cur = lo, lo
-    h = (1.0 - s0) / n
     for k in range(1, n + 1):
-        nxt = _q(s0 + k * h if k < n else 1.0, c)[0]
+        nxt = eval_quintic(x_start + k * h if k < n else x_end, x0_m, length_m, y0_m, c)[0]
         lo, hi = min(lo, nxt), max(hi, nxt)
         if k >= 2 and ((cur > prev and cur >= nxt) or (cur < prev and cur <= nxt)):
-            q = _refine(s0 + (k - 2) * h, s0 + k * h, s0 + (k - 1) * h, c)
-            lo, hi = min(lo, q), max(hi, q)
+            y = _refine(x_start + (k - 2) * h, x_start + k * h, x_start + (k - 1) * h,
+                        x0_m, length_m, y0_m, c)
+            lo, hi = min(lo, y), max(hi, y)
         prev, cur = cur, nxt
-    return y0_m + lo, y0_m + hi
+    return lo, hi
