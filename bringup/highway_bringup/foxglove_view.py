@@ -18,6 +18,7 @@ Channels (docs/visualisation.md):
 """
 
 import math
+import threading
 
 import foxglove
 from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
@@ -25,6 +26,7 @@ from foxglove.messages import (Color, CubePrimitive, FrameTransform, FrameTransf
                                LinePrimitive, LinePrimitiveLineType, Point3, Pose, Quaternion,
                                SceneEntity, SceneEntityDeletion, SceneEntityDeletionType,
                                SceneUpdate, SpherePrimitive, TextPrimitive, Timestamp, Vector3)
+from foxglove.websocket import ServerListener
 import numpy as np
 
 from highway_common.scenarios import SCENARIOS
@@ -225,12 +227,26 @@ def foxglove_topic(topic):
     return topic if topic.startswith('/') else '/' + topic
 
 
+class SubscribeWatch(ServerListener):
+    """Notes (``subscribed``, a ``threading.Event``) when a client first subscribes to a channel.
+
+    The SDK calls it from its own thread.
+    """
+
+    def __init__(self):
+        self.subscribed = threading.Event()
+
+    def on_subscribe(self, client, channel):
+        self.subscribed.set()
+
+
 class LiveServer:
     """The Foxglove WebSocket server of the view: the scene, the ego frame, forwarded topics.
 
     ``schemas``: type name -> ``ros2msg`` schema text of each forwarded type (default: the
-    text the project's bags carry, ``highway_bringup.rosbag.msgdefs``). A port that cannot be
-    bound raises ValueError naming it.
+    text the project's bags carry, ``highway_bringup.rosbag.msgdefs``). ``watch``: the
+    :class:`SubscribeWatch` of the server (``watch.subscribed`` is set once a client has
+    subscribed to a channel). A port that cannot be bound raises ValueError naming it.
     """
 
     def __init__(self, host='127.0.0.1', port=DEFAULT_PORT, schemas=None, name='highway_dqn'):
@@ -249,9 +265,11 @@ class LiveServer:
             self.forwarded[topic] = foxglove.Channel(foxglove_topic(topic), schema=schema,
                                                      message_encoding='cdr',
                                                      context=self.context)
+        self.watch = SubscribeWatch()
         try:
             self.server = foxglove.start_server(name=name, host=host, port=int(port),
-                                                context=self.context)
+                                                context=self.context,
+                                                server_listener=self.watch)
         except Exception as exc:   # the SDK raises its own error types (port in use ...)
             raise ValueError(f'cannot serve Foxglove WebSocket on {host}:{port}: {exc}') from None
         self.port = self.server.port

@@ -9,7 +9,10 @@ message that does not deserialize or fails validation is counted as ``rejected``
 ``/diagnostics`` and logged (throttled); it is still forwarded, since the raw view is for
 looking at exactly such messages. Parameters: ``host`` (default 127.0.0.1), ``port`` (8765;
 0 picks a free one, logged), ``scene_rate_hz`` (30), ``scenario`` (the road drawn before the
-first ``sim/episode`` names one; default oncoming).
+first ``sim/episode`` names one; default oncoming), ``wait_for_client_s`` (0: join the graph at
+once; > 0: join it, that is subscribe to the graph's topics, only once a Foxglove client has
+subscribed to a channel or this many seconds have passed, so that a simulator that waits for
+the view's subscription holds its first tick until someone is watching).
 
 Run: ``highway-run --foxglove [PORT]``, ``python -m highway_bringup.foxglove_view_node
 --ros-args -p port:=8765`` or ``ros2 run highway_bringup foxglove_view``; see
@@ -47,8 +50,11 @@ class FoxgloveView(Node):
         port = self.declare_parameter('port', DEFAULT_PORT).value
         rate = self.declare_parameter('scene_rate_hz', 30.0).value
         scenario = self.declare_parameter('scenario', 'oncoming').value
+        wait_s = self.declare_parameter('wait_for_client_s', 0.0).value
         if not rate > 0:
             raise ValueError(f'scene_rate_hz must be > 0, got {rate}')
+        if not (math.isfinite(wait_s) and wait_s >= 0):
+            raise ValueError(f'wait_for_client_s must be a finite number >= 0, got {wait_s}')
         self.state = SceneState(scenario)
         self.health = Health(self)
         self.server = LiveServer(host=host, port=port)
@@ -56,15 +62,40 @@ class FoxgloveView(Node):
                          'planning/trajectory': self.on_path, 'decision/target': self.on_target,
                          'control/command': self.on_command, 'sim/episode': self.on_episode}
         self.classes = {t: message_class(n) for t, n in FORWARDED_TOPICS.items()}
+        self.subs = []
+        self.sent_version = -1
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0 / rate, self.publish_scene, clock=steady)
+        self.get_logger().info(f'Foxglove WebSocket on ws://{host}:{self.server.port} '
+                               '(open it in Foxglove: Open connection > Foxglove WebSocket)')
+        if wait_s > 0:
+            self.get_logger().info(f'waiting up to {wait_s:g} s for a Foxglove client to '
+                                   'subscribe before joining the graph')
+            self.wait_deadline = time.monotonic() + wait_s
+            self.wait_timer = self.create_timer(0.05, self.join_when_watched, clock=steady)
+        else:
+            self.join_graph()
+
+    def join_graph(self):
+        """Subscribe (raw) to every forwarded topic of the graph."""
         self.subs = [self.create_subscription(self.classes[topic], topic,
                                               lambda data, t=topic: self.on_raw(t, data),
                                               QOS, raw=True)
                      for topic in FORWARDED_TOPICS]
-        self.sent_version = -1
-        self.create_timer(1.0 / rate, self.publish_scene,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.get_logger().info(f'Foxglove WebSocket on ws://{host}:{self.server.port} '
-                               '(open it in Foxglove: Open connection > Foxglove WebSocket)')
+
+    def join_when_watched(self):
+        """Join the graph once a client has subscribed, or when the wait is over."""
+        watched = self.server.watch.subscribed.is_set()
+        if not watched and time.monotonic() < self.wait_deadline:
+            return
+        self.wait_timer.cancel()
+        self.destroy_timer(self.wait_timer)
+        if watched:
+            self.get_logger().info('a Foxglove client subscribed; joining the graph')
+        else:
+            self.get_logger().warn('no Foxglove client subscribed within wait_for_client_s; '
+                                   'joining the graph anyway')
+        self.join_graph()
 
     def on_raw(self, topic, data):
         """Forward one message; decode it into the scene if the scene uses its topic."""

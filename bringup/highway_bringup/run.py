@@ -20,6 +20,7 @@ import time
 
 from . import LOCKSTEP_WAITS, hosts, params_file
 from .processes import Graph
+from .run_summary import complete_summary, print_summary
 
 NODES = {
     'highway_sim': 'sim_node.highway_sim_node',
@@ -122,6 +123,9 @@ def parse_args(argv):
     parser.add_argument('--foxglove', type=int, nargs='?', const=FOXGLOVE_PORT, default=None,
                         metavar='PORT', help='serve the run live to Foxglove on ws://localhost:'
                         f'PORT (default {FOXGLOVE_PORT}); see docs/visualisation.md')
+    parser.add_argument('--foxglove-wait', type=float, default=0.0, metavar='S',
+                        help='with --foxglove: hold the first tick until a Foxglove client '
+                             'subscribes, at most S seconds (default 0: start at once)')
     hosts.add_arguments(parser)
     args = parser.parse_args(argv)
     hosts.check_arguments(args, parser)
@@ -129,6 +133,10 @@ def parse_args(argv):
         parser.error('--episodes must be >= 1')
     if not args.realtime_factor > 0:
         parser.error('--realtime-factor must be > 0')
+    if not 0 <= args.foxglove_wait < float('inf'):
+        parser.error('--foxglove-wait must be a number of seconds >= 0')
+    if args.foxglove_wait > 0 and args.foxglove is None:
+        parser.error('--foxglove-wait needs --foxglove')
     return args
 
 
@@ -179,6 +187,14 @@ def node_overrides(args, files, record):
     return {'dqn_policy': policy, 'trajectory_planner': planner,
             'longitudinal_controller': controller,
             'highway_sim': {**sim, **trained['highway_sim']}}
+
+
+def foxglove_command(args):
+    """Command line of the ``foxglove_view`` node of ``--foxglove``."""
+    return [sys.executable, '-m', FOXGLOVE_MODULE, '--ros-args',
+            '-p', f'foxglove_view:port:={args.foxglove}',
+            '-p', f'foxglove_view:scenario:={args.scenario}',
+            '-p', f'foxglove_view:wait_for_client_s:={float(args.foxglove_wait)}']
 
 
 def start_graph(graph, params, overrides, files, record):
@@ -267,20 +283,6 @@ def report_failure(graph, failed, sim_code, timeout_s):
         print(f'highway-run: no summary after {timeout_s:.0f} s', file=sys.stderr)
 
 
-def complete_summary(files, graph, respawns, shield, record):
-    """Add the runner's figures (CPU, respawns, shield, bag) to the summary file; return it."""
-    summary = json.loads(files['summary'].read_text())
-    summary['cpu_s'] = graph.cpu
-    summary['respawns'] = respawns
-    summary['shield'] = shield
-    summary['cpu_pct'] = graph.cpu_percent(summary.get('started_unix_s', 0.0),
-                                           summary.get('ended_unix_s', 0.0))
-    if record:
-        summary['bag'] = str(files['bag'])
-    files['summary'].write_text(json.dumps(summary, indent=2) + '\n')
-    return summary
-
-
 def main(argv=None):
     """Entry point of ``highway-run``."""
     # 1. Arguments, the output folder, the nodes' parameters (of the nodes started here).
@@ -303,16 +305,21 @@ def main(argv=None):
         overrides['highway_sim']['start_timeout_s'] = (args.wait_timeout
                                                        + hosts.SPLIT_START_MARGIN_S)
     if sim_here and args.foxglove is not None:
-        # The view subscribes to the odometry too: the simulator waits for it as well.
-        overrides['highway_sim']['min_subscribers'] += 1
+        # The view subscribes to the odometry too: the simulator waits for it as well (and,
+        # with --foxglove-wait, for as long as the view waits for its client).
+        sim = overrides['highway_sim']
+        sim['min_subscribers'] += 1
+        if args.foxglove_wait > 0:
+            from sim_node.runs import PARAMETERS
+            default = next(value for name, value, _ in PARAMETERS if name == 'start_timeout_s')
+            sim['start_timeout_s'] = max(sim.get('start_timeout_s', default),
+                                         args.foxglove_wait + hosts.SPLIT_START_MARGIN_S)
     print_start(args, env, graph)
     # 2. Start the graph and watch it until the run is done; then stop every node.
     interrupted, failed, respawns, error = False, {}, {}, None
     try:
         if args.foxglove is not None:
-            graph.start('foxglove_view', [sys.executable, '-m', FOXGLOVE_MODULE, '--ros-args',
-                                          '-p', f'foxglove_view:port:={args.foxglove}',
-                                          '-p', f'foxglove_view:scenario:={args.scenario}'])
+            graph.start('foxglove_view', foxglove_command(args))
         if args.remote:
             failed = supervise_split(graph, args, env, respawns, lambda: start_graph(
                 graph, params, overrides, files, record))
@@ -369,31 +376,6 @@ def outcome(args, graph, files, failed, respawns, record):
     else:
         print_summary(summary, args.out)
     return 0
-
-
-def print_summary(summary, out):
-    """Human-readable summary of a run."""
-    for r in summary['results']:
-        print(f"  episode {r['episode']} (seed {r['seed']}): {r['status']:9s} after "
-              f"{r['steps'] * 0.2:5.1f} s, mean speed {r['mean_speed_mps']:5.2f} m/s")
-    lat = summary['tick_latency_ms']
-    print(f"summary: {summary['episodes']} episodes, completed {summary['completion_pct']:.0f} %,"
-          f" collisions {summary['collision_pct']:.0f} %, mean speed "
-          f"{summary['mean_speed_mps']:.2f} m/s")
-    print(f"  {summary['sim_s']:.1f} s simulated in {summary['wall_s']:.1f} s wall time: "
-          f"real-time factor {summary['realtime_factor']:.1f}; tick latency p50 "
-          f"{lat['p50'] or 0:.2f} ms, p99 {lat['p99'] or 0:.2f} ms")
-    cpu = ', '.join(f'{k} {v:.1f} s' for k, v in summary.get('cpu_s', {}).items())
-    print(f'  CPU time (start-up included): {cpu}')
-    pct = summary.get('cpu_pct') or {}
-    if pct:
-        print(f'  CPU while running: {sum(pct.values()):.0f} % of one core ('
-              + ', '.join(f'{k} {v:.0f} %' for k, v in pct.items()) + ')')
-    print(f'  summary: {out / "summary.json"}, decisions: {out / "decisions.jsonl"}')
-    if (out / 'episode0.png').exists():
-        print(f'  filmstrip of the first episode: {out / "episode0.png"}')
-    if summary.get('bag'):
-        print(f"  bag: {summary['bag']} (inspect with: highway-bag info {summary['bag']})")
 
 
 if __name__ == '__main__':

@@ -22,6 +22,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 import pytest
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -42,6 +43,8 @@ EXPECTED = {
 """Topic -> (schema name, message encoding) that the layout's panels expect."""
 WANTED = {'/scene': 5, '/ego/odometry': 20, '/control/command': 20, '/sim/episode': 20}
 """How many messages of each topic the test waits for."""
+LATE_CLIENT_S = 4.0
+"""The test's client connects this long after the server is up [s]."""
 
 
 def free_port():
@@ -109,7 +112,8 @@ def decoder_of(channel):
 
 
 def receive(ws, deadline, proc):
-    """Advertise -> subscribe -> message data: decoded messages by topic until enough came."""
+    """Advertise -> subscribe -> message data: decoded messages by topic until enough came
+    (or the server closed the connection)."""
     channels, decoders, by_sub, got = {}, {}, {}, {}
     next_id = 1
     while time.monotonic() < deadline and proc.poll() is None:
@@ -117,6 +121,8 @@ def receive(ws, deadline, proc):
             frame = ws.recv(timeout=1.0)
         except TimeoutError:
             continue
+        except ConnectionClosed:
+            break                 # the run ended: the test says what it did not get
         if isinstance(frame, str):
             op = json.loads(frame)
             if op['op'] == 'advertise':
@@ -159,10 +165,14 @@ def test_live_view_of_a_lockstep_run(domain_id, tmp_path):
     proc = subprocess.Popen(
         [sys.executable, '-m', 'highway_bringup.run', '--foxglove', str(port), '--no-record',
          '--no-filmstrip', '--episodes', '1', '--domain-id', str(domain_id), '--out', str(out),
-         '--timeout', '180'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+         '--timeout', '180', '--foxglove-wait', '100'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
     try:
         deadline = time.monotonic() + 120
         assert wait_for_port(port, deadline, proc), 'no Foxglove WebSocket server came up'
+        # A lockstep episode lasts about 2 s of wall time: without --foxglove-wait a client
+        # this late would see its end only, or nothing.
+        time.sleep(LATE_CLIENT_S)
         with connect(f'ws://127.0.0.1:{port}', subprotocols=SUBPROTOCOLS, open_timeout=10,
                      max_size=None) as ws:
             assert ws.subprotocol in SUBPROTOCOLS
@@ -198,6 +208,7 @@ def test_live_view_of_a_lockstep_run(domain_id, tmp_path):
     assert all(20.0 < m.twist.twist.linear.x < 40.0 for m in odom)     # ~120 km/h
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in odom]
     assert all(s % 200_000_000 == 0 for s in stamps)
+    assert stamps[0] == 0, stamps[:3]                 # held until the client came: tick 0
     cmds = [m for _, m in got['/control/command']]
     assert all(m.header.frame_id == 'base_link' and math.isfinite(m.accel.linear.x)
                for m in cmds)
@@ -210,7 +221,37 @@ def test_live_view_of_a_lockstep_run(domain_id, tmp_path):
     assert not pathlib.Path(f'/proc/{pids["foxglove_view"]}').exists()
     view_log = (out / 'logs' / 'foxglove_view.log').read_text()
     assert f'ws://127.0.0.1:{port}' in view_log, view_log
+    assert 'a Foxglove client subscribed; joining the graph' in view_log, view_log
     assert 'rejected' not in view_log, view_log
+
+
+@pytest.mark.timeout(180)
+def test_without_a_client_the_run_starts_when_the_wait_is_over(domain_id, tmp_path):
+    out = tmp_path / 'run'
+    env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    started = time.monotonic()
+    result = subprocess.run(
+        [sys.executable, '-m', 'highway_bringup.run', '--foxglove', str(free_port()),
+         '--foxglove-wait', '3', '--no-record', '--no-filmstrip', '--episodes', '1',
+         '--domain-id', str(domain_id), '--out', str(out), '--timeout', '120', '--json'],
+        capture_output=True, text=True, env=env, timeout=170)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary['episodes'] == 1 and summary['results'][0]['steps'] > 0
+    assert time.monotonic() - started > 3.0
+    view_log = (out / 'logs' / 'foxglove_view.log').read_text()
+    assert 'no Foxglove client subscribed within wait_for_client_s' in view_log, view_log
+
+
+@pytest.mark.parametrize('args, message', [
+    (['--foxglove-wait', '5'], '--foxglove-wait needs --foxglove'),
+    (['--foxglove', '--foxglove-wait', '-1'], '--foxglove-wait must be a number of seconds'),
+    (['--foxglove', '--foxglove-wait', 'inf'], '--foxglove-wait must be a number of seconds'),
+])
+def test_bad_foxglove_wait_is_a_usage_error(args, message):
+    result = subprocess.run([sys.executable, '-m', 'highway_bringup.run', *args],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and message in result.stderr, result.stderr
 
 
 def test_port_in_use_is_an_error(domain_id, tmp_path):
