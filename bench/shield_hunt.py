@@ -34,7 +34,7 @@ import time
 import numpy as np
 
 from decision_node.evaluation import TEST_SEED_BASE
-from decision_node.evaluate import _scenario_overrides
+from decision_node.scenario_flags import read_scenario_config
 from highway_common.scenarios import SCENARIOS
 from highway_common.world import (EGO_VX, EGO_VY, EGO_X, EGO_Y, VEH_TARGET_Y, VEH_VX, VEH_X,
                                   VEH_Y, EpisodeStatus)
@@ -161,7 +161,7 @@ def main(argv=None):
     for name in ('episodes', 'batch'):
         if getattr(args, name) < 1:
             parser.error(f'--{name} must be >= 1')
-    overrides = _scenario_overrides(parser, args.scenario_config)
+    overrides = read_scenario_config(parser, args.scenario_config)
     try:
         make_env(1, args.scenario, overrides)
     except ValueError as exc:

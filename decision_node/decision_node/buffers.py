@@ -176,13 +176,17 @@ class NStepAccumulator:
 
 
 def store(buffer, nstep, obs, actions, rewards, next_obs, terminated, truncated,
-          next_masks=None):
+          next_masks=None, timeout_terminal=False):
     """Add one vector step to ``buffer``: directly, or through ``nstep`` (n-step returns).
 
     ``next_obs`` are the real next states (the last state of an episode that ended), and
     ``next_masks`` the shield's masks there (or None). Only ``terminated`` ends the bootstrap:
-    truncation (the time limit) is not a terminal state of the task, so its target bootstraps.
+    truncation (the time limit) is not a terminal state of the task, so its target bootstraps;
+    with ``timeout_terminal`` (an observation that shows the time left, for which the time
+    limit is part of the state) truncation ends it too.
     """
+    if timeout_terminal:
+        terminated = terminated | truncated
     if nstep is None:
         buffer.add(obs, actions, rewards, next_obs, terminated, next_masks)
         return

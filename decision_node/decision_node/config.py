@@ -18,6 +18,7 @@ import yaml
 from highway_gym import ENV_IDS
 from highway_gym.options import END_CONDITIONS, R3_FORMS, TRAFFIC_MODELS
 
+from .scenario_flags import scenario_overrides
 from .task_presets import TASK_PRESETS, task_preset
 
 
@@ -54,6 +55,9 @@ class TrainConfig:
     far_log: bool = _f(False, 'list observations: distances beyond 150 m grow with their log')
     list_layout: str = _f('nearest', "list slots: the K 'nearest' cars, or 'lanes' (per lane)")
     time_features: bool = _f(False, 'list observations: append the time and distance left')
+    timeout_terminal: bool = _f(False, 'end the TD target at the time limit as at a terminal '
+                                       'state (the deadline is part of the task; needs '
+                                       '--time-features, which shows the time left)')
     env_id: str = _f('', 'any Gymnasium env id (Box obs, Discrete actions) instead of the '
                          'highway scenario')
     seed: int = _f(0, 'run seed: networks, exploration and training episodes')
@@ -166,6 +170,7 @@ class TrainConfig:
             raise ValueError('TrainConfig.shield and unsafe_penalty need a highway scenario, '
                              'not env_id')
         _check_penalty(self.unsafe_penalty, self.shield)
+        _check_timeout_terminal(self.timeout_terminal, self.time_features)
         if not self.out_dir:
             name = (self.env_id.replace('/', '_') if self.env_id
                     else f'{self.scenario}-{self.observation}')
@@ -192,9 +197,16 @@ def _check_penalty(value, shield):
                          'with shield on, no unsafe action is ever taken')
 
 
+def _check_timeout_terminal(timeout_terminal, time_features):
+    if timeout_terminal and not time_features:
+        raise ValueError('TrainConfig.timeout_terminal needs time_features: without the time '
+                         'left in the observation the time limit is not part of the state')
+
+
 HIGHWAY_ONLY = ('scenario', 'observation', 'oncoming_last', 'collision_penalty', 'shield',
                 'unsafe_penalty', 'scenario_overrides', 'train_configs', 'vehicle_capacity',
-                'lane_capacity', 'road_features', 'far_log', 'list_layout', 'time_features')
+                'lane_capacity', 'road_features', 'far_log', 'list_layout', 'time_features',
+                'timeout_terminal')
 """The TrainConfig fields that a run on ``env_id`` ignores (left out of its config)."""
 
 
@@ -360,7 +372,7 @@ def train_args(argv=None, prog='highway-train', description=HELP):
             parser.error(f'{args.config}: unknown TrainConfig fields {unknown}')
     options = ('config', 'preset', 'resume', 'overwrite', 'scenario_config', 'scenario_set')
     given = {k: v for k, v in vars(args).items() if v is not None and k not in options}
-    overrides = _scenario_overrides(parser, args, loaded.get('scenario_overrides'))
+    overrides = scenario_overrides(parser, args, loaded.get('scenario_overrides'))
     if overrides:
         given['scenario_overrides'] = overrides
     # Without --preset, an env id with a task preset picks it; else Table II.
@@ -371,28 +383,6 @@ def train_args(argv=None, prog='highway-train', description=HELP):
                                                          overwrite=args.overwrite)
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))
-
-
-def _scenario_overrides(parser, args, loaded):
-    """The scenario fields of --config, then --scenario-config, then --scenario-set."""
-    overrides = dict(loaded or {})
-    if args.scenario_config is not None:
-        try:
-            data = yaml.safe_load(args.scenario_config.read_text()) or {}
-        except (OSError, yaml.YAMLError) as exc:
-            parser.error(f'{args.scenario_config}: {exc}')
-        if not isinstance(data, dict):
-            parser.error(f'{args.scenario_config}: expected a mapping of ScenarioParams fields')
-        overrides.update(data)
-    for item in args.scenario_set:
-        key, sep, value = item.partition('=')
-        if not sep or not key:
-            parser.error(f'--scenario-set {item!r}: expected FIELD=VALUE')
-        try:
-            overrides[key.strip()] = yaml.safe_load(value)
-        except yaml.YAMLError as exc:
-            parser.error(f'--scenario-set {item!r}: {exc}')
-    return overrides
 
 
 def config_from_args(argv=None, prog='highway-train', description=HELP):

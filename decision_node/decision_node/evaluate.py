@@ -29,7 +29,6 @@ import sys
 
 import gymnasium as gym
 import numpy as np
-import yaml
 
 from highway_common.scenarios import SCENARIOS, scenario_from_dict
 from highway_gym.observations import POLICY_FIELDS
@@ -40,6 +39,7 @@ from .agent import CheckpointError
 from .evaluation import (TEST_SEED_BASE, TRAIN_CONFIG_BASE, env_options, evaluate_env,
                          evaluate_policy, observation_params_of, policy_config)
 from .registry import load_policy
+from .scenario_flags import read_scenario_config
 
 
 def main(argv=None):
@@ -52,7 +52,7 @@ def main(argv=None):
         parser.error(f'--first-episode must be >= 0 and leave the episodes within the '
                      f'{TRAIN_CONFIG_BASE - TEST_SEED_BASE:,} test seeds (the training '
                      f'configurations follow them), got {args.first_episode}')
-    overrides = _scenario_overrides(parser, args.scenario_config)
+    overrides = read_scenario_config(parser, args.scenario_config)
     rows = []
     for name in args.policies:
         try:
@@ -103,19 +103,6 @@ def _parser():
     parser.add_argument('--json-file', type=pathlib.Path, metavar='PATH',
                         help='also write the figures as JSON to PATH')
     return parser
-
-
-def _scenario_overrides(parser, path):
-    """The ScenarioParams fields of ``--scenario-config`` (None without it); exits if bad."""
-    if path is None:
-        return None
-    try:
-        overrides = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        parser.error(f'{path}: {exc}')
-    if not isinstance(overrides, dict):
-        parser.error(f'{path}: expected a mapping of ScenarioParams fields')
-    return overrides
 
 
 _ENV = object()

@@ -85,7 +85,8 @@ def train(config, resume=True, overwrite=False, on_eval=None):
             rewards, safe = _penalise_unsafe(envs, rewards, actions, safe, config)
             valid, next_masks = _next_masks(envs, info) if config.shield else (None, None)
             store(buffer, nstep, obs, actions, rewards * config.reward_scale,
-                  _real_next_obs(next_obs, info), terminated, truncated, next_masks)
+                  _real_next_obs(next_obs, info), terminated, truncated, next_masks,
+                  config.timeout_terminal)
             obs = next_obs
             run.step += config.num_envs
             logger.record_episodes(info)

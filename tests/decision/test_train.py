@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from decision_node.agent import load_checkpoint
-from decision_node.buffers import NStepAccumulator, ReplayBuffer
+from decision_node.buffers import NStepAccumulator, ReplayBuffer, store
 from decision_node.config import TrainConfig, config_from_args
 from decision_node.td import td_target
 from decision_node.train import _penalise_unsafe, epsilon_at, learning_rate_at, make_envs, train
@@ -66,6 +66,23 @@ def test_n_step_transitions_by_hand():
         (11, 101, 12, 0, 1),
     }
     assert set(out) == expected
+
+
+def test_a_terminal_time_limit_ends_the_bootstrap_only_where_asked():
+    # One environment truncated at its second step: by default its transitions bootstrap
+    # (done 0), with timeout_terminal they do not (done 1); a step that goes on is never done.
+    for timeout_terminal, expected_done in ((False, 0.0), (True, 1.0)):
+        buffer = ReplayBuffer(16, (1,))
+        nstep = NStepAccumulator(3, 0.5, 1, (1,))
+        for t, truncated in enumerate((False, True)):
+            obs = np.array([[float(t)]], dtype=np.float32)
+            store(buffer, nstep, obs, np.array([0]), np.array([1.0]), obs + 1,
+                  np.array([False]), np.array([truncated]), timeout_terminal=timeout_terminal)
+        assert buffer.size == 2
+        assert buffer.dones[:2].tolist() == [expected_done, expected_done]
+    with pytest.raises(ValueError, match='TrainConfig.timeout_terminal needs time_features'):
+        TrainConfig(timeout_terminal=True)
+    assert TrainConfig(observation='full', time_features=True, timeout_terminal=True)
 
 
 def test_epsilon_schedule_is_table_ii():
