@@ -58,6 +58,13 @@ def test_lockstep_runs_give_each_node_its_longer_wait_for_a_path(tmp_path, mode)
     args = parse_args(['--out', str(tmp_path), '--clock-mode', mode, '--policy',
                        'oncoming-full'])
     overrides = node_overrides(args, run_files(tmp_path), record=False)
+    strict = node_overrides(parse_args(['--out', str(tmp_path), '--clock-mode', mode,
+                                        '--policy', 'oncoming-full', '--lockstep-wait', '7.5']),
+                            run_files(tmp_path), record=False)
     for node, waits in LOCKSTEP_WAITS.items():
         for name, seconds in waits.items():
             assert overrides[node].get(name) == (seconds if mode == 'lockstep' else None)
+            assert strict[node].get(name) == (7.5 if mode == 'lockstep' else None)
+    for bad in ('0', '-1', 'inf', 'nan'):
+        with pytest.raises(SystemExit):
+            parse_args(['--lockstep-wait', bad])

@@ -97,6 +97,12 @@ def parse_args(argv):
     parser.add_argument('--clock-mode', choices=['lockstep', 'realtime'], default='lockstep')
     parser.add_argument('--realtime-factor', type=float, default=1.0,
                         help='realtime mode: speed relative to wall time')
+    parser.add_argument('--lockstep-wait', type=float, default=None, metavar='S',
+                        help="lockstep mode: how long each node waits for a tick's late path "
+                             'before it goes on without it [s, wall] (default: decision 1.0, '
+                             'controller and simulator 0.5); a long wait makes a run equal '
+                             'the in-process episode on any load, but a node that is down '
+                             'then costs S per tick')
     parser.add_argument('--solver', choices=['osqp', 'closed_form'], default='osqp',
                         help='how the planner solves its QP')
     parser.add_argument('--params-file', type=pathlib.Path, default=None,
@@ -133,6 +139,8 @@ def parse_args(argv):
         parser.error('--episodes must be >= 1')
     if not args.realtime_factor > 0:
         parser.error('--realtime-factor must be > 0')
+    if args.lockstep_wait is not None and not 0 < args.lockstep_wait < float('inf'):
+        parser.error('--lockstep-wait must be a number of seconds > 0')
     if not 0 <= args.foxglove_wait < float('inf'):
         parser.error('--foxglove-wait must be a number of seconds >= 0')
     if args.foxglove_wait > 0 and args.foxglove is None:
@@ -178,9 +186,10 @@ def node_overrides(args, files, record):
               'shield.enabled': args.shield}
     controller = dict(common)
     if args.clock_mode == 'lockstep':
-        policy.update(LOCKSTEP_WAITS['dqn_policy'])
-        controller.update(LOCKSTEP_WAITS['longitudinal_controller'])
-        sim.update(LOCKSTEP_WAITS['highway_sim'])
+        for values, node in ((policy, 'dqn_policy'), (controller, 'longitudinal_controller'),
+                             (sim, 'highway_sim')):
+            values.update({name: args.lockstep_wait or seconds
+                           for name, seconds in LOCKSTEP_WAITS[node].items()})
     from decision_node.trained_with import trained_node_parameters  # its path end, traffic
     trained = trained_node_parameters(args.policy)
     planner = {**common, 'solver': args.solver, **trained['trajectory_planner']}

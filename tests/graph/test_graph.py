@@ -42,6 +42,11 @@ def in_process(policy_name, scenario, seeds, shield=False):
     return episodes
 
 
+STRICT = ('--lockstep-wait', '10')
+"""The runs that must equal the in-process episodes wait this long for a late path: on a
+loaded machine the default waits (0.5-1 s) could let a stall pick the path the ego follows."""
+
+
 def diagnosis(summary, decisions):
     """What a failed comparison prints: the ticks without a path, the shield's overrides."""
     missed = [r['missed_path_steps'] for r in summary['results']]
@@ -61,7 +66,7 @@ def run_graph(tmp_path, domain_id, *args):
 def test_lockstep_graph_reproduces_the_in_process_episodes(tmp_path, domain_id, shield):
     flags = [] if shield else ['--no-shield']
     result, out = run_graph(tmp_path, domain_id, '--episodes', '2', '--seed', str(SEED),
-                            '--policy', COLLIDING_AGENT, '--json', *flags)
+                            '--policy', COLLIDING_AGENT, '--json', *STRICT, *flags)
     assert result.returncode == 0, result.stderr
     summary = json.loads((out / 'summary.json').read_text())
     decisions = [json.loads(line) for line in (out / 'decisions.jsonl').read_text().splitlines()]
@@ -94,7 +99,7 @@ def test_the_graph_drives_a_q_ensemble_as_the_evaluator_does(tmp_path, domain_id
     write_ensemble(ensemble, [resolve_policy('mixed-full-shielded'), resolve_policy('mixed-full')])
     seed = 2_000_000_001
     result, out = run_graph(tmp_path, domain_id, '--scenario', 'highway', '--episodes', '1',
-                            '--seed', str(seed), '--policy', str(ensemble), '--json')
+                            '--seed', str(seed), '--policy', str(ensemble), '--json', *STRICT)
     assert result.returncode == 0, result.stderr
     summary = json.loads((out / 'summary.json').read_text())
     decisions = [json.loads(line) for line in (out / 'decisions.jsonl').read_text().splitlines()]

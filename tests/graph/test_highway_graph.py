@@ -20,15 +20,17 @@ POLICY = 'oncoming-limited'
 # Two timing races made this run leave the in-process episode on a busy machine: the first
 # tick's fallback command (fixed in 0fe103c) and a command that reached the simulator before
 # its tick's path (now asked for again; 0 of 16 runs under 8 busy loops left it, 1 of 14
-# before). What is left needs a path to reach the controller 0.5 s after the simulator: the
-# project's rerun marker for races on 2 busy cores; 3 failures in a row are a bug.
+# before). What was left needed a path to reach the controller 0.5 s after the simulator; the
+# run now waits 10 s for a late path (--lockstep-wait). The rerun marker stays for races on 2
+# busy cores not yet seen; 3 failures in a row are a bug.
 @pytest.mark.flaky(reruns=2, reruns_delay=5)
 def test_lockstep_highway_graph_reproduces_the_in_process_episode(tmp_path, domain_id):
     out = tmp_path / 'run'
     result = subprocess.run([sys.executable, '-m', 'highway_bringup.run', '--out', str(out),
                              '--domain-id', str(domain_id), '--no-record', '--no-filmstrip',
                              '--scenario', 'highway', '--episodes', '1', '--seed', str(SEED),
-                             '--policy', POLICY, '--no-shield', '--json'],
+                             '--policy', POLICY, '--no-shield', '--json',
+                             '--lockstep-wait', '10'],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     summary = json.loads((out / 'summary.json').read_text())

@@ -40,7 +40,7 @@ def runner(out, domain_id, nodes, *flags):
     return [sys.executable, '-m', 'highway_bringup.run', '--out', str(out), '--nodes', nodes,
             '--domain-id', str(domain_id), '--episodes', '2', '--seed', str(SEED),
             '--policy', AGENT, '--no-shield', '--no-record', '--no-filmstrip', '--json',
-            '--timeout', '200', *flags]
+            '--timeout', '200', '--lockstep-wait', '10', *flags]
 
 
 @pytest.fixture

@@ -46,7 +46,8 @@ def run_with_injector(tmp_path, domain_id, mode, count):
         result = subprocess.run(
             [sys.executable, '-m', 'highway_bringup.run', '--out', str(run), '--domain-id',
              str(domain_id), '--no-record', '--no-filmstrip', '--episodes', str(EPISODES),
-             '--seed', str(SEED), '--json'], capture_output=True, text=True, timeout=300)
+             '--seed', str(SEED), '--json', '--lockstep-wait', '10'], capture_output=True,
+            text=True, timeout=300)
     finally:
         injector.send_signal(signal.SIGINT)
         log = injector.communicate(timeout=30)[0].decode()
