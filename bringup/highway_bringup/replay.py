@@ -83,11 +83,10 @@ class Player:
 
     def play(self):
         """Publish every selected message once, at its recorded time divided by the rate."""
-        start_wall = time.monotonic()
-        first_ns = None
+        start_wall, first_ns = 0.0, None
         for message in self.reader.messages(self.topics):
-            if first_ns is None:
-                first_ns = message.log_time_ns
+            if first_ns is None:    # the schedule starts with the first message, once read
+                first_ns, start_wall = message.log_time_ns, time.monotonic()
             due = start_wall + (message.log_time_ns - first_ns) * 1e-9 / self.rate
             delay = due - time.monotonic()
             if delay > 0:

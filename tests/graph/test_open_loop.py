@@ -6,6 +6,8 @@ import signal
 import subprocess
 import sys
 
+from highway_bringup import LOCKSTEP_WAITS
+
 
 def test_replayed_inputs_give_the_recorded_decisions(tmp_path, nodes, peer, domain_id):
     env = nodes.env
@@ -17,8 +19,12 @@ def test_replayed_inputs_give_the_recorded_decisions(tmp_path, nodes, peer, doma
     assert run.returncode == 0, run.stderr
     recorded = [json.loads(line) for line in (out / 'decisions.jsonl').read_text().splitlines()]
     # The same policy, alone, on sim time, fed by the player; a recorder for its decisions.
+    # As in the recorded lockstep run, it waits for the previous tick's path (1 s); and it
+    # answers a tick however late (a loaded machine), since no graph waits on it here.
     policy = nodes.start('decision_node.dqn_policy_node', '-p', 'use_sim_time:=true', '-p',
-                         'policy:=oncoming-full')
+                         'policy:=oncoming-full', '-p',
+                         f"path_wait_s:={LOCKSTEP_WAITS['dqn_policy']['path_wait_s']}", '-p',
+                         'stale_after_ticks:=1000000')
     new_bag = tmp_path / 'new'
     ready = tmp_path / 'recorder.ready'
     recorder = subprocess.Popen([sys.executable, '-m', 'highway_bringup.record', '-o',

@@ -3,6 +3,7 @@
 import contextlib
 import signal
 import subprocess
+import sys
 import time
 
 import pytest
@@ -86,6 +87,13 @@ def test_sigint_to_a_stalled_graph(tmp_path, domain_id, missing):
                highway_sim={'tick_timeout_s': 0.3, 'start_timeout_s': 0.5}) as procs:
         # The nodes up and waiting (the start-up line logged), the stall going on.
         wait_for(lambda: up[1] in (tmp_path / f'{up[0]}.log').read_text(), procs)
+        # Every node on the graph, so built: a node still importing (torch, numba) would
+        # take the signal before it has a handler (the simulator starts without the others).
+        watch = subprocess.run(
+            [sys.executable, '-m', 'highway_bringup.graph_watch_node', '--expect',
+             ','.join(names), '--timeout', '90'], capture_output=True, text=True,
+            env=graph_environment(domain_id), timeout=120)
+        assert watch.returncode == 0, watch.stdout + watch.stderr
         time.sleep(1.5)
         codes, logs = interrupt_all(procs, tmp_path)
     assert_clean(codes, logs)

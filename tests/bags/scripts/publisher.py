@@ -77,7 +77,9 @@ def main():
     period = float(sys.argv[sys.argv.index('--period') + 1]) if '--period' in sys.argv else 0.002
     rclpy.init()
     node = rclpy.create_node('test_publisher')
-    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    # Every message stays in the writer's history until acknowledged: a recorder's reader
+    # that matches this writer a little after the writer matched it is repaired from it.
+    qos = QoSProfile(depth=max(10, count), reliability=ReliabilityPolicy.RELIABLE)
     pubs = {t: node.create_publisher(cls, t, qos) for t, cls in TYPES.items()}
     print('ready', flush=True)
     deadline = time.monotonic() + 30.0
