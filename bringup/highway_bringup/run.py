@@ -135,6 +135,12 @@ def parse_args(argv):
     hosts.add_arguments(parser)
     args = parser.parse_args(argv)
     hosts.check_arguments(args, parser)
+    check_arguments(args, parser)
+    return args
+
+
+def check_arguments(args, parser):
+    """Exit with a usage error naming the flag whose value is out of range."""
     if args.episodes < 1:
         parser.error('--episodes must be >= 1')
     if not args.realtime_factor > 0:
@@ -145,7 +151,6 @@ def parse_args(argv):
         parser.error('--foxglove-wait must be a number of seconds >= 0')
     if args.foxglove_wait > 0 and args.foxglove is None:
         parser.error('--foxglove-wait needs --foxglove')
-    return args
 
 
 def recorder_available():
