@@ -21,8 +21,10 @@ POLICY = 'oncoming-limited'
 # tick's fallback command (fixed in 0fe103c) and a command that reached the simulator before
 # its tick's path (now asked for again; 0 of 16 runs under 8 busy loops left it, 1 of 14
 # before). What was left needed a path to reach the controller 0.5 s after the simulator; the
-# run now waits 10 s for a late path (--lockstep-wait). The rerun marker stays for races on 2
-# busy cores not yet seen; 3 failures in a row are a bug.
+# run now waits 10 s for a late path (--lockstep-wait). It still needed its rerun once in a
+# fresh CI since (2026-12-25; the first attempt's traceback was not kept, which pytest.ini's
+# --rerun-show-tracebacks now does), so the project's rerun marker for races on 2 busy cores
+# stays; 3 failures in a row are a bug.
 @pytest.mark.flaky(reruns=2, reruns_delay=5)
 def test_lockstep_highway_graph_reproduces_the_in_process_episode(tmp_path, domain_id):
     out = tmp_path / 'run'
