@@ -19,7 +19,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'longitudinal_controller = controller_node.longitudinal_controller_node:main',
+            'longitudinal_controller = highway_ros.entry:longitudinal_controller',
         ],
     },
 )

@@ -24,7 +24,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'dqn_policy = decision_node.dqn_policy_node:main',
+            'dqn_policy = highway_ros.entry:dqn_policy',
             'highway-demo = decision_node.demo:main',
             'highway-train = decision_node.train:main',
             'highway-evaluate = decision_node.evaluate:main',

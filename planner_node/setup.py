@@ -20,7 +20,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'trajectory_planner = planner_node.trajectory_planner_node:main',
+            'trajectory_planner = highway_ros.entry:trajectory_planner',
         ],
     },
 )

@@ -19,7 +19,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'highway_sim = sim_node.highway_sim_node:main',
+            'highway_sim = highway_ros.entry:highway_sim',
         ],
     },
 )

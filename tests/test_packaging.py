@@ -112,4 +112,4 @@ def test_launch_file_starts_the_four_executables_with_the_params_file():
     assert "'highway.yaml'" in source
     setup = (ROOT / 'bringup' / 'setup.py').read_text()
     assert "'launch/highway.launch.py'" in setup and "'config/highway.yaml'" in setup
-    assert "'graph_watch = highway_bringup.graph_watch_node:main'" in setup
+    assert "'graph_watch = highway_ros.entry:graph_watch'" in setup

@@ -22,16 +22,14 @@ from . import LOCKSTEP_WAITS, hosts, params_file
 from .processes import Graph
 from .run_summary import complete_summary, print_summary
 
-NODES = {
-    'highway_sim': 'sim_node.highway_sim_node',
-    'dqn_policy': 'decision_node.dqn_policy_node',
-    'trajectory_planner': 'planner_node.trajectory_planner_node',
-    'longitudinal_controller': 'controller_node.longitudinal_controller_node',
-}
-"""Executable name -> module of the four nodes."""
+NODES = ('highway_sim', 'dqn_policy', 'trajectory_planner', 'longitudinal_controller')
+"""Executable names of the four nodes (``highway_ros.entry.EXECUTABLES`` has their modules)."""
+
+ENTRY_MODULE = 'highway_ros.entry'
+"""Every node is started as ``python -m highway_ros.entry NAME``: a Ctrl-C while it still
+imports ends it quietly (status 0), as it does once it runs."""
 
 RECORDER_MODULE = 'highway_bringup.record'
-FOXGLOVE_MODULE = 'highway_bringup.foxglove_view_node'
 FOXGLOVE_PORT = 8765
 
 
@@ -57,13 +55,16 @@ def graph_environment(domain_id=None, split=False, **discovery):
 
 
 def node_command(name, params, overrides):
-    """Command line of one node: python -m module --ros-args --params-file F -p name:k:=v ...
+    """Command line of one node: ``python -m highway_ros.entry name --ros-args ...``.
 
-    The overrides name the node: a plain ``-p k:=v`` is a wildcard rule, which the node's own
-    section of the params file would beat.
+    ``--params-file F -p name:k:=v ...`` follow; the overrides name the node: a plain
+    ``-p k:=v`` is a wildcard rule, which the node's own section of the params file would
+    beat.
     """
-    module = NODES[name]
-    command = [sys.executable, '-m', module, '--ros-args', '--params-file', str(params)]
+    if name not in NODES:
+        raise ValueError(f'unknown node {name!r}: one of {NODES}')
+    command = [sys.executable, '-m', ENTRY_MODULE, name, '--ros-args', '--params-file',
+               str(params)]
     for key, value in overrides.items():
         if value == '':
             continue                  # rcl cannot parse 'k:='; the params file has ''
@@ -205,7 +206,7 @@ def node_overrides(args, files, record):
 
 def foxglove_command(args):
     """Command line of the ``foxglove_view`` node of ``--foxglove``."""
-    return [sys.executable, '-m', FOXGLOVE_MODULE, '--ros-args',
+    return [sys.executable, '-m', ENTRY_MODULE, 'foxglove_view', '--ros-args',
             '-p', f'foxglove_view:port:={args.foxglove}',
             '-p', f'foxglove_view:scenario:={args.scenario}',
             '-p', f'foxglove_view:wait_for_client_s:={float(args.foxglove_wait)}']

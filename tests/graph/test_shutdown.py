@@ -108,3 +108,23 @@ def test_sigint_while_a_node_is_being_built(tmp_path, domain_id):
         wait_for(lambda: 'policy oncoming' in log.read_text(), procs)
         codes, logs = interrupt_all(procs, tmp_path)
     assert_clean(codes, logs)
+
+
+@pytest.mark.parametrize('name', ['dqn_policy', 'highway_sim'])
+def test_sigint_while_a_node_still_imports(tmp_path, domain_id, name):
+    """Ctrl-C reaches every process of a launch at once, some still importing torch or
+    numba: those end as quietly as the running ones (``highway_ros.entry``)."""
+    with graph([name], tmp_path, domain_id) as procs:
+        time.sleep(0.3)                      # python is up, rclpy, numba and torch are not
+        codes, logs = interrupt_all(procs, tmp_path)
+    assert_clean(codes, logs)
+    assert f'{name}: stopped by SIGINT while starting' in logs[name]
+
+
+def test_the_entry_module_names_its_executables(capsys):
+    from highway_ros import entry
+    assert entry.main(['entry', 'no_such_node']) == 2
+    assert 'dqn_policy' in capsys.readouterr().err
+    for executable in entry.EXECUTABLES.values():             # every target resolves
+        module, _, function = executable.partition(':')
+        assert callable(getattr(__import__(module, fromlist=[function]), function))
