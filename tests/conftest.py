@@ -1,5 +1,7 @@
 """Fixtures of the node tests: a DDS domain per test, node processes, a scripted peer."""
 
+import contextlib
+import fcntl
 import importlib.util
 import itertools
 import os
@@ -7,6 +9,7 @@ import pathlib
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
@@ -42,15 +45,49 @@ def pytest_collection_modifyitems(items):
             item.add_marker(pytest.mark.dds)
 
 
-def next_domain_id():
-    """A ROS_DOMAIN_ID for one test, 1..99 (the bag tests use 100..229)."""
-    return 1 + (os.getpid() * 7 + next(_DOMAINS)) % 99
+DOMAIN_LOCKS = pathlib.Path(tempfile.gettempdir()) / 'highway-test-domains'
+"""One lock file per ROS_DOMAIN_ID in use by a test of any pytest process on this machine."""
+
+
+@contextlib.contextmanager
+def leased_domain(first, count):
+    """A ROS_DOMAIN_ID in ``first .. first + count - 1`` that no other test holds.
+
+    Held until the block ends (an flock, which the OS also drops when the process dies), so
+    that two test sessions run at once never share a domain. Each call starts its search past
+    the last one, so a test does not get the domain that the test before it has just left.
+    """
+    DOMAIN_LOCKS.mkdir(exist_ok=True)
+    start = os.getpid() * 7 + next(_DOMAINS)
+    for k in range(count):
+        domain = first + (start + k) % count
+        lock = open(DOMAIN_LOCKS / f'{domain}.lock', 'a')     # noqa: SIM115 (closed below)
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            lock.close()
+            continue
+        try:
+            yield domain
+        finally:
+            lock.close()
+        return
+    raise RuntimeError(f'every test ROS domain {first}..{first + count - 1} is held by '
+                       f'another test (locks in {DOMAIN_LOCKS})')
 
 
 @pytest.fixture
 def domain_id():
-    """The domain of this test."""
-    return next_domain_id()
+    """The domain of this test (1..99)."""
+    with leased_domain(1, 99) as domain:
+        yield domain
+
+
+@pytest.fixture
+def bag_domain_id():
+    """The domain of a bag test (100..229, apart from the node tests')."""
+    with leased_domain(100, 130) as domain:
+        yield domain
 
 
 class NodeProcesses:

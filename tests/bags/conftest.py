@@ -1,6 +1,5 @@
 """Fixtures of the bag tests: per-test ROS domains, a synthetic graph run, process helpers."""
 
-import itertools
 import math
 import os
 import pathlib
@@ -14,19 +13,13 @@ import pytest
 
 HERE = pathlib.Path(__file__).resolve().parent
 TICK_NS = 200_000_000
-_domains = itertools.count()
-
-
-def next_domain_id():
-    """A ROS_DOMAIN_ID of this test process, different for every call (100..229)."""
-    return 100 + (os.getpid() + 7 * next(_domains)) % 130
 
 
 @pytest.fixture
-def ros_env():
+def ros_env(bag_domain_id):
     """Environment for the test's ROS processes: its own domain, discovery on localhost."""
     env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(next_domain_id())
+    env['ROS_DOMAIN_ID'] = str(bag_domain_id)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['PYTHONUNBUFFERED'] = '1'
     return env

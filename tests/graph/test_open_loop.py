@@ -9,11 +9,12 @@ import sys
 from highway_bringup import LOCKSTEP_WAITS
 
 
-def test_replayed_inputs_give_the_recorded_decisions(tmp_path, nodes, peer, domain_id):
+def test_replayed_inputs_give_the_recorded_decisions(tmp_path, nodes, peer, domain_id,
+                                                     bag_domain_id):
     env = nodes.env
     out = tmp_path / 'run'
     run = subprocess.run([sys.executable, '-m', 'highway_bringup.run', '--out', str(out),
-                          '--domain-id', str(domain_id + 100), '--episodes', '1', '--seed',
+                          '--domain-id', str(bag_domain_id), '--episodes', '1', '--seed',
                           '2000000001', '--policy', 'oncoming-full', '--no-filmstrip'],
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
