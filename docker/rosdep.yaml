@@ -18,6 +18,10 @@ python3-safetensors-pip:
   '*':
     pip:
       packages: [safetensors]
+python3-threadpoolctl-pip:
+  '*':
+    pip:
+      packages: [threadpoolctl]
 python3-mcap-pip:
   '*':
     pip:

@@ -49,6 +49,7 @@ LIBRARIES = {
     'osqp': ('python3-osqp-pip', 'osqp'),
     'gymnasium': ('python3-gymnasium-pip', 'gymnasium'),
     'safetensors': ('python3-safetensors-pip', 'safetensors'),
+    'threadpoolctl': ('python3-threadpoolctl-pip', 'threadpoolctl'),
     'mcap': ('python3-mcap-pip', 'mcap'),
     'mcap_ros2': ('python3-mcap-ros2-support-pip', 'mcap-ros2-support'),
     'rosbags': ('python3-rosbags-pip', 'rosbags'),

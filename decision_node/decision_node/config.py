@@ -95,7 +95,10 @@ class TrainConfig:
     checkpoint_every: int = _f(100_000, 'env steps between resumable checkpoints')
     out_dir: str = _f('', 'run folder (default: runs/<scenario>-<observation>-s<seed>, '
                           'runs/<env-id>-s<seed> with --env-id)')
-    torch_threads: int = _f(1, 'torch CPU threads (small networks run best on one)')
+    torch_threads: int = _f(1, 'torch and BLAS CPU threads (small networks run best on one)')
+    threads: int = _f(0, "threads of the compiled kernels that spread over the cores (the "
+                         "shield's masks, large batches); 0: every core. Trainings that "
+                         'share the machine run best with their share each (docs/benchmarks.md)')
     learner: str = _f('torch', "TD learner: 'torch' (the reference), 'numba' (the same "
                                'update compiled, MLP and grid CNN, several times faster on '
                                "these small networks; CPU only) or 'auto' (numba on the "
@@ -124,8 +127,9 @@ class TrainConfig:
         if not isinstance(self.scenario_overrides, dict):
             raise ValueError('TrainConfig.scenario_overrides must be a mapping of '
                              'ScenarioParams fields')
-        if self.train_configs < 0:
-            raise ValueError(f'TrainConfig.train_configs must be >= 0, got {self.train_configs}')
+        for name in ('train_configs', 'threads'):
+            if getattr(self, name) < 0:
+                raise ValueError(f'TrainConfig.{name} must be >= 0, got {getattr(self, name)}')
         for name in ('vehicle_capacity', 'lane_capacity'):
             if getattr(self, name) < 1 and getattr(self, name) != -1:
                 raise ValueError(f"TrainConfig.{name} must be >= 1 (or -1: the scenario's), "
@@ -263,7 +267,7 @@ its text switched to the text: the zero-curvature path end, the other cars on eq
 r3 = +0.1 mean(v^2) (``highway-reproduce run --target paper``)."""
 
 
-RESUME_MAY_CHANGE = ('total_steps', 'progress', 'torch_threads')
+RESUME_MAY_CHANGE = ('total_steps', 'progress', 'torch_threads', 'threads')
 """The fields a resumed run may change: how far to train, the bar, the threads. Any other
 difference from the run's saved ``config.yaml`` refuses ``--resume``."""
 

@@ -33,6 +33,21 @@ PARTS_MIN_BATCH = 32
 """Smallest batch of grids whose Q-values (acting, evaluations) are computed in parts."""
 
 
+def limit_blas_threads(count):
+    """Cap the BLAS libraries of this process at ``count`` threads.
+
+    Both numpy's and scipy's: the compiled learner's matrix products call scipy's.
+    OpenBLAS starts a thread per core by default, and its threads wait for work by spinning:
+    the products here are small, so they gain nothing, and where trainings share the cores
+    the spinning takes them. Measured on a 2-core machine: three shield-trained full-view runs
+    at once made 668-720 env steps/s each with the default threads, 4,628-4,634 with one
+    (``docs/benchmarks.md``, which also has numba's threads).
+    """
+    import scipy.linalg.cython_blas  # noqa: F401 (numba's np.dot calls it: load it, then cap it)
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(limits=max(1, int(count)), user_api='blas')
+
+
 def head_width(spec):
     """Outputs of the network's last layer: V and A (dueling), or Q."""
     return spec.n_actions + 1 if spec.dueling else spec.n_actions

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 import yaml
 
+from highway_common.jit import set_threads
 from highway_gym import ENV_IDS
 from highway_gym.shield import ShieldParams
 
@@ -45,7 +46,7 @@ from .evaluation import (EVAL_SEED_BASE, env_options, evaluate_env, evaluate_pol
 from .logger import TrainLogger
 from .run_state import (RunDirError, RunProgress, RunStopped, StopRequest, load_run,
                         prepare_run_dir, save_run)
-from .fast_learner import NumbaLearner
+from .fast_learner import NumbaLearner, limit_blas_threads
 from .td import STATE_FILE as TORCH_STATE_FILE
 from .td import DeviceError, make_learner, td_target, td_update
 
@@ -60,7 +61,7 @@ def train(config, resume=True, overwrite=False, on_eval=None):
     """Run (or resume: ``prepare_run_dir``) one training run; returns the best figures."""
     out = pathlib.Path(config.out_dir)
     resuming = prepare_run_dir(out, config, resume, overwrite)
-    torch.set_num_threads(config.torch_threads)
+    _set_threads(config)
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     envs = make_envs(config)
@@ -116,6 +117,14 @@ def train(config, resume=True, overwrite=False, on_eval=None):
     if stop.requested:
         raise RunStopped(f'{out}: stopped at step {run.step:,}; continue it with --resume')
     return run.best
+
+
+def _set_threads(config):
+    """The run's threads: torch's and BLAS's (``torch_threads``), numba's (``threads``)."""
+    torch.set_num_threads(config.torch_threads)
+    limit_blas_threads(config.torch_threads)
+    if config.threads:
+        set_threads(config.threads)
 
 
 def epsilon_at(step, config):

@@ -1,0 +1,51 @@
+"""The trainer caps the BLAS thread pools (their spinning threads take shared cores)."""
+
+import json
+import os
+import subprocess
+import sys
+
+SCRIPT = """
+import json
+from threadpoolctl import threadpool_info
+from decision_node.fast_learner import limit_blas_threads
+limit_blas_threads({count})
+print(json.dumps([(i['filepath'], i['num_threads']) for i in threadpool_info()
+                  if i['user_api'] == 'blas']))
+"""
+
+
+def blas_threads(count, env_threads):
+    """{library: threads} in a fresh process whose environment asks for ``env_threads``."""
+    env = dict(os.environ, OPENBLAS_NUM_THREADS=str(env_threads))
+    out = subprocess.run([sys.executable, '-c', SCRIPT.format(count=count)], env=env,
+                         capture_output=True, text=True, check=True, timeout=120).stdout
+    return dict(json.loads(out.strip().splitlines()[-1]))
+
+
+def test_numpy_and_scipy_blas_are_capped_whatever_the_environment_asks():
+    threads = blas_threads(1, env_threads=2)
+    assert len(threads) >= 2, threads                   # numpy's and scipy's OpenBLAS
+    assert set(threads.values()) == {1}, threads
+    if (os.cpu_count() or 1) >= 2:                      # OpenBLAS may cap at the cores
+        assert set(blas_threads(2, env_threads=1).values()) == {2}
+
+
+def test_a_training_sets_its_share_of_the_cores_and_refuses_a_negative_one(tmp_path):
+    import numba
+    import pytest
+
+    from decision_node.config import TrainConfig
+    from decision_node.train import train
+    before = numba.get_num_threads()
+    config = TrainConfig(scenario='overtake', observation='limited', num_envs=4,
+                         total_steps=400, learning_starts=200, train_every=4, eval_every=400,
+                         eval_episodes=2, checkpoint_every=400, buffer_size=1_000,
+                         progress=False, threads=1, out_dir=str(tmp_path / 'run'))
+    try:
+        train(config)
+        assert numba.get_num_threads() == 1
+    finally:
+        numba.set_num_threads(before)
+    with pytest.raises(ValueError, match='TrainConfig.threads must be >= 0, got -1'):
+        TrainConfig(threads=-1)
