@@ -10,21 +10,26 @@ the node runs) until the node's ``main()`` installs its own handlers, its first 
 """
 
 import importlib
+import os
 import signal
 import sys
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
-class _StopWhileLoading(KeyboardInterrupt):
-    """Raised by the guard's signal handler until the node's ``main()`` installs its own.
+def _stop_while_starting(name):
+    """The guard's handler: nothing is built yet, so the process ends here and now.
 
-    A ``KeyboardInterrupt``, so a main that catches those before it installs them still may.
+    It exits instead of raising: an exception raised in the middle of an import can be
+    swallowed by a library's broad ``except`` (numba's compiler callbacks print one and go
+    on), and the process would then run on with its stop request lost.
     """
-
-
-def _raise_stop(signum, frame):
-    raise _StopWhileLoading(signum)
+    def handler(signum, frame):
+        print(f'{name}: stopped by {signal.Signals(signum).name} while starting',
+              file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(0)
+    return handler
 
 
 def run_guarded(target, name):
@@ -37,14 +42,8 @@ def run_guarded(target, name):
     """
     module_name, _, function = target.partition(':')
     for signum in STOP_SIGNALS:
-        signal.signal(signum, _raise_stop)
-    try:
-        entry = getattr(importlib.import_module(module_name), function)
-        return entry()
-    except _StopWhileLoading as stop:
-        print(f'{name}: stopped by {signal.Signals(stop.args[0]).name} while starting',
-              file=sys.stderr)
-        return 0
+        signal.signal(signum, _stop_while_starting(name))
+    return getattr(importlib.import_module(module_name), function)()
 
 
 EXECUTABLES = {
