@@ -59,6 +59,17 @@ def wait_for(predicate, procs, timeout_s=90.0):
         time.sleep(0.05)
 
 
+def wait_on_graph(names, domain_id):
+    """Wait until every named node is on the graph, so built: the simulator starts without a
+    late node, so a running graph does not mean that every node is up, and one still being
+    built (numba's warm-up) stops only once it is built."""
+    watch = subprocess.run(
+        [sys.executable, '-m', 'highway_bringup.graph_watch_node', '--expect',
+         ','.join(names), '--timeout', '90'], capture_output=True, text=True,
+        env=graph_environment(domain_id), timeout=120)
+    assert watch.returncode == 0, watch.stdout + watch.stderr
+
+
 def assert_clean(codes, logs):
     assert codes == {name: 0 for name in codes}, codes
     for name, text in logs.items():
@@ -71,6 +82,7 @@ def test_sigint_to_a_running_graph(tmp_path, domain_id):
     decisions = tmp_path / 'decisions.jsonl'
     with graph(NODES, tmp_path, domain_id, highway_sim={'episodes': 0},   # until stopped
                dqn_policy={'decision_log': str(decisions)}) as procs:
+        wait_on_graph(NODES, domain_id)
         wait_for(lambda: decisions.exists() and decisions.read_text().count('\n') > 30, procs)
         codes, logs = interrupt_all(procs, tmp_path)
     assert_clean(codes, logs)
@@ -87,13 +99,7 @@ def test_sigint_to_a_stalled_graph(tmp_path, domain_id, missing):
                highway_sim={'tick_timeout_s': 0.3, 'start_timeout_s': 0.5}) as procs:
         # The nodes up and waiting (the start-up line logged), the stall going on.
         wait_for(lambda: up[1] in (tmp_path / f'{up[0]}.log').read_text(), procs)
-        # Every node on the graph, so built: a node still importing (torch, numba) would
-        # take the signal before it has a handler (the simulator starts without the others).
-        watch = subprocess.run(
-            [sys.executable, '-m', 'highway_bringup.graph_watch_node', '--expect',
-             ','.join(names), '--timeout', '90'], capture_output=True, text=True,
-            env=graph_environment(domain_id), timeout=120)
-        assert watch.returncode == 0, watch.stdout + watch.stderr
+        wait_on_graph(names, domain_id)
         time.sleep(1.5)
         codes, logs = interrupt_all(procs, tmp_path)
     assert_clean(codes, logs)
