@@ -27,7 +27,7 @@ setup(
     entry_points={
         'console_scripts': [
             'highway-run = highway_bringup.run:main',
-            'highway-record = highway_bringup.record:main',
+            'highway-record = highway_ros.entry:highway_record',
             'highway-replay = highway_bringup.replay:main',
             'highway-bag = highway_bringup.bag_tools:main',
             'bag_recorder = highway_ros.entry:bag_recorder',

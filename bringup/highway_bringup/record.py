@@ -260,16 +260,17 @@ def run(args, ros_args=None):
     if args.duration is not None and args.duration <= 0:
         print('highway-record: --duration must be > 0', file=sys.stderr)
         return 2
-    try:
-        writer = BagWriter(args.output, compression=args.compression)
-    except BagError as exc:
-        print(f'highway-record: {exc}', file=sys.stderr)
-        return 2
+    # The handlers come first: a stop request once the bag exists finishes it.
     stop = []
     previous = {sig: signal.signal(sig, lambda signum, frame: stop.append(signum))
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     recorder = None
     try:
+        try:
+            writer = BagWriter(args.output, compression=args.compression)
+        except BagError as exc:
+            print(f'highway-record: {exc}', file=sys.stderr)
+            return 2
         with ToolNode('highway-record', 'bag_recorder', ros_args, on_exit=[writer.close],
                       signal_handler_options=SignalHandlerOptions.NO) as tool:
             executor = make_executor()

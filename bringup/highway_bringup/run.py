@@ -218,9 +218,9 @@ def start_graph(graph, params, overrides, files, record):
         if files['bag'].exists():
             import shutil
             shutil.rmtree(files['bag'])
-        graph.start('recorder', [sys.executable, '-m', RECORDER_MODULE, '-o', str(files['bag']),
-                                 '--ready-file', str(files['ready']), '--ack-file',
-                                 str(files['ack']), '--skip-repeats'])
+        graph.start('recorder', [sys.executable, '-m', ENTRY_MODULE, 'highway-record', '-o',
+                                 str(files['bag']), '--ready-file', str(files['ready']),
+                                 '--ack-file', str(files['ack']), '--skip-repeats'])
     for name, values in overrides.items():
         graph.start(name, node_command(name, params, values))
     graph.write_pids()

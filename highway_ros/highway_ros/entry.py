@@ -55,8 +55,10 @@ EXECUTABLES = {
     'foxglove_view': 'highway_bringup.foxglove_view_node:main',
     'graph_watch': 'highway_bringup.graph_watch_node:main',
     'discovery_server': 'highway_bringup.discovery_server_node:main',
+    'highway-record': 'highway_bringup.record:main',
 }
-"""Executable name -> the 'module:function' it runs (the packages' ``console_scripts``)."""
+"""Executable name -> the 'module:function' it runs (the packages' ``console_scripts``): the
+node executables, and ``highway-record``, which ``highway-run`` starts beside them."""
 
 
 def _executable(name):
@@ -75,6 +77,7 @@ bag_recorder = _executable('bag_recorder')
 foxglove_view = _executable('foxglove_view')
 graph_watch = _executable('graph_watch')
 discovery_server = _executable('discovery_server')
+highway_record = _executable('highway-record')
 
 
 def main(argv=None):

@@ -6,11 +6,16 @@ from .qos import QOS
 
 MAX_LOGGED_KINDS = 200
 """Distinct kinds of rejection logged unthrottled (bounded: a publisher may invent kinds)."""
+FINAL_ACK_S = 0.5
+"""How long a node's last report waits for its readers' acknowledgements at exit [s]."""
 _NUMBERS = re.compile(r'[-+]?(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?|nan|inf', re.I)
 
 
 class Health:
-    """A node's health on ``/diagnostics`` (diagnostic_msgs/DiagnosticArray), once a second.
+    """A node's health on ``/diagnostics`` (DiagnosticArray): once a second, and as it exits.
+
+    The last report comes from :meth:`final`, which :func:`highway_ros.runtime.main_of`
+    calls as the node stops.
 
     Counts the ticks handled and the messages rejected (with the last reason), and carries a
     level and a message set by the node (for example a watchdog's fallback). The timer runs
@@ -74,3 +79,15 @@ class Health:
         msg = self._array(status=[self.status()])
         msg.header.stamp = self._wall.now().to_msg()
         self.pub.publish(msg)
+
+    def final(self, timeout_s=FINAL_ACK_S):
+        """Publish the status once more as the node exits, and wait for its readers' acks.
+
+        What the node counted since its last report would otherwise be lost with the process:
+        a reader of ``/diagnostics`` sees the node's complete counts in its last report. The
+        wait is bounded (``timeout_s``), so a reader that does not acknowledge cannot hold
+        the exit.
+        """
+        from rclpy.duration import Duration
+        self.publish()
+        self.pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))

@@ -59,7 +59,8 @@ def main_of(node_class, args=None):
     process exits with status 2. SIGINT and SIGTERM end the process with status 0 in every
     state: while the node is built (numba may be compiling: it stops once built), while it
     waits for messages that do not come, or in the middle of a tick (the loop stops after
-    that callback).
+    that callback). A node with a ``health`` (:class:`highway_ros.health.Health`) sends its
+    last ``/diagnostics`` report on the way out.
     """
     default_environment()
     # From here on a signal only sets the flag: raised as KeyboardInterrupt while the node is
@@ -84,6 +85,9 @@ def main_of(node_class, args=None):
     except ExternalShutdownException:
         return 0
     finally:
+        health = getattr(node, 'health', None)
+        if health is not None and rclpy.ok():
+            health.final()          # the counts of its last second are not lost with it
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -33,7 +33,8 @@ FIELDS = {'future_stamp': ('outside the accepted window',),
 """What the log line of each kind of injected message names."""
 SEED = 2_000_000_011
 EPISODES = 6
-"""Long enough that the nodes' once-a-second /diagnostics report the whole injection."""
+"""Long enough that the whole injection lands within the run; each node's last /diagnostics,
+sent as it exits, carries its complete counts."""
 
 
 def run_with_injector(tmp_path, domain_id, mode, count):

@@ -1,6 +1,8 @@
 """Each node alone over real DDS, in its own process, against a scripted peer (this test)."""
 
-from diagnostic_msgs.msg import DiagnosticStatus
+import signal
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import AccelStamped, PointStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
@@ -159,6 +161,30 @@ def test_policy_answers_an_observation_with_the_in_process_agents_action(peer, n
                 tx, ty, _ = codec.target(action, x, v, SCENARIO.lane_width_m)
                 expected = (float(tx), float(ty))
             assert (msg.point.x, msg.point.y) == expected
+
+
+def test_a_stopped_node_reports_what_it_rejected_since_its_last_report(peer, nodes):
+    """The last /diagnostics of a node comes as it exits, with its complete counts."""
+    proc = nodes.start('planner_node.trajectory_planner_node')
+    odom = peer.publisher(Odometry, 'ego/odometry')
+    sub = peer.subscribe(DiagnosticArray, '/diagnostics')
+    connect(peer, [odom], [sub], [proc])
+
+    def reports():
+        return [{kv.key: kv.value for kv in s.values}
+                for m in peer.messages('/diagnostics') for s in m.status
+                if s.name == 'trajectory_planner']
+    peer.wait_for(lambda: reports(), what='a first report', procs=[proc])
+    seen = len(reports())
+    peer.wait_for(lambda: len(reports()) > seen, what='a second report', procs=[proc])
+    # Just after a periodic report: one bad message, then SIGINT as soon as it is rejected,
+    # well within the second before the next periodic report.
+    odom.publish(odometry_msg(DT, float('nan'), 1.75, 30.0, 0.0))
+    peer.wait_for(lambda: 'rejected' in proc.log_path.read_text(), what='the rejection',
+                  procs=[proc])
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=20) == 0
+    assert int(reports()[-1]['rejected']) == 1, reports()[-3:]
 
 
 def test_the_cloud_and_odometry_conversions_round_trip():

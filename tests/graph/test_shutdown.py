@@ -127,6 +127,28 @@ def test_sigint_while_a_node_still_imports(tmp_path, domain_id, name):
     assert f'{name}: stopped by SIGINT while starting' in logs[name]
 
 
+@pytest.mark.parametrize('delay_s', [0.2, 1.5])
+def test_sigint_while_the_recorder_starts(tmp_path, domain_id, delay_s):
+    """``highway-run`` starts the recorder beside the nodes, so Ctrl-C reaches it as it starts:
+    it ends as quietly, and a bag it began is finished (readable by rosbags)."""
+    from rosbags.highlevel import AnyReader
+    log, bag = tmp_path / 'recorder.log', tmp_path / 'bag'
+    with open(log, 'wb') as out:
+        proc = subprocess.Popen([sys.executable, '-m', 'highway_ros.entry', 'highway-record',
+                                 '-o', str(bag)], stdout=out, stderr=subprocess.STDOUT,
+                                env=graph_environment(domain_id))
+        time.sleep(delay_s)
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=20)
+    text = log.read_text()
+    assert code == 0 and 'Traceback' not in text, text
+    if bag.exists():
+        with AnyReader([bag]) as reader:
+            assert list(reader.messages()) == []
+    else:
+        assert 'highway-record: stopped by SIGINT while starting' in text, text
+
+
 def test_the_entry_module_names_its_executables(capsys):
     from highway_ros import entry
     assert entry.main(['entry', 'no_such_node']) == 2
