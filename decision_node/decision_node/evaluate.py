@@ -52,6 +52,10 @@ def main(argv=None):
         parser.error(f'--first-episode must be >= 0 and leave the episodes within the '
                      f'{TRAIN_CONFIG_BASE - TEST_SEED_BASE:,} test seeds (the training '
                      f'configurations follow them), got {args.first_episode}')
+    if args.threads < 0:
+        parser.error(f'--threads must be >= 0 (0: every core), got {args.threads}')
+    if args.threads:
+        limit_threads(args.threads)
     overrides = read_scenario_config(parser, args.scenario_config)
     rows = []
     for name in args.policies:
@@ -73,6 +77,22 @@ def main(argv=None):
     if args.json_file is not None:
         args.json_file.write_text(json.dumps(rows, indent=2) + '\n')
     return 0
+
+
+def limit_threads(count):
+    """Run this process on ``count`` threads: the simulator's parallel kernels, BLAS, torch.
+
+    Several evaluations (or trainings) side by side each take their share of the cores: the
+    shield's masks run on numba's pool, whose threads, like OpenBLAS's, spin while they wait.
+    """
+    import torch
+
+    from highway_common.jit import set_threads
+
+    from .fast_learner import limit_blas_threads
+    set_threads(count)
+    limit_blas_threads(count)
+    torch.set_num_threads(count)
 
 
 def _parser():
@@ -98,6 +118,9 @@ def _parser():
                         help='drive with the safety shield (the greedy choice among the safe '
                              "actions) or without it (default: the params file's "
                              'shield.enabled, off without a params file)')
+    parser.add_argument('--threads', type=int, default=0, metavar='N',
+                        help='threads of the simulator, the shield and BLAS (default 0: every '
+                             'core; 1 for each of several evaluations side by side)')
     parser.add_argument('--json', action='store_true',
                         help='print the figures as JSON on stdout instead of the table')
     parser.add_argument('--json-file', type=pathlib.Path, metavar='PATH',

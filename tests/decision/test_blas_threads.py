@@ -1,4 +1,4 @@
-"""The trainer caps the BLAS thread pools (their spinning threads take shared cores)."""
+"""The trainer and the evaluator cap their thread pools (spinning threads take shared cores)."""
 
 import json
 import os
@@ -49,3 +49,24 @@ def test_a_training_sets_its_share_of_the_cores_and_refuses_a_negative_one(tmp_p
         numba.set_num_threads(before)
     with pytest.raises(ValueError, match='TrainConfig.threads must be >= 0, got -1'):
         TrainConfig(threads=-1)
+
+
+EVALUATE = """
+import json, numba
+from threadpoolctl import threadpool_info
+from decision_node.evaluate import main
+assert main({argv!r}) == 0
+print(json.dumps([numba.get_num_threads()] + [i['num_threads'] for i in threadpool_info()
+                                              if i['user_api'] == 'blas']))
+"""
+
+
+def test_an_evaluation_takes_the_threads_it_is_given_and_refuses_a_negative_count():
+    argv = ['overtake-limited', '--episodes', '2', '--shield', '--threads', '1', '--json']
+    out = subprocess.run([sys.executable, '-c', EVALUATE.format(argv=argv)],
+                         capture_output=True, text=True, check=True, timeout=300).stdout
+    assert set(json.loads(out.strip().splitlines()[-1])) == {1}
+    bad = subprocess.run([sys.executable, '-m', 'decision_node.evaluate', 'overtake-limited',
+                          '--threads', '-1'], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2
+    assert '--threads must be >= 0 (0: every core), got -1' in bad.stderr
