@@ -20,8 +20,10 @@ def start(names, tmp_path, domain_id, **overrides):
     for name in names:
         log = open(tmp_path / f'{name}.log', 'wb')        # noqa: SIM115 (closed by the OS)
         command = node_command(name, params_file(), overrides.get(name, {}))
+        # faulthandler: a node that hangs writes every thread's stack on SIGABRT (see below).
         procs[name] = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
-                                       env=graph_environment(domain_id))
+                                       env={**graph_environment(domain_id),
+                                            'PYTHONFAULTHANDLER': '1'})
     return procs
 
 
@@ -34,7 +36,13 @@ def interrupt_all(procs, tmp_path):
         try:
             codes[name] = proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
-            proc.kill()
+            # Where it hangs goes to its log: faulthandler dumps the stacks on SIGABRT.
+            proc.send_signal(signal.SIGABRT)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
             codes[name] = 'hung'
     return codes, {name: (tmp_path / f'{name}.log').read_text() for name in procs}
 
@@ -71,7 +79,8 @@ def wait_on_graph(names, domain_id):
 
 
 def assert_clean(codes, logs):
-    assert codes == {name: 0 for name in codes}, codes
+    assert codes == {name: 0 for name in codes}, (
+        codes, {name: logs[name][-8000:] for name in codes if codes[name] != 0})
     for name, text in logs.items():
         bad = [line for line in text.splitlines() if any(b in line for b in BAD_LINES)]
         assert not bad, (name, bad)
