@@ -24,6 +24,9 @@ from safetensors.torch import save as save_bytes
 import torch
 from torch import nn
 
+from . import encoders
+from .encoders import CarEncoder, GridEncoder, check_car_encoder  # noqa: F401 (re-exported)
+
 CHECKPOINT_FORMAT = 'highway-dqn/1'
 """Value of the ``format`` metadata key of every checkpoint this project writes."""
 
@@ -54,12 +57,17 @@ class NetworkSpec:
     conv_channels: tuple = (16, 32)
     """Channels of the two convolutions of the grid encoder."""
 
+    car_encoder: tuple = ()
+    """List observations: (K, F, d1, d2), the per-car encoder over the K leading slots of F
+    features (:mod:`~decision_node.car_encoder`); () reads the list with a plain MLP."""
+
     def __post_init__(self):
-        object.__setattr__(self, 'obs_shape', tuple(int(d) for d in self.obs_shape))
-        object.__setattr__(self, 'conv_channels', tuple(int(c) for c in self.conv_channels))
+        for name in ('obs_shape', 'conv_channels', 'car_encoder'):
+            object.__setattr__(self, name, tuple(int(d) for d in getattr(self, name)))
         if len(self.obs_shape) not in (1, 3) or min(self.obs_shape) < 1:
             raise ValueError(f'NetworkSpec.obs_shape must be (F,) or (C, H, W), '
                              f'got {self.obs_shape}')
+        check_car_encoder(self.car_encoder, self.obs_shape)
         for name in ('n_actions', 'hidden_units', 'hidden_layers'):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f'NetworkSpec.{name} must be a positive integer, '
@@ -71,36 +79,14 @@ class NetworkSpec:
         return len(self.obs_shape) == 3
 
     def to_json(self):
-        """The spec as a JSON string."""
-        return json.dumps(asdict(self), sort_keys=True)
+        """The spec as a JSON string (``car_encoder`` left out where empty, as before it)."""
+        fields = {k: v for k, v in asdict(self).items() if k != 'car_encoder' or v}
+        return json.dumps(fields, sort_keys=True)
 
     @classmethod
     def from_json(cls, text):
         """Rebuild a spec from :meth:`to_json` output."""
         return cls(**json.loads(text))
-
-
-class GridEncoder(nn.Module):
-    """Two convolutions over the (layers, lanes, cells) grid, then a flat feature vector.
-
-    The kernels run along the road (1 x 5, then lanes x 3 across all lanes), with stride 2,
-    so that the features see a car's position and speed relative to the ego's column.
-    """
-
-    def __init__(self, obs_shape, channels):
-        super().__init__()
-        c, h, w = obs_shape
-        c1, c2 = channels
-        self.net = nn.Sequential(
-            nn.Conv2d(c, c1, kernel_size=(1, 5), stride=(1, 2), padding=(0, 2)), nn.ReLU(),
-            nn.Conv2d(c1, c2, kernel_size=(h, 3), stride=(1, 2), padding=(0, 1)), nn.ReLU(),
-            nn.Flatten())
-        with torch.no_grad():
-            self.out_features = int(self.net(torch.zeros(1, c, h, w)).shape[1])
-
-    def forward(self, x):
-        """Encode a batch (B, C, H, W) to (B, out_features)."""
-        return self.net(x)
 
 
 class QNetwork(nn.Module):
@@ -109,8 +95,9 @@ class QNetwork(nn.Module):
     def __init__(self, spec):
         super().__init__()
         self.spec = spec
-        if spec.is_grid:
-            self.encoder = GridEncoder(spec.obs_shape, spec.conv_channels)
+        if spec.is_grid or spec.car_encoder:
+            self.encoder = (CarEncoder(spec.car_encoder, spec.obs_shape[0]) if spec.car_encoder
+                            else GridEncoder(spec.obs_shape, spec.conv_channels))
             width = self.encoder.out_features
         else:
             self.encoder = nn.Identity()
@@ -177,6 +164,7 @@ class NumpyQ:
         self.conv = ([(w['encoder.net.0.weight'], w['encoder.net.0.bias']),
                       (w['encoder.net.2.weight'], w['encoder.net.2.bias'])]
                      if self.spec.is_grid else [])
+        self.cars = encoders.numpy_weights(w) if self.spec.car_encoder else None
         self.layers = [(w[f'body.{2 * i}.weight'].T.copy(), w[f'body.{2 * i}.bias'])
                        for i in range(self.spec.hidden_layers)]
         if self.spec.dueling:
@@ -203,6 +191,8 @@ class NumpyQ:
             (w1, b1), (w2, b2) = self.conv
             h = self._conv_along_road(h, w1, b1, 2)
             h = self._conv_along_road(h, w2, b2, 1).reshape(h.shape[0], -1)
+        if self.cars:
+            h = encoders.numpy_forward(h, self.spec.car_encoder, self.cars)
         for w, b in self.layers:
             h = np.maximum(h @ w + b, 0.0)
         out = h @ self.head[0] + self.head[1]

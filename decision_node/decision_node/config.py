@@ -79,6 +79,8 @@ class TrainConfig:
     train_every: int = _f(16, 'env steps per gradient step (16 envs: one update per step)')
     hidden_units: int = _f(50, 'units per hidden layer (Table II)')
     hidden_layers: int = _f(3, 'hidden layers (Table II)')
+    car_encoder: int = _f(0, 'list observations: units of the per-car encoder (two layers '
+                             'shared by the vehicle slots, a max over them; 0: none)')
     dueling: bool = _f(True, 'dueling head V + A - mean(A)')
     double: bool = _f(True, 'double DQN target (online net picks, target net evaluates)')
     reward_scale: float = _f(0.01, 'rewards are multiplied by this before learning')
@@ -173,8 +175,7 @@ class TrainConfig:
         if (self.shield or self.unsafe_penalty) and self.env_id:
             raise ValueError('TrainConfig.shield and unsafe_penalty need a highway scenario, '
                              'not env_id')
-        _check_penalty(self.unsafe_penalty, self.shield)
-        _check_timeout_terminal(self.timeout_terminal, self.time_features)
+        _check_extras(self)
         if not self.out_dir:
             name = (self.env_id.replace('/', '_') if self.env_id
                     else f'{self.scenario}-{self.observation}')
@@ -193,24 +194,26 @@ class TrainConfig:
         return values
 
 
-def _check_penalty(value, shield):
-    if not 0.0 <= value < float('inf'):
-        raise ValueError(f'TrainConfig.unsafe_penalty must be finite and >= 0, got {value}')
-    if value and shield:
+def _check_extras(c):
+    """Check the options of ``TrainConfig`` ``c`` that are not in the paper."""
+    if not 0.0 <= c.unsafe_penalty < float('inf'):
+        raise ValueError('TrainConfig.unsafe_penalty must be finite and >= 0, got '
+                         f'{c.unsafe_penalty}')
+    if c.unsafe_penalty and c.shield:
         raise ValueError('TrainConfig.unsafe_penalty is for training without the shield: '
                          'with shield on, no unsafe action is ever taken')
-
-
-def _check_timeout_terminal(timeout_terminal, time_features):
-    if timeout_terminal and not time_features:
+    if c.timeout_terminal and not c.time_features:
         raise ValueError('TrainConfig.timeout_terminal needs time_features: without the time '
                          'left in the observation the time limit is not part of the state')
+    if c.car_encoder < 0 or (c.car_encoder and (c.env_id or c.observation == 'grid')):
+        raise ValueError('TrainConfig.car_encoder must be >= 0, and 0 but for the list '
+                         f'observations of a highway scenario, got {c.car_encoder}')
 
 
 HIGHWAY_ONLY = ('scenario', 'observation', 'oncoming_last', 'collision_penalty', 'shield',
                 'unsafe_penalty', 'scenario_overrides', 'train_configs', 'vehicle_capacity',
                 'lane_capacity', 'road_features', 'far_log', 'list_layout', 'time_features',
-                'timeout_terminal')
+                'timeout_terminal', 'car_encoder')
 """The TrainConfig fields that a run on ``env_id`` ignores (left out of its config)."""
 
 

@@ -1,6 +1,6 @@
 """Compiled kernels of the grid's CNN encoder: forward and backward as matrix products.
 
-The encoder is :class:`~decision_node.agent.GridEncoder`: a 1 x 5 convolution along the road
+The encoder is :class:`~decision_node.encoders.GridEncoder`: a 1 x 5 convolution along the road
 (stride 2, padding 2) from the grid's C layers to c1 channels, a ReLU, an H x 3 convolution
 across all H lanes (stride 2, padding 1) to c2 channels, a ReLU, and the flattening of torch
 (channel-major: feature ``o * W2 + j`` is channel ``o`` at column ``j``). Each convolution is

@@ -20,6 +20,8 @@ import torch
 
 from . import learner_kernels as K
 from .agent import Policy, QNetwork
+from .encoders import car_features
+from .car_kernels import car_dims
 from .conv_kernels import TAPS1, TAPS2, conv_dims, conv_features, no_conv
 
 STATE_FILE = 'learner.npz'
@@ -54,30 +56,36 @@ def head_width(spec):
 
 
 def encoder_dims(spec):
-    """The ``conv`` array of the kernels: the grid's encoder, or none for vectors."""
+    """The ``conv`` array of the kernels: the grid's encoder, the car encoder, or none."""
+    if spec.car_encoder:
+        return car_dims(spec.car_encoder, spec.obs_shape[0])
     return conv_dims(spec.obs_shape, spec.conv_channels) if spec.is_grid else no_conv()
 
 
 def layer_dims(spec):
     """Widths of the MLP layers' inputs and of the head's output, as the kernels take them."""
-    width = conv_features(encoder_dims(spec)) if spec.is_grid else spec.obs_shape[0]
+    if spec.car_encoder:
+        width = car_features(spec.car_encoder, spec.obs_shape[0])
+    else:
+        width = conv_features(encoder_dims(spec)) if spec.is_grid else spec.obs_shape[0]
     return np.array([width] + [spec.hidden_units] * spec.hidden_layers
                     + [head_width(spec)], dtype=np.int64)
 
 
-def _encoder_blocks(w):
-    """The encoder's two kernels as (taps, out) matrices and their biases, as in ``theta``."""
+def _encoder_blocks(w, *layers):
+    """The encoder's two layers as (inputs, out) matrices and their biases, as in ``theta``."""
     blocks = []
-    for i in (0, 2):
-        weight = w[f'encoder.net.{i}.weight']
-        blocks += [weight.reshape(weight.shape[0], -1).T.ravel(), w[f'encoder.net.{i}.bias']]
+    for part, i in layers:
+        weight = w[f'encoder.{part}.{i}.weight']
+        blocks += [weight.reshape(weight.shape[0], -1).T.ravel(), w[f'encoder.{part}.{i}.bias']]
     return blocks
 
 
 def theta_from_state_dict(spec, state_dict):
     """The flat parameter vector of :mod:`~decision_node.learner_kernels` from torch weights."""
     w = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in state_dict.items()}
-    encoder = _encoder_blocks(w) if spec.is_grid else []
+    encoder = (_encoder_blocks(w, ('car', 0), ('car', 2)) if spec.car_encoder
+               else _encoder_blocks(w, ('net', 0), ('net', 2)) if spec.is_grid else [])
     layers = [(w[f'body.{2 * i}.weight'], w[f'body.{2 * i}.bias'])
               for i in range(spec.hidden_layers)]
     if spec.dueling:
@@ -89,17 +97,25 @@ def theta_from_state_dict(spec, state_dict):
                                      for weight, bias in layers])
 
 
-def _encoder_state(spec, theta):
-    """The encoder's entries of a :class:`QNetwork` state dict from ``theta``."""
+def _encoder_layers(spec):
+    """The encoder's layers as (state dict prefix, torch weight shape) pairs."""
+    if spec.car_encoder:
+        _, f, d1, d2 = spec.car_encoder
+        return (('car.0', (d1, f)), ('car.2', (d2, d1)))
     c, h = spec.obs_shape[:2]
     c1, c2 = spec.conv_channels
+    return (('net.0', (c1, c, 1, TAPS1)), ('net.2', (c2, c1, h, TAPS2)))
+
+
+def _encoder_state(spec, theta):
+    """The encoder's entries of a :class:`QNetwork` state dict from ``theta``."""
     state, at = {}, 0
-    for i, shape in ((0, (c1, c, 1, TAPS1)), (2, (c2, c1, h, TAPS2))):
+    for name, shape in _encoder_layers(spec):
         n = int(np.prod(shape))
         taps = n // shape[0]
         weight = theta[at:at + n].reshape(taps, shape[0]).T.reshape(shape)
-        state[f'encoder.net.{i}.weight'] = torch.from_numpy(weight.copy())
-        state[f'encoder.net.{i}.bias'] = torch.from_numpy(theta[at + n:at + n + shape[0]].copy())
+        state[f'encoder.{name}.weight'] = torch.from_numpy(weight.copy())
+        state[f'encoder.{name}.bias'] = torch.from_numpy(theta[at + n:at + n + shape[0]].copy())
         at += n + shape[0]
     return state, at
 
@@ -107,7 +123,8 @@ def _encoder_state(spec, theta):
 def state_dict_from_theta(spec, theta):
     """Torch weights (a state dict of :class:`QNetwork`) from a flat parameter vector."""
     dims = layer_dims(spec)
-    state, start = _encoder_state(spec, theta) if spec.is_grid else ({}, 0)
+    encoded = spec.is_grid or bool(spec.car_encoder)
+    state, start = _encoder_state(spec, theta) if encoded else ({}, 0)
     theta = theta[start:]
     offsets = K.layer_offsets(dims)
     out = {}

@@ -1,8 +1,9 @@
 """Compiled kernels of the numba learner: the Q-network's forward, backward, clip and Adam.
 
 The network is :class:`~decision_node.agent.QNetwork`, held as one flat float32 parameter
-vector ``theta``: the grid's CNN encoder first where there is one (``conv``, see
-:mod:`~decision_node.conv_kernels`; an empty ``conv`` for vector observations), then the
+vector ``theta``: the encoder first where there is one (``conv``: the grid's CNN, see
+:mod:`~decision_node.conv_kernels`, or the list's car encoder, see
+:mod:`~decision_node.car_kernels`; an empty ``conv`` for none), then the
 MLP + head, for each layer ``l`` its
 weight transposed, ``(dims[l], dims[l + 1])`` row-major, then its bias ``(dims[l + 1],)``.
 The last layer is the head: ``1 + A`` outputs for the dueling head (column 0 is V, the
@@ -23,7 +24,7 @@ import numpy as np
 
 from highway_common.jit import kernel, parallel_kernel, prange
 
-from .conv_kernels import conv_size, encode, encode_backward
+from .car_kernels import encoder_backward, encoder_forward, encoder_size
 
 ADAM_BETA1 = 0.9
 """Adam's first-moment decay (torch's default)."""
@@ -95,13 +96,8 @@ def _network_forward(theta, conv, dims, x):
 
     ``x`` is (B, dims[0]) without an encoder, else (B, C * H * W): flattened grids.
     """
-    n = conv_size(conv)
-    if n == 0:
-        empty = np.zeros((0, 0), np.float32)
-        cache = (x, empty, empty, empty, empty)
-    else:
-        cache = encode(theta, conv, x)
-    return _forward(theta[n:], dims, cache[0]), cache
+    cache = encoder_forward(theta, conv, x)
+    return _forward(theta[encoder_size(conv):], dims, cache[0]), cache
 
 
 @kernel
@@ -182,7 +178,8 @@ def _backward(theta, dims, acts, delta, grad, input_delta):
     """Write the gradient of every layer into ``grad`` given the head's ``delta``.
 
     With ``input_delta`` returns the gradient at the input (zero where the input was not
-    positive: the input is an encoder's ReLU output), else an empty array.
+    positive: an encoder's features are ReLU outputs or maxima of them; the car encoder's
+    pass-through blocks are inputs, whose gradient is not used), else an empty array.
     """
     for layer in range(len(dims) - 2, -1, -1):
         h = acts[layer]
@@ -214,10 +211,10 @@ def loss_and_gradient(theta, target, conv, dims, dueling, double, gamma, x, acti
     acts, cache = _network_forward(theta, conv, dims, x)
     q = _q_from_head(acts[-1], dueling, next_masks.shape[1])
     delta, loss, q_mean = _head_delta(q, dueling, actions, y)
-    n = conv_size(conv)
+    n = encoder_size(conv)
     d_features = _backward(theta[n:], dims, acts, delta, grad[n:], n > 0)
     if n > 0:
-        encode_backward(theta, conv, cache, d_features, grad)
+        encoder_backward(theta, conv, cache, d_features, grad)
     return y, loss, q_mean
 
 

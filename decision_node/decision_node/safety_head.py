@@ -25,7 +25,7 @@ class SafetyHead(nn.Module):
     """P(action safe | observation): normalisation, an MLP, one logit per action.
 
     With ``grid_shape`` (C, H, W) the normalised observation is read as a grid and goes
-    through two convolutions shaped as the Q-network's :class:`~decision_node.agent.GridEncoder`
+    through two convolutions shaped as the Q-network's :class:`~decision_node.encoders.GridEncoder`
     (``channels``; half the Q-network's, which fit 3x faster on a CPU) before the MLP;
     without it the MLP reads the flattened observation.
     """
@@ -47,7 +47,7 @@ class SafetyHead(nn.Module):
             self.grid_shape = _grid_shape(grid_shape, channels, obs_dim)
             self.shape.update(grid_shape=list(self.grid_shape),
                               channels=[int(c) for c in channels])
-            from .agent import GridEncoder
+            from .encoders import GridEncoder
             self.encoder = GridEncoder(self.grid_shape, self.shape['channels'])
             width = self.encoder.out_features
         blocks = []

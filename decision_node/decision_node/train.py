@@ -36,6 +36,7 @@ import yaml
 
 from highway_common.jit import set_threads
 from highway_gym import ENV_IDS
+from highway_gym.observations import VEHICLE_FEATURES
 from highway_gym.shield import ShieldParams
 
 from .agent import NetworkSpec, epsilon_greedy, save_checkpoint
@@ -198,6 +199,14 @@ def _save_policy(path, learner, config, figures):
     save_checkpoint(path, network, {'config': values, 'eval': figures})
 
 
+def _car_encoder(config, envs):
+    """``NetworkSpec.car_encoder`` of the run: (K, F, units, units), or () for none."""
+    if not config.car_encoder:
+        return ()
+    slots = envs.unwrapped.core.obs_params.vehicle_capacity
+    return (slots, VEHICLE_FEATURES, config.car_encoder, config.car_encoder)
+
+
 def _make_learner(config, envs, resume_dir=None):
     """A fresh learner (``config.learner``) for the observations and actions of envs.
 
@@ -205,7 +214,8 @@ def _make_learner(config, envs, resume_dir=None):
     CNN was compiled) keeps the torch learner.
     """
     spec = NetworkSpec(envs.single_observation_space.shape, int(envs.single_action_space.n),
-                       config.hidden_units, config.hidden_layers, config.dueling)
+                       config.hidden_units, config.hidden_layers, config.dueling,
+                       car_encoder=_car_encoder(config, envs))
     torch_saved = resume_dir is not None and (resume_dir / TORCH_STATE_FILE).exists()
     if config.learner == 'numba' or (config.learner == 'auto' and config.device == 'cpu'
                                      and not torch_saved):

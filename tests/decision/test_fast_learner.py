@@ -63,13 +63,28 @@ GRIDS = [(2, 2, 61), (2, 3, 20), (3, 4, 9)]
 """Grid shapes (layers, lanes, cells): the paper's, more lanes, an odd small one."""
 
 
-@pytest.mark.parametrize('shape', [(13,)] + GRIDS)
+CARS = [((38,), (7, 4, 16, 24)), ((20,), (5, 4, 8, 8))]
+"""List shapes with a car encoder (K, F, d1, d2): K slots of F features, then other blocks
+(ten features, none)."""
+
+
+def car_batch(rng, car_encoder, **kw):
+    """:func:`fixed_batch` whose slots' presence flags are 0 or 1, as the observations'."""
+    b = fixed_batch(rng, **kw)
+    slots, features = car_encoder[:2]
+    for key in ('obs', 'next_obs'):
+        b[key][:, :slots * features:features] = rng.random((len(b[key]), slots)) < 0.7
+    return b
+
+
+@pytest.mark.parametrize('shape, cars', [((13,), ())] + [(g, ()) for g in GRIDS] + CARS)
 @pytest.mark.parametrize('dueling', [True, False])
 @pytest.mark.parametrize('double', [True, False])
-def test_same_targets_loss_and_gradients_as_torch(shape, dueling, double):
-    spec = NetworkSpec(shape, 11, 50, 3, dueling)
+def test_same_targets_loss_and_gradients_as_torch(shape, cars, dueling, double):
+    spec = NetworkSpec(shape, 11, 50, 3, dueling, car_encoder=cars)
     online, target = torch_pair(spec, 3)
-    b = fixed_batch(np.random.default_rng(4), n_obs=shape)
+    rng = np.random.default_rng(4)
+    b = car_batch(rng, cars, n_obs=shape) if cars else fixed_batch(rng, n_obs=shape)
     theta = theta_from_state_dict(spec, online.state_dict())
     theta_target = theta_from_state_dict(spec, target.state_dict())
     grad = np.empty_like(theta)
@@ -90,8 +105,9 @@ def test_same_targets_loss_and_gradients_as_torch(shape, dueling, double):
     grad_torch = theta_from_state_dict(spec, {k: p.grad for k, p in online.named_parameters()})
     assert_close(grad, grad_torch, 'gradient')
     assert np.abs(grad).max() > 0
-    if spec.is_grid:                     # every encoder weight gets its own gradient
-        assert np.abs(grad[:learner_kernels.conv_size(fast.conv)]).max() > 0
+    if spec.is_grid or cars:             # the encoder's weights get their own gradient
+        encoder = grad[:learner_kernels.encoder_size(fast.conv)]
+        assert encoder.size and np.abs(encoder).max() > 0
 
 
 @pytest.mark.parametrize('shape', GRIDS)
@@ -107,6 +123,41 @@ def test_grid_weights_round_trip_and_answer_like_torch(shape):
     assert_close(fast.q_values(obs), want, 'Q values')             # in parts (40 >= 32)
     fast.parts = 1
     assert_close(fast.q_values(obs), want, 'Q values in one part')
+
+
+@pytest.mark.parametrize('shape, cars', CARS)
+def test_car_encoder_weights_round_trip_and_answer_like_torch(shape, cars):
+    spec = NetworkSpec(shape, 9, car_encoder=cars)
+    network = torch_pair(spec, 11)[0]
+    fast = NumbaLearner(spec, 1e-3, network)
+    for key, value in fast.network().state_dict().items():
+        torch.testing.assert_close(value, network.state_dict()[key], rtol=0, atol=0, msg=key)
+    obs = car_batch(np.random.default_rng(12), cars, batch=40, n_obs=shape, n_actions=9)['obs']
+    obs[0, :cars[0] * cars[1]] = 0.0                          # no car at all
+    obs[1, 1:cars[0] * cars[1]:cars[1]] = 5.0                 # every car far ahead
+    with torch.no_grad():
+        want = network(torch.from_numpy(obs)).numpy()
+    assert_close(fast.q_values(obs), want, 'Q values (compiled)')
+    assert_close(Policy(network).q_values(obs), want, 'Q values (numpy)')
+    # The pooling forgets the slots' order: the cars permuted, the same Q-values.
+    slots = obs[:, :cars[0] * cars[1]].reshape(40, cars[0], cars[1])
+    permuted = obs.copy()
+    permuted[:, :cars[0] * cars[1]] = slots[:, ::-1].reshape(40, -1)
+    assert_close(Policy(network).q_values(permuted), want, 'Q values, slots reversed')
+
+
+def test_car_encoder_checkpoints_load_and_bad_specs_are_refused(tmp_path):
+    spec = NetworkSpec((38,), 9, car_encoder=CARS[0][1])
+    save_checkpoint(tmp_path / 'cars.safetensors', QNetwork(spec))
+    network, _ = load_checkpoint(tmp_path / 'cars.safetensors')
+    assert network.spec == spec
+    assert 'car_encoder' not in NetworkSpec((38,), 9).to_json()     # older files unchanged
+    with pytest.raises(ValueError, match='car_encoder'):
+        NetworkSpec((20,), 9, car_encoder=(6, 4, 8, 8))              # 24 features > 20
+    with pytest.raises(ValueError, match='car_encoder'):
+        NetworkSpec((2, 2, 61), 9, car_encoder=(6, 4, 8, 8))         # not a list
+    with pytest.raises(ValueError, match='car_encoder'):
+        TrainConfig(observation='grid', car_encoder=32)
 
 
 def test_a_grid_batch_in_parts_is_the_batch_in_one():
@@ -178,9 +229,9 @@ def test_a_numba_checkpoint_loads_into_the_torch_policy(tmp_path, shape):
     np.testing.assert_array_equal(policy.act(obs), fast.policy().act(obs))
 
 
-@pytest.mark.parametrize('observation', ['limited', 'grid'])
-def test_a_numba_run_resumes_bit_identically_and_writes_policies(tmp_path, observation):
-    kw = dict(learner='numba', n_step=3, observation=observation)
+@pytest.mark.parametrize('observation, cars', [('limited', 0), ('grid', 0), ('full', 16)])
+def test_a_numba_run_resumes_bit_identically_and_writes_policies(tmp_path, observation, cars):
+    kw = dict(learner='numba', n_step=3, observation=observation, car_encoder=cars)
     train(small(tmp_path, 'whole', **kw))
     train(small(tmp_path, 'split', total_steps=1_200, **kw))
     assert (tmp_path / 'split' / 'checkpoint' / 'learner.npz').exists()
@@ -190,6 +241,8 @@ def test_a_numba_run_resumes_bit_identically_and_writes_policies(tmp_path, obser
     for (name, a), (_, b) in zip(whole.state_dict().items(), split.state_dict().items()):
         torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
     assert meta['config']['learner'] == 'numba'
+    if cars:             # the overtake's two slots, each car's four features, 16 units
+        assert whole.spec.car_encoder == (2, 4, 16, 16)
     with np.load(tmp_path / 'whole' / 'checkpoint' / 'learner.npz') as data:
         assert int(data['adam_step']) == (2_400 - 400) // 4 + 1
 
