@@ -20,6 +20,7 @@ import pathlib
 import sys
 
 from .agent import CheckpointError, NetworkSpec, Policy, network_from, read_checkpoint
+from .evaluate import apply_threads
 
 PREFIX = 'ensemble.'
 COMBINE = 'mean'
@@ -165,6 +166,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.paper_episodes < 1:
         parser.error('--episodes and --paper-episodes must be at least 1')
+    apply_threads(parser, args)
     try:
         entry = write_ensemble(args.out, args.members, args.note)
         print(f'highway-ensemble: {entry["members"]} members -> {args.out}')

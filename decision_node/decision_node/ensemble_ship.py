@@ -20,6 +20,7 @@ import re
 import shutil
 
 from .evaluation import TEST_SEED_BASE, evaluate_policy
+from .evaluate import add_threads_argument
 from .registry import POLICY_DIR, load_policy
 from .reproduce import PAPER_TABLE_III, below_paper_best
 
@@ -128,6 +129,7 @@ def add_arguments(parser):
                         help='ship the tested ensemble as the policy NAME (implies --test)')
     parser.add_argument('--policy-dir', type=pathlib.Path, default=POLICY_DIR,
                         help='where --ship writes (the shipped policies)')
+    add_threads_argument(parser)
 
 
 def run(args):

@@ -52,10 +52,7 @@ def main(argv=None):
         parser.error(f'--first-episode must be >= 0 and leave the episodes within the '
                      f'{TRAIN_CONFIG_BASE - TEST_SEED_BASE:,} test seeds (the training '
                      f'configurations follow them), got {args.first_episode}')
-    if args.threads < 0:
-        parser.error(f'--threads must be >= 0 (0: every core), got {args.threads}')
-    if args.threads:
-        limit_threads(args.threads)
+    apply_threads(parser, args)
     overrides = read_scenario_config(parser, args.scenario_config)
     rows = []
     for name in args.policies:
@@ -95,6 +92,21 @@ def limit_threads(count):
     torch.set_num_threads(count)
 
 
+def add_threads_argument(parser):
+    """The ``--threads N`` option of the commands that evaluate (see :func:`apply_threads`)."""
+    parser.add_argument('--threads', type=int, default=0, metavar='N',
+                        help='threads of the simulator, the shield and BLAS (default 0: every '
+                             'core; 1 for each of several evaluations side by side)')
+
+
+def apply_threads(parser, args):
+    """Refuse a negative ``--threads``; limit this process to a positive one."""
+    if args.threads < 0:
+        parser.error(f'--threads must be >= 0 (0: every core), got {args.threads}')
+    if args.threads:
+        limit_threads(args.threads)
+
+
 def _parser():
     """The command line of ``highway-evaluate``."""
     parser = argparse.ArgumentParser(prog='highway-evaluate', description=__doc__,
@@ -118,9 +130,7 @@ def _parser():
                         help='drive with the safety shield (the greedy choice among the safe '
                              "actions) or without it (default: the params file's "
                              'shield.enabled, off without a params file)')
-    parser.add_argument('--threads', type=int, default=0, metavar='N',
-                        help='threads of the simulator, the shield and BLAS (default 0: every '
-                             'core; 1 for each of several evaluations side by side)')
+    add_threads_argument(parser)
     parser.add_argument('--json', action='store_true',
                         help='print the figures as JSON on stdout instead of the table')
     parser.add_argument('--json-file', type=pathlib.Path, metavar='PATH',

@@ -35,6 +35,7 @@ import sys
 from highway_gym.observations import LIST_LAYOUTS
 
 from .config import PRESETS, TrainConfig
+from .evaluate import add_threads_argument, apply_threads
 from .evaluation import (EVAL_SEED_BASE, TEST_SEED_BASE, evaluate_policy, selection_key,
                          train_config_seeds)
 from .run_state import RunStopped
@@ -285,6 +286,8 @@ def parser():
     for q in (run, select, report):
         q.add_argument('--runs', type=pathlib.Path, default=pathlib.Path('runs/generalize'),
                        help='folder of the runs (default: runs/generalize)')
+    for q in (select, report):
+        add_threads_argument(q)
     run.add_argument('--observations', nargs='+', default=['full', 'limited', 'grid'],
                      choices=['full', 'limited', 'grid'])
     run.add_argument('--configs', nargs='*', type=int, default=[1, 10, 100, 0],
@@ -350,7 +353,10 @@ def _report_arguments(report):
 
 def main(argv=None):
     """Entry point of ``highway-generalize``."""
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
+    if args.command != 'run':
+        apply_threads(p, args)
     try:
         return {'run': cmd_run, 'select': cmd_select, 'report': cmd_report}[args.command](args)
     except RunStopped as exc:

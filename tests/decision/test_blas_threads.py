@@ -70,3 +70,27 @@ def test_an_evaluation_takes_the_threads_it_is_given_and_refuses_a_negative_coun
                           '--threads', '-1'], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2
     assert '--threads must be >= 0 (0: every core), got -1' in bad.stderr
+
+
+SELECT = """
+import json, pathlib, sys, numba
+from decision_node.generalize import main
+assert main(['select', '--runs', sys.argv[1], '--threads', '1']) == 0
+print(json.dumps(numba.get_num_threads()))
+"""
+
+
+def test_the_other_evaluating_commands_take_threads_too(tmp_path):
+    # select on a folder without runs selects nothing, on the threads it was given
+    out = subprocess.run([sys.executable, '-c', SELECT, str(tmp_path)], capture_output=True,
+                         text=True, check=True, timeout=300).stdout
+    assert json.loads(out.strip().splitlines()[-1]) == 1
+    for module, argv in (('generalize', ['select', '--threads', '-1']),
+                         ('ensemble', [str(tmp_path / 'e.safetensors'), 'overtake-limited',
+                                       'overtake-full', '--test', '--threads', '-1'])):
+        call = f'from decision_node.{module} import main; raise SystemExit(main({argv!r}))'
+        bad = subprocess.run([sys.executable, '-c', call], capture_output=True, text=True,
+                             timeout=120)
+        assert bad.returncode == 2, bad.stderr
+        assert '--threads must be >= 0 (0: every core), got -1' in bad.stderr
+    assert not (tmp_path / 'e.safetensors').exists()        # refused before it wrote
