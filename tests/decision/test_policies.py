@@ -16,6 +16,17 @@ SHIELDED = [n for n in shipped_policies() if n.endswith('-shielded')]
 """Shield-trained policies (``"shield": true`` in the sidecar): tested with the shield."""
 DISTILLED = [n for n in shipped_policies() if n.endswith('-distilled')]
 """Generalists with a safety head (``highway-distil``): tested without the shield."""
+VARIANTS = ('-cars',)
+"""Shipped alternatives of a configuration, ``<configuration><variant>-shielded`` (``-cars``:
+the per-car encoder)."""
+
+
+def _configuration(name, suffix):
+    """The configuration of a shielded or distilled policy's name (its variant dropped)."""
+    base = name.removesuffix(suffix)
+    for variant in VARIANTS:
+        base = base.removesuffix(variant)
+    return base
 
 
 def _sidecar(name):
@@ -26,10 +37,10 @@ def test_every_configuration_is_shipped():
     assert sorted(n for n in shipped_policies() if n not in SHIELDED + DISTILLED) \
         == sorted(EXPECTED)
     for name in SHIELDED:
-        assert name.removesuffix('-shielded') in EXPECTED, name
+        assert _configuration(name, '-shielded') in EXPECTED, name
         assert _sidecar(name)['shield'] is True, name
     for name in DISTILLED:
-        assert name.removesuffix('-distilled') in EXPECTED, name
+        assert _configuration(name, '-distilled') in EXPECTED, name
         assert _sidecar(name)['shield'] is False and _sidecar(name)['safety_head'], name
         assert load_policy(name)[0].safety is not None, name
 
