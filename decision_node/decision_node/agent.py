@@ -59,7 +59,7 @@ class NetworkSpec:
 
     car_encoder: tuple = ()
     """List observations: (K, F, d1, d2), the per-car encoder over the K leading slots of F
-    features (:mod:`~decision_node.car_encoder`); () reads the list with a plain MLP."""
+    features (:mod:`~decision_node.encoders`); () reads the list with a plain MLP."""
 
     def __post_init__(self):
         for name in ('obs_shape', 'conv_channels', 'car_encoder'):

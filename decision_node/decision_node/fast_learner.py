@@ -75,17 +75,17 @@ def layer_dims(spec):
 def _encoder_blocks(w, *layers):
     """The encoder's two layers as (inputs, out) matrices and their biases, as in ``theta``."""
     blocks = []
-    for part, i in layers:
-        weight = w[f'encoder.{part}.{i}.weight']
-        blocks += [weight.reshape(weight.shape[0], -1).T.ravel(), w[f'encoder.{part}.{i}.bias']]
+    for name in layers:
+        weight = w[f'encoder.{name}.weight']
+        blocks += [weight.reshape(weight.shape[0], -1).T.ravel(), w[f'encoder.{name}.bias']]
     return blocks
 
 
 def theta_from_state_dict(spec, state_dict):
     """The flat parameter vector of :mod:`~decision_node.learner_kernels` from torch weights."""
     w = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in state_dict.items()}
-    encoder = (_encoder_blocks(w, ('car', 0), ('car', 2)) if spec.car_encoder
-               else _encoder_blocks(w, ('net', 0), ('net', 2)) if spec.is_grid else [])
+    encoder = _encoder_blocks(w, *(name for name, _ in _encoder_layers(spec))) if (
+        spec.is_grid or spec.car_encoder) else []
     layers = [(w[f'body.{2 * i}.weight'], w[f'body.{2 * i}.bias'])
               for i in range(spec.hidden_layers)]
     if spec.dueling:
