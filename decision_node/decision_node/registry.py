@@ -25,20 +25,23 @@ def best_shipped(scenario, shield=False):
     agents). ``shield=True``: among the shield-trained ones (``"shield": true`` in the
     sidecar, ``<name>-shielded``), documented with shielded test figures, for driving with
     the shield on; where there is none, as ``shield=False``. A scenario with no policy of its
-    own (``highway``) gets the ``mixed`` generalist.
+    own (``highway``) gets the ``mixed`` generalist of the same kind (shielded or not).
     """
-    best, best_key = None, None
+    best, best_key, own = None, None, False
     for name in shipped_policies():
         sidecar = json.loads((POLICY_DIR / f'{name}.json').read_text())
-        if sidecar.get('scenario') != scenario or bool(sidecar.get('shield')) != shield:
+        if sidecar.get('scenario') != scenario:
+            continue
+        own = True
+        if bool(sidecar.get('shield')) != shield:
             continue
         key = selection_key(sidecar['test'])
         if best_key is None or key > best_key:
             best, best_key = name, key
+    if best is None and not own and scenario != 'mixed':
+        return best_shipped('mixed', shield)
     if best is None and shield:
         return best_shipped(scenario)
-    if best is None and scenario != 'mixed':
-        return best_shipped('mixed', shield)
     return best
 
 

@@ -53,6 +53,16 @@ def test_the_default_policy_is_one_trained_without_the_shield():
         assert not _sidecar(name).get('shield')
 
 
+def test_a_scenario_without_policies_of_its_own_gets_the_generalist_of_its_kind():
+    # highway has no policy of its own: with the shield on it drives the best shield-trained
+    # generalist, not an unshielded one; a paper scenario keeps its own policies.
+    for shield in (False, True):
+        name = best_shipped('highway', shield=shield)
+        assert name == best_shipped('mixed', shield=shield), name
+        assert bool(_sidecar(name).get('shield')) == shield, name
+    assert best_shipped('overtake', shield=True).startswith('overtake-')
+
+
 @pytest.mark.parametrize('name', EXPECTED + SHIELDED + DISTILLED)
 def test_shipped_policy_matches_its_documented_figures(name):
     sidecar = _sidecar(name)
