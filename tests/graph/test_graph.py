@@ -91,12 +91,14 @@ def test_lockstep_graph_reproduces_the_in_process_episodes(tmp_path, domain_id, 
 
 
 def test_the_graph_drives_a_q_ensemble_as_the_evaluator_does(tmp_path, domain_id):
-    # Two shipped full-view generalists as one Q-ensemble: the dqn_policy node loads the
-    # file and acts on the mean Q, action for action as in-process, on lane-changing traffic.
+    # Two shipped full-view generalists of the same observation and different networks (the
+    # per-car encoder, the plain MLP) as one Q-ensemble: the dqn_policy node loads the file
+    # and acts on the mean Q, action for action as in-process, on lane-changing traffic.
     from decision_node.ensemble import write_ensemble
     from decision_node.registry import resolve_policy
     ensemble = tmp_path / 'ensemble.safetensors'
-    write_ensemble(ensemble, [resolve_policy('mixed-full-shielded'), resolve_policy('mixed-full')])
+    write_ensemble(ensemble, [resolve_policy('mixed-full-cars-shielded'),
+                              resolve_policy('mixed-full')])
     seed = 2_000_000_001
     result, out = run_graph(tmp_path, domain_id, '--scenario', 'highway', '--episodes', '1',
                             '--seed', str(seed), '--policy', str(ensemble), '--json', *STRICT)
@@ -106,7 +108,7 @@ def test_the_graph_drives_a_q_ensemble_as_the_evaluator_does(tmp_path, domain_id
     expected = in_process(str(ensemble), 'highway', [seed], shield=True)[0]
     assert [d['action'] for d in decisions] == expected['actions'], diagnosis(summary, decisions)
     # ... which are not the first member's alone (the node would not pass on one member).
-    assert expected['actions'] != in_process('mixed-full-shielded', 'highway', [seed],
+    assert expected['actions'] != in_process('mixed-full-cars-shielded', 'highway', [seed],
                                              shield=True)[0]['actions']
     assert summary['results'][0]['status'] == expected['status'].lower()
     np.testing.assert_allclose(summary['results'][0]['final_ego'], expected['ego'], rtol=0,
