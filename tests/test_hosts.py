@@ -68,3 +68,27 @@ def test_lockstep_runs_give_each_node_its_longer_wait_for_a_path(tmp_path, mode)
     for bad in ('0', '-1', 'inf', 'nan'):
         with pytest.raises(SystemExit):
             parse_args(['--lockstep-wait', bad])
+
+
+def test_a_run_reports_only_its_own_filmstrip(tmp_path, capsys):
+    # A PNG an earlier run left in the folder is kept by a --no-filmstrip run, and not
+    # printed or written into its summary as this run's; a run that draws one removes it first.
+    import json
+    from types import SimpleNamespace
+
+    from highway_bringup.run_summary import complete_summary, print_summary
+    old = tmp_path / 'episode0.png'
+    old.write_bytes(b'earlier run')
+    files = run_files(tmp_path, filmstrip=False)
+    assert old.exists()
+    files['summary'].write_text(json.dumps({
+        'episodes': 1, 'completion_pct': 100.0, 'collision_pct': 0.0, 'mean_speed_mps': 30.0,
+        'sim_s': 10.0, 'wall_s': 1.0, 'results': [], 'realtime_factor': 10.0,
+        'tick_latency_ms': {'p50': 1.0, 'p99': 2.0}}))
+    graph = SimpleNamespace(cpu={}, cpu_percent=lambda start, end: {})
+    summary = complete_summary(files, graph, 0, True, False, filmstrip=False)
+    print_summary(summary, tmp_path)
+    assert 'filmstrip' not in summary and 'filmstrip' not in capsys.readouterr().out
+    assert 'filmstrip' not in json.loads(files['summary'].read_text())
+    run_files(tmp_path, filmstrip=True)
+    assert not old.exists()

@@ -160,11 +160,11 @@ def recorder_available():
     return importlib.util.find_spec(RECORDER_MODULE) is not None
 
 
-def run_files(out):
+def run_files(out, filmstrip=True):
     """Create the output folder; return the paths of what a run writes there, by role.
 
     What a previous run left there that this one writes again is removed first (the bag is
-    removed when the recorder starts).
+    removed when the recorder starts; the filmstrip only where this run draws one).
     """
     (out / 'logs').mkdir(parents=True, exist_ok=True)
     # The recorder's handshake files are internal: they go with the logs.
@@ -173,7 +173,7 @@ def run_files(out):
              'ack': (out / 'logs' / 'recorder.ack').resolve(),
              'decisions': out / 'decisions.jsonl', 'bag': out / 'bag',
              'filmstrip': (out / 'episode0.png').resolve()}
-    for role in ('summary', 'ready', 'ack', 'decisions'):
+    for role in ('summary', 'ready', 'ack', 'decisions') + (('filmstrip',) if filmstrip else ()):
         files[role].unlink(missing_ok=True)
     return files
 
@@ -306,7 +306,7 @@ def main(argv=None):
     if not pathlib.Path(params).is_file():
         print(f'highway-run: params file {params} not found', file=sys.stderr)
         return 2
-    files = run_files(args.out)
+    files = run_files(args.out, args.filmstrip)
     env = graph_environment(args.domain_id, bool(args.remote),
                             discovery_range=args.discovery_range,
                             static_peers=args.static_peers,
@@ -385,7 +385,7 @@ def outcome(args, graph, files, failed, respawns, record):
     if failed or sim_code != 0 or not files['summary'].exists():
         report_failure(graph, failed, sim_code, args.timeout)
         return 1
-    summary = complete_summary(files, graph, respawns, args.shield, record)
+    summary = complete_summary(files, graph, respawns, args.shield, record, args.filmstrip)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

@@ -3,8 +3,12 @@
 import json
 
 
-def complete_summary(files, graph, respawns, shield, record):
-    """Add the runner's figures (CPU, respawns, shield, bag) to the summary file; return it."""
+def complete_summary(files, graph, respawns, shield, record, filmstrip=False):
+    """Add the runner's figures (CPU, respawns, shield, bag, filmstrip) to the summary file.
+
+    Returns the summary. ``filmstrip``: whether this run drew one (a PNG an earlier run left
+    in the folder is not this run's).
+    """
     summary = json.loads(files['summary'].read_text())
     summary['cpu_s'] = graph.cpu
     summary['respawns'] = respawns
@@ -13,6 +17,8 @@ def complete_summary(files, graph, respawns, shield, record):
                                            summary.get('ended_unix_s', 0.0))
     if record:
         summary['bag'] = str(files['bag'])
+    if filmstrip and files['filmstrip'].exists():
+        summary['filmstrip'] = str(files['filmstrip'])
     files['summary'].write_text(json.dumps(summary, indent=2) + '\n')
     return summary
 
@@ -36,7 +42,7 @@ def print_summary(summary, out):
         print(f'  CPU while running: {sum(pct.values()):.0f} % of one core ('
               + ', '.join(f'{k} {v:.0f} %' for k, v in pct.items()) + ')')
     print(f'  summary: {out / "summary.json"}, decisions: {out / "decisions.jsonl"}')
-    if (out / 'episode0.png').exists():
-        print(f'  filmstrip of the first episode: {out / "episode0.png"}')
+    if summary.get('filmstrip'):
+        print(f"  filmstrip of the first episode: {summary['filmstrip']}")
     if summary.get('bag'):
         print(f"  bag: {summary['bag']} (inspect with: highway-bag info {summary['bag']})")
