@@ -85,8 +85,13 @@ class LongitudinalControllerNode(TickInputs, Node):
             return
         if tick['episode']['status'] != EpisodeStatus.RUNNING:
             return                         # an episode's last tick: nothing to command
-        if self.pending is not None:
+        if self.pending is not None and stamp < self.pending[0]:
+            self.health.reject('time went backwards; tick ignored')
+            return
+        if self.pending is not None and stamp > self.pending[0]:
             self.complete()                              # a newer tick: do not wait longer
+        # The same tick sent again (nothing answered it in time) keeps the wait for its path:
+        # a fallback made now would be applied by a simulator that has the path already.
         self.pending = (stamp, tick)
         if stamp in self.paths:
             self.complete()

@@ -115,6 +115,28 @@ def test_the_graph_drives_a_q_ensemble_as_the_evaluator_does(tmp_path, domain_id
                                atol=1e-9)
 
 
+@pytest.mark.parametrize('scenario, seed', [('highway', 2_000_000_001),
+                                            ('oncoming', 2_000_000_569)])
+def test_the_graph_gives_a_policy_its_time_block_as_in_process(tmp_path, domain_id, scenario,
+                                                               seed):
+    # The shipped full-view generalist reads the time and distance left (its config's
+    # time_features): the dqn_policy node builds them from the simulator's messages, action
+    # for action as in-process, with a distance goal (highway) and without one (oncoming;
+    # an episode where the time left decides: without the block the policy times out).
+    name = 'mixed-full-shielded'
+    assert load_policy(name)[0].metadata['config']['time_features']
+    result, out = run_graph(tmp_path, domain_id, '--scenario', scenario, '--episodes', '1',
+                            '--seed', str(seed), '--policy', name, '--json', *STRICT)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / 'summary.json').read_text())
+    decisions = [json.loads(line) for line in (out / 'decisions.jsonl').read_text().splitlines()]
+    expected = in_process(name, scenario, [seed], shield=True)[0]
+    assert [d['action'] for d in decisions] == expected['actions'], diagnosis(summary, decisions)
+    assert summary['results'][0]['status'] == expected['status'].lower() == 'completed'
+    np.testing.assert_allclose(summary['results'][0]['final_ego'], expected['ego'], rtol=0,
+                               atol=1e-9)
+
+
 def test_runner_exits_non_zero_and_names_the_node_that_died(tmp_path, domain_id):
     result, _ = run_graph(tmp_path, domain_id, '--episodes', '1', '--policy',
                           str(tmp_path / 'missing.safetensors'), '--timeout', '120')

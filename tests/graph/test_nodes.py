@@ -1,6 +1,7 @@
 """Each node alone over real DDS, in its own process, against a scripted peer (this test)."""
 
 import signal
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import AccelStamped, PointStamped
@@ -118,6 +119,40 @@ def test_controller_brakes_behind_a_slow_car_and_matches_the_core(peer, nodes):
     brake, free = commands
     assert brake < -1.0                 # 15 m behind a car 15 m/s slower: brake
     assert free > 0.0                   # free road below the speed limit: accelerate
+
+
+def test_controller_waits_on_for_the_path_when_its_tick_is_sent_again(peer, nodes):
+    # The simulator sends a tick again when nothing answered it (at start-up a node may miss
+    # the first one). A repeat of the tick the controller is waiting on must not end the wait:
+    # the command comes on the tick's path, not as a fallback made without it (which the
+    # simulator, holding the path already, would apply).
+    proc = nodes.start('controller_node.longitudinal_controller_node', '-p',
+                       'trajectory_wait_s:=10.0')
+    pubs = [peer.publisher(Odometry, 'ego/odometry'),
+            peer.publisher(PointCloud2, 'traffic/objects'),
+            peer.publisher(Path, 'planning/trajectory'),
+            peer.publisher(DiagnosticStatus, 'sim/episode')]
+    subs = [peer.subscribe(AccelStamped, 'control/command')]
+    connect(peer, pubs, subs, [proc])
+    odom, objects, path, episodes = pubs
+    vehicles = np.zeros((SCENARIO.n_vehicles, 6))
+    present = np.zeros(SCENARIO.n_vehicles, dtype=bool)
+    for _ in range(2):                                  # the tick, then its repeat
+        odom.publish(odometry_msg(0, 0.0, 1.75, 30.0, 0.0))
+        objects.publish(cloud_msg(0, vehicles, present))
+        episodes.publish(episode(0, 0))
+        time.sleep(0.5)
+    assert peer.messages('control/command') == []       # still waiting for the path
+    path.publish(path_msg(0, QuinticPath.straight(0.0, 1.75)))
+    peer.wait_for(lambda: peer.messages('control/command'), what='the command of tick 0',
+                  procs=[proc])
+    time.sleep(0.3)
+    commands = peer.messages('control/command')
+    world = world_of((0.0, 1.75, 30.0, 0.0), vehicles, present, (1.0, 1.75),
+                     SCENARIO.vehicle_length_m, SCENARIO.vehicle_width_m)
+    core = LongitudinalController().command(world, SCENARIO.v_max_mps, SCENARIO.lane_width_m)[0]
+    assert core > 0.0                                   # a free road: it speeds up
+    assert [m.accel.linear.x for m in commands] == [pytest.approx(core, abs=1e-12)]
 
 
 def test_policy_answers_an_observation_with_the_in_process_agents_action(peer, nodes):
