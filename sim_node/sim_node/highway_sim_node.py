@@ -115,9 +115,13 @@ class HighwaySimNode(Node):
         """Start the first tick once the graph is connected (or the deadline passed)."""
         # Every link of the tick must be up: the simulator's own topics (matched counts) and
         # the decision -> planner link (seen in the graph; its matching happens alongside).
-        ready = (self.pub_odom.get_subscription_count() >= self.min_subscribers
-                 and self.pub_objects.get_subscription_count() >= min(2, self.min_subscribers)
-                 and self.pub_episode.get_subscription_count() >= min(2, self.min_subscribers)
+        # Every node that reads the odometry reads the episode too, and all but the planner
+        # the objects: a node that misses one of them misses the first tick (sent again
+        # after tick_timeout_s).
+        n = self.min_subscribers
+        ready = (self.pub_odom.get_subscription_count() >= n
+                 and self.pub_objects.get_subscription_count() >= (n - 1 if n >= 3 else n)
+                 and self.pub_episode.get_subscription_count() >= n
                  and self.sub_cmd.get_publisher_count() >= 1
                  and self.sub_path.get_publisher_count() >= 1
                  and (self.min_subscribers < 3

@@ -22,8 +22,8 @@ PARAMETERS = (
     ('tick_timeout_s', 2.0, 'Lockstep: repeat a tick not answered in this time [s].'),
     ('start_timeout_s', 60.0, 'Wait at most this long for the graph to connect before the first '
      'tick [s].'),
-    ('min_subscribers', 3, 'Start once ego/odometry has this many matched subscribers '
-     '(decision, planner, controller).'),
+    ('min_subscribers', 3, 'Start once ego/odometry and sim/episode have this many matched '
+     'subscribers (decision, planner, controller), traffic/objects one fewer (no planner).'),
     ('path_grace_s', 0.05, 'Lockstep: after the command of a tick, wait this long [s, wall] for '
      'its path, then keep the current path (the planner is down).'),
     ('publish_markers', True, 'Publish viz/markers every tick.'),
