@@ -85,10 +85,13 @@ reproduce-paper: setup
 ## (and mixed-*-distilled: the shield distilled into a safety head of the plain generalists)
 generalize: setup
 	$(VENV)/bin/highway-generalize run --taught 1000
-	$(VENV)/bin/highway-generalize run --configs --shield --observations full limited \
+	$(VENV)/bin/highway-generalize run --configs --shield --observations full \
+		--hidden-units 128 --buffer-size 1000000 --total-steps 12000000 --eval-every 400000 \
+		--car-encoder 64 --time-features
+	$(VENV)/bin/highway-generalize run --configs --shield --observations limited \
 		--hidden-units 128 --buffer-size 1000000 --total-steps 12000000 --eval-every 400000
 	$(VENV)/bin/highway-generalize run --configs --shield --observations grid \
-		--hidden-units 128 --buffer-size 1000000 --grid-steps 2000000 --eval-every 200000
+		--hidden-units 128 --buffer-size 1000000 --grid-steps 4000000 --eval-every 400000
 	$(VENV)/bin/highway-generalize select --modes shield
 	$(VENV)/bin/highway-generalize report --ship --variant-episodes 500
 	$(VENV)/bin/highway-distil generalists --ship --observations full limited

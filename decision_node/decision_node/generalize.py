@@ -79,7 +79,8 @@ def run_config(args, observation, n_configs, seed, mode):
     if observation != 'grid':                 # the list views' slots
         sizes.update({k: v for k, v in (('vehicle_capacity', args.vehicle_capacity),
                                         ('list_layout', args.list_layout),
-                                        ('car_encoder', args.car_encoder)) if v})
+                                        ('car_encoder', args.car_encoder),
+                                        ('time_features', args.time_features)) if v})
     return TrainConfig(**{**PRESETS[args.preset], **sizes, 'observation': observation,
                           'train_configs': n_configs if mode == 'plain' else 0, 'seed': seed,
                           'shield': mode == 'shield', 'total_steps': steps,
@@ -317,6 +318,9 @@ def parser():
     run.add_argument('--car-encoder', type=int, default=0, metavar='UNITS',
                      help='list views: the per-car encoder of UNITS units (0: none; '
                           'TrainConfig.car_encoder)')
+    run.add_argument('--time-features', action='store_true',
+                     help='list views: append the time and distance left to the observation '
+                          '(TrainConfig.time_features)')
     run.add_argument('--eval-every', type=int, default=50_000,
                      help='env steps between evaluations that select best.safetensors '
                           '(default: 50,000)')

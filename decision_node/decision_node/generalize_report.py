@@ -304,8 +304,10 @@ FOOTER = """
 Reproduce: `make generalize` (`highway-generalize run --taught 1000`: the plain and the
 shield-taught runs, 1,000,000 env steps per list run and 500,000 per grid run;
 `highway-generalize run --configs --shield --hidden-units 128 --buffer-size 1000000`
-with `--observations full limited --total-steps 12000000 --eval-every 400000` and with
-`--observations grid --grid-steps 2000000 --eval-every 200000`: the shield-trained runs;
+with `--observations full --total-steps 12000000 --eval-every 400000 --car-encoder 64
+--time-features`, with `--observations limited --total-steps 12000000 --eval-every 400000`
+and with `--observations grid --grid-steps 4000000 --eval-every 400000`: the shield-trained
+runs;
 `highway-generalize select --modes shield`: their best or final weights; then
 `highway-generalize report --ship --variant-episodes 500`; then `highway-distil
 generalists --ship`: the shield distilled into the shipped `mixed-<obs>` of the list views,

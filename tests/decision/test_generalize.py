@@ -131,13 +131,16 @@ def test_run_flags_set_the_width_buffer_and_budget_of_the_runs(tmp_path):
     assert default.hidden_units == preset.get('hidden_units', 50) and default.train_configs == 10
     assert default.buffer_size == preset.get('buffer_size', 100_000)
     assert default.list_layout == 'nearest' and default.vehicle_capacity == -1
-    assert default.car_encoder == 0
+    assert default.car_encoder == 0 and not default.time_features
     lanes = generalize.parser().parse_args(['run', '--list-layout', 'lanes',
-                                            '--vehicle-capacity', '16', '--car-encoder', '32'])
+                                            '--vehicle-capacity', '16', '--car-encoder', '32',
+                                            '--time-features'])
     full = generalize.run_config(lanes, 'full', 0, 0, 'shield')
     assert (full.list_layout, full.vehicle_capacity, full.car_encoder) == ('lanes', 16, 32)
+    assert full.time_features
     grid = generalize.run_config(lanes, 'grid', 0, 0, 'shield')
     assert (grid.list_layout, grid.vehicle_capacity, grid.car_encoder) == ('nearest', -1, 0)
+    assert not grid.time_features
 
 
 def test_training_on_a_distribution_names_its_capacities(tmp_path):
