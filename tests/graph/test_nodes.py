@@ -42,6 +42,22 @@ def connect(peer, pubs, subs, procs):
                   what='the node to connect', procs=procs)
 
 
+def start_controller(peer, nodes, *args):
+    """The controller node (``args``: its extra arguments), connected to the peer.
+
+    Returns the process and the peer's publishers of odometry, objects, path and episode;
+    the peer collects ``control/command``.
+    """
+    proc = nodes.start('controller_node.longitudinal_controller_node', *args)
+    pubs = [peer.publisher(Odometry, 'ego/odometry'),
+            peer.publisher(PointCloud2, 'traffic/objects'),
+            peer.publisher(Path, 'planning/trajectory'),
+            peer.publisher(DiagnosticStatus, 'sim/episode')]
+    subs = [peer.subscribe(AccelStamped, 'control/command')]
+    connect(peer, pubs, subs, [proc])
+    return proc, pubs
+
+
 def test_planner_answers_a_target_with_a_path_meeting_its_boundary_conditions(peer, nodes):
     proc = nodes.start('planner_node.trajectory_planner_node')
     pubs = [peer.publisher(PointStamped, 'decision/target'),
@@ -87,14 +103,7 @@ def test_planner_answers_a_target_with_a_path_meeting_its_boundary_conditions(pe
 
 
 def test_controller_brakes_behind_a_slow_car_and_matches_the_core(peer, nodes):
-    proc = nodes.start('controller_node.longitudinal_controller_node')
-    pubs = [peer.publisher(Odometry, 'ego/odometry'),
-            peer.publisher(PointCloud2, 'traffic/objects'),
-            peer.publisher(Path, 'planning/trajectory'),
-            peer.publisher(DiagnosticStatus, 'sim/episode')]
-    subs = [peer.subscribe(AccelStamped, 'control/command')]
-    connect(peer, pubs, subs, [proc])
-    odom, objects, path, episodes = pubs
+    proc, (odom, objects, path, episodes) = start_controller(peer, nodes)
     vehicles = np.zeros((SCENARIO.n_vehicles, 6))
     present = np.zeros(SCENARIO.n_vehicles, dtype=bool)
     vehicles[0, [VEH_X, VEH_Y, VEH_VX, VEH_VDES, VEH_LENGTH, VEH_WIDTH]] = 25, 1.75, 15, 15, 5, 2
@@ -126,15 +135,8 @@ def test_controller_waits_on_for_the_path_when_its_tick_is_sent_again(peer, node
     # the first one). A repeat of the tick the controller is waiting on must not end the wait:
     # the command comes on the tick's path, not as a fallback made without it (which the
     # simulator, holding the path already, would apply).
-    proc = nodes.start('controller_node.longitudinal_controller_node', '-p',
-                       'trajectory_wait_s:=10.0')
-    pubs = [peer.publisher(Odometry, 'ego/odometry'),
-            peer.publisher(PointCloud2, 'traffic/objects'),
-            peer.publisher(Path, 'planning/trajectory'),
-            peer.publisher(DiagnosticStatus, 'sim/episode')]
-    subs = [peer.subscribe(AccelStamped, 'control/command')]
-    connect(peer, pubs, subs, [proc])
-    odom, objects, path, episodes = pubs
+    proc, (odom, objects, path, episodes) = start_controller(peer, nodes, '-p',
+                                                             'trajectory_wait_s:=10.0')
     vehicles = np.zeros((SCENARIO.n_vehicles, 6))
     present = np.zeros(SCENARIO.n_vehicles, dtype=bool)
     for _ in range(2):                                  # the tick, then its repeat
